@@ -1,0 +1,27 @@
+"""voltsense: measurement-based robust voltage control of distribution grids.
+
+The public API is what this module exports; see ``docs/`` for conventions
+(units in names, generator sign, time-first arrays).
+"""
+
+from __future__ import annotations
+
+from voltsense._version import __version__
+from voltsense.errors import (
+    ConfigError,
+    InputDataError,
+    PowerFlowDivergence,
+    ProtocolError,
+    SolverError,
+    VoltsenseError,
+)
+
+__all__ = [
+    "ConfigError",
+    "InputDataError",
+    "PowerFlowDivergence",
+    "ProtocolError",
+    "SolverError",
+    "VoltsenseError",
+    "__version__",
+]

@@ -1,0 +1,1 @@
+"""The ``voltsense`` command line: one module per subcommand, each with ``register``."""

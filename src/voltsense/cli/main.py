@@ -1,0 +1,71 @@
+"""Entry point of the ``voltsense`` command line.
+
+Each subcommand lives in its own module of :mod:`voltsense.cli` and provides
+``register(subparsers)``, which adds its parser and sets ``func`` to a callable
+taking the parsed arguments and returning the process exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from voltsense import __version__
+from voltsense.errors import VoltsenseError
+
+# Subcommand modules, in the order ``--help`` lists them.
+SUBCOMMANDS: tuple[str, ...] = ("demo", "powerflow")
+
+DESCRIPTION = """\
+voltsense keeps the voltages of a low-voltage grid within limits without a grid model:
+it estimates voltage sensitivity coefficients from PMU measurements (least squares seed,
+recursive least squares with selective forgetting, calibrated intervals) and sets PV
+inverter active/reactive power with a robust optimisation every 30 s.
+"""
+
+EPILOG = """\
+examples:
+  voltsense demo --out out/demo          the main job on the built-in default
+  voltsense powerflow --network desl     one power flow and its coefficients as a table
+
+Run 'voltsense COMMAND --help' for the options of a command.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the argument parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="voltsense",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"voltsense {__version__}")
+    subparsers = parser.add_subparsers(title="commands", dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        module = importlib.import_module(f"voltsense.cli.{name}")
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit code (0 success, 1 error, 2 usage)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except VoltsenseError as exc:
+        print(f"voltsense {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"voltsense {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
