@@ -1,0 +1,269 @@
+"""Batched AC power flow: the Z-bus fixed point, with Newton-Raphson for hard snapshots.
+
+Why the Z-bus method: a distribution feeder has one slack and only PQ buses, so
+
+    V_L = Z_LL (conj(S_L / V_L) - Y_L0 V_0),      Z_LL = Y_LL^-1,
+
+is a contraction for any realistic loading. Its matrix ``Z_LL`` does not depend on the operating
+point, so one factorisation (dense for small feeders, sparse LU otherwise) serves every snapshot
+of a batch and every iteration, and a day of 86 400 snapshots is one matrix product per
+iteration. Newton-Raphson needs a new Jacobian per snapshot; it is used only for the few
+snapshots the fixed point cannot settle (heavy loading near voltage collapse), starting from the
+no-load voltage. A snapshot neither method solves is flagged (``converged`` False, NaN voltages).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numpy.typing import NDArray
+
+from voltsense.errors import InputDataError
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+
+# Above this many non-slack buses the sparse LU replaces the dense inverse.
+DENSE_LIMIT = 400
+
+
+@dataclass(frozen=True)
+class PowerFlowResult:
+    """Solution of a (batch of) power flow(s).
+
+    Arrays are shaped ``(T, n_bus)`` for a batch and ``(n_bus,)`` for a single snapshot, in the
+    network's ``bus_names`` order; per-snapshot flags are ``(T,)`` or scalars.
+
+    Attributes
+    ----------
+    vm_pu : array
+        Voltage magnitudes [pu]; NaN where the snapshot did not converge.
+    va_degree : array
+        Voltage angles [°], including transformer phase shifts.
+    converged : bool array
+        Whether each snapshot converged.
+    iterations : int array
+        Iterations used per snapshot (fixed point plus Newton where it was needed).
+    max_mismatch_kva : array
+        Largest complex power mismatch of the solution per snapshot [kVA] (physics check).
+    p_kw, q_kvar : array
+        The injections solved for, generator sign [kW], [kvar]; the slack's entries hold the
+        slack injection that balances the network.
+    vm_slack_pu : array
+        Slack voltage magnitude per snapshot [pu].
+    """
+
+    vm_pu: FloatArray
+    va_degree: FloatArray
+    converged: NDArray[np.bool_]
+    iterations: NDArray[np.int64]
+    max_mismatch_kva: FloatArray
+    p_kw: FloatArray
+    q_kvar: FloatArray
+    vm_slack_pu: FloatArray
+
+    @property
+    def v_pu(self) -> ComplexArray:
+        """Complex voltages [pu]."""
+        return self.vm_pu * np.exp(1j * np.deg2rad(self.va_degree))
+
+    @property
+    def batched(self) -> bool:
+        """True when the result holds a batch ``(T, n_bus)``."""
+        return self.vm_pu.ndim == 2
+
+    @property
+    def losses_kw(self) -> FloatArray:
+        """Active power losses per snapshot [kW]: the sum of all injections, slack included."""
+        return np.sum(self.p_kw, axis=-1)
+
+
+@dataclass(frozen=True)
+class _Factor:
+    """The operating-point-independent part of the Z-bus iteration."""
+
+    dense_z: ComplexArray | None
+    lu: spla.SuperLU | None
+    w_unit: ComplexArray  # no-load voltage of the non-slack buses for V_0 = 1
+
+    def solve(self, rhs: ComplexArray) -> ComplexArray:
+        if self.dense_z is not None:
+            return self.dense_z @ rhs
+        assert self.lu is not None
+        return self.lu.solve(rhs)
+
+
+def factorise(ybus: sp.csr_matrix) -> _Factor:
+    """Factorise ``Y_LL`` (the slack is bus 0) once for all snapshots."""
+    y = sp.csc_matrix(ybus)
+    y_ll = y[1:, 1:]
+    y_l0 = y[1:, 0].toarray().ravel()
+    n_l = y_ll.shape[0]
+    if n_l <= DENSE_LIMIT:
+        z = np.linalg.inv(y_ll.toarray())
+        return _Factor(dense_z=z, lu=None, w_unit=-(z @ y_l0))
+    lu = spla.splu(sp.csc_matrix(y_ll))
+    return _Factor(dense_z=None, lu=lu, w_unit=-lu.solve(y_l0.astype(complex)))
+
+
+def _validate(name: str, a: FloatArray, n_bus: int) -> FloatArray:
+    a = np.asarray(a, dtype=float)
+    if a.ndim not in (1, 2) or a.shape[-1] != n_bus:
+        raise InputDataError(f"{name} must be shaped (n_bus,) or (T, n_bus) with n_bus={n_bus}, got {a.shape}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        where = np.argwhere(bad)[:10]
+        listing = ", ".join(str(tuple(int(i) for i in w)) for w in where)
+        more = f" and {int(bad.sum()) - len(where)} more" if bad.sum() > len(where) else ""
+        raise InputDataError(f"{name} has NaN or infinite entries at {listing}{more}")
+    return a
+
+
+def _newton(
+    ybus_dense: ComplexArray, s_pu: ComplexArray, v_start: ComplexArray, *, tol: float, max_iter: int
+) -> tuple[ComplexArray, bool, int]:
+    """Polar Newton-Raphson for one snapshot; bus 0 is the slack."""
+    v = v_start.copy()
+    for it in range(1, max_iter + 1):
+        i_bus = ybus_dense @ v
+        mismatch = v * np.conj(i_bus) - s_pu
+        f = np.concatenate([mismatch.real[1:], mismatch.imag[1:]])
+        if not np.all(np.isfinite(f)):
+            return v, False, it
+        if np.max(np.abs(f)) < tol:
+            return v, True, it
+        d_va, d_vm = _ds_dv(ybus_dense, v)
+        jac = np.block(
+            [[d_va.real[1:, 1:], d_vm.real[1:, 1:]], [d_va.imag[1:, 1:], d_vm.imag[1:, 1:]]]
+        )
+        try:
+            dx = np.linalg.solve(jac, -f)
+        except np.linalg.LinAlgError:
+            return v, False, it
+        n_l = v.size - 1
+        va = np.angle(v)
+        vm = np.abs(v)
+        va[1:] += dx[:n_l]
+        vm[1:] += dx[n_l:]
+        v = vm * np.exp(1j * va)
+    return v, False, max_iter
+
+
+def _ds_dv(ybus_dense: ComplexArray, v: ComplexArray) -> tuple[ComplexArray, ComplexArray]:
+    """Derivatives of the complex bus injections w.r.t. voltage angle and magnitude."""
+    i_bus = ybus_dense @ v
+    v_norm = v / np.abs(v)
+    d_vm = v[:, None] * np.conj(ybus_dense * v_norm[None, :]) + np.diag(np.conj(i_bus) * v_norm)
+    d_va = 1j * v[:, None] * np.conj(np.diag(i_bus) - ybus_dense * v[None, :])
+    return d_va, d_vm
+
+
+def solve_batch(
+    ybus: sp.csr_matrix,
+    factor: _Factor,
+    p_kw: FloatArray,
+    q_kvar: FloatArray,
+    *,
+    vm_slack_pu: float | FloatArray,
+    va_slack_degree: float,
+    s_base_mva: float,
+    tolerance_pu: float = 1e-11,
+    max_iterations: int = 60,
+) -> PowerFlowResult:
+    """Solve power flows for injections shaped ``(n_bus,)`` or ``(T, n_bus)``.
+
+    See :meth:`voltsense.grid.network.Network.power_flow` for the parameters.
+    """
+    n_bus = ybus.shape[0]
+    p = _validate("p_kw", p_kw, n_bus)
+    q = _validate("q_kvar", q_kvar, n_bus)
+    if p.shape != q.shape:
+        raise InputDataError(f"p_kw {p.shape} and q_kvar {q.shape} must have the same shape")
+    single = p.ndim == 1
+    p2 = np.atleast_2d(p)
+    q2 = np.atleast_2d(q)
+    n_t = p2.shape[0]
+    vm0 = np.asarray(vm_slack_pu, dtype=float)
+    if vm0.ndim == 0:
+        vm0 = np.full(n_t, float(vm0))
+    if vm0.shape != (n_t,):
+        raise InputDataError(f"vm_slack_pu must be a scalar or shaped ({n_t},), got {vm0.shape}")
+    if not np.all(np.isfinite(vm0)) or np.any(vm0 <= 0):
+        bad = np.flatnonzero(~np.isfinite(vm0) | (vm0 <= 0))[:10]
+        raise InputDataError(f"vm_slack_pu must be finite and positive; bad at snapshots {bad.tolist()}")
+
+    s_scale = 1000.0 * s_base_mva
+    s_l = ((p2[:, 1:] + 1j * q2[:, 1:]) / s_scale).T  # (n_l, T)
+    v0 = vm0 * np.exp(1j * np.deg2rad(va_slack_degree))  # (T,)
+    w = factor.w_unit[:, None] * v0[None, :]
+    v = w.copy()
+    iterations = np.zeros(n_t, dtype=np.int64)
+    active = np.arange(n_t)
+    converged = np.zeros(n_t, dtype=bool)
+    with np.errstate(all="ignore"):
+        for _ in range(max_iterations):
+            va = v[:, active]
+            v_new = factor.solve(np.conj(s_l[:, active] / va)) + w[:, active]
+            step = np.max(np.abs(v_new - va), axis=0)
+            v[:, active] = v_new
+            iterations[active] += 1
+            done = step < tolerance_pu
+            blown = ~np.isfinite(step) | (step > 10.0)
+            converged[active[done]] = True
+            active = active[~done & ~blown]
+            if active.size == 0:
+                break
+
+    full_v = np.empty((n_t, n_bus), dtype=complex)
+    full_v[:, 0] = v0
+    full_v[:, 1:] = v.T
+
+    hard = np.flatnonzero(~converged)
+    if hard.size:
+        y_dense = ybus.toarray()
+        for t in hard:
+            s_t = np.concatenate([[0.0], s_l[:, t]])
+            start = np.concatenate([[v0[t]], w[:, t]])
+            v_t, ok, it = _newton(y_dense, s_t, start, tol=1e-12, max_iter=40)
+            iterations[t] += it
+            if ok:
+                full_v[t] = v_t
+                converged[t] = True
+        n_bad = int((~converged).sum())
+        if n_bad:
+            log.warning("power flow: %d of %d snapshots did not converge", n_bad, n_t)
+
+    i_bus = (ybus @ full_v.T).T
+    s_calc = full_v * np.conj(i_bus) * s_scale
+    s_spec = p2 + 1j * q2
+    mismatch = np.abs(s_calc[:, 1:] - s_spec[:, 1:])
+    max_mismatch = np.max(mismatch, axis=1) if n_bus > 1 else np.zeros(n_t)
+    p_out = p2.copy()
+    q_out = q2.copy()
+    p_out[:, 0] = s_calc[:, 0].real
+    q_out[:, 0] = s_calc[:, 0].imag
+
+    vm = np.abs(full_v)
+    va = np.rad2deg(np.angle(full_v))
+    vm[~converged] = np.nan
+    va[~converged] = np.nan
+    max_mismatch[~converged] = np.nan
+    p_out[~converged, 0] = np.nan
+    q_out[~converged, 0] = np.nan
+
+    if single:
+        return PowerFlowResult(
+            vm_pu=vm[0], va_degree=va[0], converged=converged[0], iterations=iterations[0],
+            max_mismatch_kva=max_mismatch[0], p_kw=p_out[0], q_kvar=q_out[0],
+            vm_slack_pu=vm0[0],
+        )
+    return PowerFlowResult(
+        vm_pu=vm, va_degree=va, converged=converged, iterations=iterations,
+        max_mismatch_kva=max_mismatch, p_kw=p_out, q_kvar=q_out, vm_slack_pu=vm0,
+    )
