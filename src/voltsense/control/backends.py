@@ -1,0 +1,318 @@
+"""Solver back-ends of the robust QP: Clarabel and OSQP through their own APIs (updated in
+place each cycle), and cvxpy with DPP parameters (formulated once, re-solved).
+
+Each back-end takes a :class:`~voltsense.control.standard_form.CycleData` and returns a
+:class:`BackendResult`; none raises on numerical trouble (the controller turns a failed
+result into ``status="solver_failed"``).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Any, Literal, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from voltsense.control.standard_form import (
+    AUX_COST,
+    VOLT_SCALE,
+    CycleData,
+    StandardForm,
+    polygon_facets,
+)
+from voltsense.control.types import PlantSpec
+
+__all__ = [
+    "BackendResult",
+    "ClarabelBackend",
+    "CvxpyBackend",
+    "OsqpBackend",
+    "QPBackend",
+]
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+Formulation = Literal["direct", "cvxpy"]
+SolverName = Literal["clarabel", "osqp"]
+
+
+@dataclass(frozen=True, eq=False)
+class BackendResult:
+    """Raw outcome of one solve: ``p_kw``, ``q_kvar`` (n_pv,) or ``ok=False``."""
+
+    ok: bool
+    p_kw: FloatArray
+    q_kvar: FloatArray
+    message: str = ""
+
+
+def _failed(n_pv: int, message: str) -> BackendResult:
+    nan = np.full(n_pv, np.nan)
+    return BackendResult(False, nan, nan.copy(), message)
+
+
+class QPBackend(Protocol):
+    """One formulation + solver, set up once for given plants and nodes."""
+
+    def solve(self, data: CycleData) -> BackendResult: ...
+
+
+class ClarabelBackend:
+    """The standard form solved by Clarabel's own API; data updated in place each cycle."""
+
+    def __init__(self, form: StandardForm) -> None:
+        import clarabel
+
+        self._clarabel = clarabel
+        self.form = form
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.presolve_enable = False  # required for in-place data updates
+        settings.max_iter = 100
+        self._settings = settings
+        self._cones: list[Any] = [clarabel.NonnegativeConeT(form.n_linear)]
+        self._cones += [clarabel.SecondOrderConeT(k) for k in form.cone_sizes]
+        self._solver: Any = None
+        self._ok_status = {clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved}
+
+    def solve(self, data: CycleData) -> BackendResult:
+        """Update the data and solve; rebuild the solver after a failure."""
+        f = self.form
+        a_data, b, c = f.a_data(data), f.b_vector(data), f.c_vector(data)
+        try:
+            if self._solver is None:
+                a = f.A.copy()
+                a.data = a_data
+                self._solver = self._clarabel.DefaultSolver(
+                    f.P, c, a, b, self._cones, self._settings
+                )
+            else:
+                self._solver.update(A=a_data, b=b, q=c)
+            sol = self._solver.solve()
+        except Exception as exc:  # numerical trouble inside the solver: report, never raise
+            self._solver = None
+            logger.warning("Clarabel raised %s: %s", type(exc).__name__, exc)
+            return _failed(f.n_pv, f"clarabel raised {type(exc).__name__}: {exc}")
+        if sol.status not in self._ok_status:
+            self._solver = None
+            logger.warning("Clarabel status %s", sol.status)
+            return _failed(f.n_pv, f"clarabel status {sol.status}")
+        x = np.asarray(sol.x, dtype=np.float64)
+        if not np.all(np.isfinite(x)):
+            self._solver = None
+            return _failed(f.n_pv, "clarabel returned non-finite values")
+        p, q = f.split(x)
+        return BackendResult(True, p, q, str(sol.status))
+
+
+class OsqpBackend:
+    """The polygon standard form as an OSQP QP (``l ≤ Ax ≤ u``), warm-started, polished."""
+
+    def __init__(self, form: StandardForm) -> None:
+        import osqp
+
+        if form.cone_sizes:
+            raise ValueError("OSQP needs capability='polygon' (no second-order cones)")
+        self._osqp = osqp
+        self.form = form
+        self._prob: Any = None
+        self._lower = np.full(form.n_rows, -np.inf)
+        self._settings = {
+            "verbose": False,
+            "eps_abs": 1e-7,
+            "eps_rel": 1e-7,
+            "polishing": True,
+            "max_iter": 20000,
+            "warm_starting": True,
+        }
+        self._ok = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+
+    def solve(self, data: CycleData) -> BackendResult:
+        """Update the data and solve; rebuild after a failure."""
+        f = self.form
+        a_data, b, c = f.a_data(data), f.b_vector(data), f.c_vector(data)
+        try:
+            if self._prob is None:
+                a = f.A.copy()
+                a.data = a_data
+                self._prob = self._osqp.OSQP()
+                self._prob.setup(f.P, c, a, self._lower, b, **self._settings)
+            else:
+                self._prob.update(q=c, u=b, Ax=a_data)
+            res = self._prob.solve(raise_error=False)
+        except Exception as exc:  # numerical trouble: report, never raise
+            self._prob = None
+            logger.warning("OSQP raised %s: %s", type(exc).__name__, exc)
+            return _failed(f.n_pv, f"osqp raised {type(exc).__name__}: {exc}")
+        if res.info.status_val not in {int(s) for s in self._ok}:
+            self._prob = None
+            logger.warning("OSQP status %s", res.info.status)
+            return _failed(f.n_pv, f"osqp status {res.info.status}")
+        x = np.asarray(res.x, dtype=np.float64)
+        if x.shape != (f.n_x,) or not np.all(np.isfinite(x)):
+            self._prob = None
+            return _failed(f.n_pv, "osqp returned no finite solution")
+        p, q = f.split(x)
+        return BackendResult(True, p, q, str(res.info.status))
+
+
+class CvxpyBackend:
+    """The same QP written in cvxpy with DPP parameters; compiled once, re-solved each cycle.
+
+    Independent of :class:`StandardForm`'s hand-built matrices (only the scaling constants
+    are shared), so it doubles as the cross-check of the direct formulations.
+    """
+
+    def __init__(
+        self,
+        plants: tuple[PlantSpec, ...],
+        n_meas: int,
+        *,
+        xi: FloatArray,
+        penalty: float,
+        capability: Literal["soc", "polygon"],
+        n_sides: int,
+        solver: SolverName,
+    ) -> None:
+        import cvxpy as cp
+
+        self._cp = cp
+        m, n = n_meas, len(plants)
+        self.n_pv = n
+        self.q_plants = np.array([j for j, pl in enumerate(plants) if pl.q_control], dtype=np.intp)
+        nq = len(self.q_plants)
+        s_kva = np.array([pl.s_kva for pl in plants])
+        self.s_kva = s_kva
+        zeta = np.array([pl.zeta for pl in plants])
+        c = VOLT_SCALE
+
+        self.vm = cp.Parameter(m, name="vm_pu")
+        self.v_max = cp.Parameter(m, name="v_max_pu")
+        self.v_min = cp.Parameter(m, name="v_min_pu")
+        self.kp = cp.Parameter((m, n), name="kp")
+        self.p_meas = cp.Parameter(n, name="p_meas_kw")
+        self.p_mpp = cp.Parameter(n, name="p_mpp_kw")
+        self.p_cap = cp.Parameter(n, name="p_cap_kw")
+
+        prot_nodes = np.flatnonzero(np.asarray(xi) > 0)
+        mr = len(prot_nodes)
+        select = np.zeros((m, mr))  # maps protected nodes' protection into all nodes
+        select[prot_nodes, np.arange(mr)] = 1.0
+        xi_r = np.asarray(xi, dtype=np.float64)[prot_nodes]
+        self.prot_nodes = prot_nodes
+
+        p = cp.Variable(n, name="p_kw")
+        dp = cp.Variable(n, name="dp_kw")
+        s = cp.Variable(m, name="s_mpu")
+        self._p = p
+        cons = [dp == p - self.p_meas, p >= 0, p <= self.p_cap, s >= 0]
+        change = self.kp @ dp  # [pu]
+        objective = cp.sum_squares(p - self.p_mpp) + (penalty / c) * cp.sum(s)
+        aux: Any = 0.0
+        prot_r: Any = None
+        if mr:
+            self.dkp = cp.Parameter((mr, n), nonneg=True, name="dkp")
+            yp = cp.Variable(n, name="yp_kw")
+            z = cp.Variable(mr, name="z_mpu")
+            gp = cp.Variable((mr, n), name="gp_mpu")
+            prot_r = cp.multiply(xi_r, z) + cp.sum(gp, axis=1)
+            cons += [
+                cp.abs(dp) <= yp,
+                z[:, None] + gp >= cp.multiply(c * self.dkp, cp.reshape(yp, (1, n), order="C")),
+                z >= 0,
+                gp >= 0,
+            ]
+            aux = cp.sum(yp) + cp.sum(z) + cp.sum(gp)
+        self._q: Any = None
+        if nq:
+            self.kq = cp.Parameter((m, nq), name="kq")
+            self.q_meas = cp.Parameter(nq, name="q_meas_kvar")
+            q = cp.Variable(nq, name="q_kvar")
+            dq = cp.Variable(nq, name="dq_kvar")
+            self._q = q
+            pq = p[self.q_plants]
+            change = change + self.kq @ dq
+            cons += [
+                dq == q - self.q_meas,
+                q <= cp.multiply(zeta[self.q_plants], pq),
+                -q <= cp.multiply(zeta[self.q_plants], pq),
+            ]
+            if capability == "soc":
+                cons.append(cp.norm(cp.vstack([pq, q]), 2, axis=0) <= s_kva[self.q_plants])
+            else:
+                angles, factor = polygon_facets(n_sides)
+                for k, j in enumerate(self.q_plants):
+                    cons.append(np.cos(angles) * pq[k] + np.sin(angles) * q[k] <= s_kva[j] * factor)
+            objective = objective + cp.sum_squares(q)
+            if mr:
+                self.dkq = cp.Parameter((mr, nq), nonneg=True, name="dkq")
+                yq = cp.Variable(nq, name="yq_kvar")
+                gq = cp.Variable((mr, nq), name="gq_mpu")
+                prot_r = prot_r + cp.sum(gq, axis=1)
+                cons += [
+                    cp.abs(dq) <= yq,
+                    z[:, None] + gq
+                    >= cp.multiply(c * self.dkq, cp.reshape(yq, (1, nq), order="C")),
+                    gq >= 0,
+                ]
+                aux = aux + cp.sum(yq) + cp.sum(gq)
+        upper = c * (self.vm + change - self.v_max) - s
+        lower = c * (self.v_min - self.vm - change) - s
+        if mr:
+            upper = upper + select @ prot_r
+            lower = lower + select @ prot_r
+        cons += [upper <= 0, lower <= 0]
+        if mr:
+            objective = objective + AUX_COST * aux
+        self.problem = cp.Problem(cp.Minimize(objective), cons)
+        if not self.problem.is_dpp():  # pragma: no cover - formulation bug guard
+            raise AssertionError("the cvxpy formulation is not DPP")
+        if solver == "osqp" and capability == "soc":
+            raise ValueError("OSQP needs capability='polygon'")
+        self._solver = {"clarabel": cp.CLARABEL, "osqp": cp.OSQP}[solver]
+        self._solver_kwargs: dict[str, Any] = (
+            {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True, "max_iter": 20000}
+            if solver == "osqp"
+            else {}
+        )
+
+    def solve(self, data: CycleData) -> BackendResult:
+        """Set the parameters and re-solve (cvxpy reuses its compiled DPP program)."""
+        cp = self._cp
+        vm = data.vm_pu.copy()
+        v_max = data.v_max_pu.copy()
+        v_min = data.v_min_pu.copy()
+        vm[~data.active] = 1.0
+        v_max[~data.active] = 2.0
+        v_min[~data.active] = 0.0
+        self.vm.value = vm
+        self.v_max.value = v_max
+        self.v_min.value = v_min
+        self.kp.value = data.kp
+        if len(self.prot_nodes):
+            self.dkp.value = data.dkp[self.prot_nodes]
+        self.p_meas.value = data.p_meas_kw
+        self.p_mpp.value = data.p_mpp_kw
+        self.p_cap.value = np.minimum(data.p_mpp_kw, self.s_kva)
+        if self._q is not None:
+            self.kq.value = data.kq[:, self.q_plants]
+            if len(self.prot_nodes):
+                self.dkq.value = data.dkq[self.prot_nodes][:, self.q_plants]
+            self.q_meas.value = data.q_meas_kvar[self.q_plants]
+        try:
+            self.problem.solve(solver=self._solver, warm_start=True, **self._solver_kwargs)
+        except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
+            logger.warning("cvxpy solve raised %s: %s", type(exc).__name__, exc)
+            return _failed(self.n_pv, f"cvxpy raised {type(exc).__name__}: {exc}")
+        status = self.problem.status
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self._p.value is None:
+            logger.warning("cvxpy status %s", status)
+            return _failed(self.n_pv, f"cvxpy status {status}")
+        p = np.asarray(self._p.value, dtype=np.float64).copy()
+        q = np.zeros(self.n_pv)
+        if self._q is not None:
+            q[self.q_plants] = self._q.value
+        return BackendResult(True, p, q, str(status))

@@ -1,0 +1,347 @@
+"""The robust (Bertsimas–Sim) voltage controller of DESIGN section 2.
+
+:class:`RobustController` is formulated once for its plants and measured nodes and
+re-solved every cycle with new coefficients, half-widths, measurements and forecasts.
+``xi = 0`` is the non-robust controller; the ``oracle`` is the same QP fed with the true
+coefficients and zero half-widths.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from voltsense.control.backends import (
+    BackendResult,
+    ClarabelBackend,
+    CvxpyBackend,
+    OsqpBackend,
+    QPBackend,
+)
+from voltsense.control.budget import protection
+from voltsense.control.local import LocalSettings
+from voltsense.control.standard_form import Capability, CycleData, StandardForm
+from voltsense.control.types import ControlInputs, PlantSpec, Setpoints, Status
+from voltsense.errors import ConfigError, InputDataError
+
+__all__ = ["RobustController", "check_inputs_match", "predict_voltage"]
+
+logger = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+Formulation = Literal["direct", "cvxpy"]
+SolverName = Literal["clarabel", "osqp"]
+
+DEFAULT_PENALTY = 1.0e7
+"""Slack cost [kW² per pu of voltage slack, summed over nodes].
+
+An exact (linear) penalty: the solution has no slack whenever the constrained problem is
+feasible provided the penalty exceeds the largest voltage-constraint multiplier,
+``≈ 2·curtailment / K`` [kW²/pu]; 1e7 covers 25 kW of curtailment with ``K`` down to
+5e-6 pu/kW. When no setpoint can satisfy the limits, every plant whose coefficient helps
+by more than ``2·(p̂ − p)/penalty`` pu/kW is curtailed (fully, for realistic ``K``)."""
+
+
+def predict_voltage(
+    vm_pu: ArrayLike,
+    kp_pu_per_kw: ArrayLike,
+    kq_pu_per_kvar: ArrayLike,
+    dp_kw: ArrayLike,
+    dq_kvar: ArrayLike,
+) -> FloatArray:
+    """Linear voltage prediction ``v + K̂p Δp + K̂q Δq`` [pu], shape (n_meas,)."""
+    return np.asarray(
+        np.asarray(vm_pu, dtype=np.float64)
+        + np.asarray(kp_pu_per_kw) @ np.asarray(dp_kw)
+        + np.asarray(kq_pu_per_kvar) @ np.asarray(dq_kvar),
+        dtype=np.float64,
+    )
+
+
+def check_inputs_match(
+    where: str, inputs: ControlInputs, plants: Sequence[PlantSpec], n_meas: int
+) -> None:
+    """Raise :class:`InputDataError` if ``inputs`` do not fit the controller's sizes."""
+    problems = []
+    if inputs.n_meas != n_meas:
+        problems.append(f"n_meas is {inputs.n_meas}, the controller was built for {n_meas}")
+    if inputs.n_pv != len(plants):
+        problems.append(
+            f"n_pv is {inputs.n_pv}, the controller was built for {len(plants)} plants "
+            f"({', '.join(p.name for p in plants)})"
+        )
+    if problems:
+        raise InputDataError(f"{where}: " + "; ".join(problems))
+
+
+class RobustController:
+    """Robust voltage control by PV curtailment and reactive power (Bertsimas–Sim QP).
+
+    Parameters
+    ----------
+    plants : sequence of PlantSpec
+        Controllable plants, in the order of the inputs' columns.
+    n_meas : int
+        Number of measured (constrained) nodes.
+    xi : float or sequence of float, optional
+        Budget of uncertainty per node in ``[0, 2·n_pv]``: 0 is the non-robust controller,
+        ``2·n_pv`` (the default) full box protection.
+    penalty : float
+        Slack cost [kW²/pu] (see :data:`DEFAULT_PENALTY`).
+    capability : {"soc", "polygon"}
+        Converter rating as the exact second-order cone or an inscribed polygon.
+    n_sides : int
+        Sides of the polygon (even, >= 8); its error is at most ``S (1 − cos(π/n_sides))``.
+    formulation : {"direct", "cvxpy"}
+        ``direct``: the standard form built once by hand and updated in place in the
+        solver's own API (fast); ``cvxpy``: the same model in cvxpy with DPP parameters.
+    solver : {"clarabel", "osqp"}
+        OSQP needs ``capability="polygon"``.
+    slack_tol_pu : float
+        Violation above which a solution is reported ``optimal_with_slack`` [pu].
+    name : str
+        Name reported by the controller (``"robust"``, ``"nonrobust"``, ``"oracle"``).
+    """
+
+    local_settings: LocalSettings | None = None
+
+    def __init__(
+        self,
+        plants: Sequence[PlantSpec],
+        n_meas: int,
+        *,
+        xi: float | Sequence[float] | None = None,
+        penalty: float = DEFAULT_PENALTY,
+        capability: Capability = "soc",
+        n_sides: int = 32,
+        formulation: Formulation = "direct",
+        solver: SolverName = "clarabel",
+        slack_tol_pu: float = 1e-6,
+        name: str = "robust",
+    ) -> None:
+        where = f"controller {name!r}"
+        self.plants = tuple(plants)
+        problems: list[str] = []
+        if not self.plants:
+            problems.append("at least one plant is needed")
+        bad = [p for p in self.plants if not isinstance(p, PlantSpec)]
+        if bad:
+            problems.append(f"plants must be PlantSpec, got {type(bad[0]).__name__}")
+        names = [p.name for p in self.plants if isinstance(p, PlantSpec)]
+        if len(set(names)) != len(names):
+            problems.append(f"plant names must be unique, got {names}")
+        if not (isinstance(n_meas, int | np.integer) and n_meas >= 1):
+            problems.append(f"n_meas={n_meas!r} must be an integer >= 1")
+            n_meas = 1
+        n_pv = len(self.plants)
+        xi_full = 2.0 * n_pv
+        xi_arr = np.asarray(xi_full if xi is None else xi, dtype=np.float64)
+        if xi_arr.ndim == 0:
+            xi_arr = np.full(int(n_meas), float(xi_arr))
+        if xi_arr.shape != (n_meas,):
+            problems.append(f"xi: shape {xi_arr.shape}, expected a scalar or ({n_meas},)")
+            xi_arr = np.zeros(int(n_meas))
+        elif not np.all((xi_arr >= 0) & (xi_arr <= xi_full)):
+            problems.append(f"xi={xi!r} must lie in [0, 2*n_pv] = [0, {xi_full:g}]")
+        if not (isinstance(penalty, int | float) and math.isfinite(penalty) and penalty > 0):
+            problems.append(f"penalty={penalty!r} must be a finite number > 0 [kW²/pu]")
+        if capability not in ("soc", "polygon"):
+            problems.append(f"capability={capability!r} is not allowed; allowed: 'soc', 'polygon'")
+        if not (isinstance(n_sides, int) and n_sides >= 8 and n_sides % 2 == 0):
+            problems.append(f"n_sides={n_sides!r} must be an even integer >= 8")
+        if formulation not in ("direct", "cvxpy"):
+            problems.append(
+                f"formulation={formulation!r} is not allowed; allowed: 'direct', 'cvxpy'"
+            )
+        if solver not in ("clarabel", "osqp"):
+            problems.append(f"solver={solver!r} is not allowed; allowed: 'clarabel', 'osqp'")
+        elif solver == "osqp" and capability == "soc":
+            problems.append("solver='osqp' solves QPs only: use capability='polygon'")
+        if not (isinstance(slack_tol_pu, int | float) and slack_tol_pu >= 0):
+            problems.append(f"slack_tol_pu={slack_tol_pu!r} must be >= 0")
+        if problems:
+            raise ConfigError(problems, source=where)
+
+        self.name = name
+        self.n_meas = int(n_meas)
+        self.xi = xi_arr
+        self.penalty = float(penalty)
+        self.capability: Capability = capability
+        self.n_sides = n_sides
+        self.formulation: Formulation = formulation
+        self.solver: SolverName = solver
+        self.slack_tol_pu = float(slack_tol_pu)
+        self._s_kva = np.array([p.s_kva for p in self.plants])
+        self._zeta = np.array([p.zeta for p in self.plants])
+        self._q_control = np.array([p.q_control for p in self.plants], dtype=bool)
+        self._backend: QPBackend
+        if formulation == "direct":
+            form = StandardForm(
+                self.plants,
+                self.n_meas,
+                xi=self.xi,
+                penalty=self.penalty,
+                capability=capability,
+                n_sides=n_sides,
+            )
+            self._backend = ClarabelBackend(form) if solver == "clarabel" else OsqpBackend(form)
+        else:
+            self._backend = CvxpyBackend(
+                self.plants,
+                self.n_meas,
+                xi=self.xi,
+                penalty=self.penalty,
+                capability=capability,
+                n_sides=n_sides,
+                solver=solver,
+            )
+
+    def __repr__(self) -> str:
+        return (
+            f"RobustController(name={self.name!r}, n_pv={len(self.plants)}, n_meas={self.n_meas}, "
+            f"xi={self.xi.tolist()}, capability={self.capability!r}, "
+            f"formulation={self.formulation!r}, solver={self.solver!r})"
+        )
+
+    # ------------------------------------------------------------------ one cycle
+    def solve(self, inputs: ControlInputs) -> Setpoints:
+        """Setpoints for the next period.
+
+        Never raises on data or numerical trouble: NaN nodes are left out (listed in
+        ``dropped_nodes``), NaN plant quantities give ``invalid_input``, solver trouble
+        gives ``solver_failed``; both with NaN setpoints (the loop keeps the previous ones).
+
+        Raises
+        ------
+        InputDataError
+            If ``inputs`` were built for other sizes (a programming error).
+        """
+        start = time.perf_counter()
+        check_inputs_match(f"controller {self.name!r}", inputs, self.plants, self.n_meas)
+        data, dropped, problem = self._clean(inputs)
+        if data is None:
+            logger.warning("controller %s: invalid input: %s", self.name, problem)
+            return self._no_solution(inputs, "invalid_input", problem, start, dropped)
+        result: BackendResult = self._backend.solve(data)
+        if not result.ok:
+            logger.warning("controller %s: solver failed: %s", self.name, result.message)
+            return self._no_solution(inputs, "solver_failed", result.message, start, dropped)
+        p, q = self._project(result.p_kw, result.q_kvar, data.p_mpp_kw)
+        dp = p - data.p_meas_kw
+        dq = np.where(self._q_control, q - data.q_meas_kvar, 0.0)
+        predicted = predict_voltage(data.vm_pu, data.kp, data.kq, dp, dq)
+        deviation = np.concatenate([data.dkp * np.abs(dp), data.dkq * np.abs(dq)], axis=1)
+        prot = protection(deviation, self.xi)
+        slack = np.maximum(
+            0.0,
+            np.maximum(predicted + prot - data.v_max_pu, data.v_min_pu - predicted + prot),
+        )
+        slack[~data.active] = 0.0
+        predicted[~data.active] = np.nan
+        status: Status = "optimal_with_slack" if slack.max() > self.slack_tol_pu else "optimal"
+        return Setpoints(
+            p_kw=p,
+            q_kvar=q,
+            status=status,
+            slack_pu=slack,
+            predicted_vm_pu=predicted,
+            protection_pu=prot,
+            solve_ms=(time.perf_counter() - start) * 1e3,
+            dropped_nodes=dropped,
+            message=result.message,
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _clean(self, inputs: ControlInputs) -> tuple[CycleData | None, tuple[int, ...], str]:
+        """NaN handling: drop bad nodes, refuse bad plant data; clip negative forecasts."""
+        plant_arrays = {
+            "p_meas_kw": inputs.p_meas_kw,
+            "q_meas_kvar": np.where(self._q_control, inputs.q_meas_kvar, 0.0),
+            "p_mpp_kw": inputs.p_mpp_kw,
+        }
+        bad_plants = [
+            f"{key}[{self.plants[j].name}]"
+            for key, arr in plant_arrays.items()
+            for j in np.flatnonzero(~np.isfinite(arr))
+        ]
+        node_ok = (
+            np.isfinite(inputs.vm_pu)
+            & np.isfinite(inputs.v_max_eff_pu)
+            & np.isfinite(inputs.v_min_eff_pu)
+            & np.all(np.isfinite(inputs.kp_pu_per_kw), axis=1)
+            & np.all(np.isfinite(inputs.dkp_pu_per_kw), axis=1)
+            & np.all(
+                np.isfinite(inputs.kq_pu_per_kvar[:, self._q_control])
+                & np.isfinite(inputs.dkq_pu_per_kvar[:, self._q_control]),
+                axis=1,
+            )
+        )
+        dropped = tuple(int(i) for i in np.flatnonzero(~node_ok))
+        if dropped:
+            logger.warning(
+                "controller %s: %d node(s) left out this cycle (NaN voltage, limit or "
+                "coefficient): %s",
+                self.name,
+                len(dropped),
+                list(dropped),
+            )
+        if bad_plants:
+            return None, dropped, "non-finite plant data: " + ", ".join(bad_plants)
+
+        def zeroed(arr: FloatArray) -> FloatArray:
+            out = np.where(node_ok[:, None], arr, 0.0)
+            out = np.where(np.isfinite(out), out, 0.0)
+            return np.asarray(out, dtype=np.float64)
+
+        p_mpp = np.maximum(inputs.p_mpp_kw, 0.0)
+        data = CycleData(
+            vm_pu=np.where(node_ok, inputs.vm_pu, 1.0),
+            kp=zeroed(inputs.kp_pu_per_kw),
+            kq=np.where(self._q_control[None, :], zeroed(inputs.kq_pu_per_kvar), 0.0),
+            dkp=zeroed(inputs.dkp_pu_per_kw),
+            dkq=np.where(self._q_control[None, :], zeroed(inputs.dkq_pu_per_kvar), 0.0),
+            p_meas_kw=np.asarray(inputs.p_meas_kw, dtype=np.float64),
+            q_meas_kvar=np.asarray(plant_arrays["q_meas_kvar"], dtype=np.float64),
+            p_mpp_kw=p_mpp,
+            v_min_pu=np.where(node_ok, inputs.v_min_eff_pu, 0.0),
+            v_max_pu=np.where(node_ok, inputs.v_max_eff_pu, 2.0),
+            active=node_ok,
+        )
+        return data, dropped, ""
+
+    def _project(
+        self, p: FloatArray, q: FloatArray, p_mpp: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Remove solver round-off so the setpoints satisfy the plant constraints exactly."""
+        p = np.clip(p, 0.0, np.minimum(p_mpp, self._s_kva))
+        q = np.where(self._q_control, q, 0.0)
+        q_lim = np.minimum(self._zeta * p, np.sqrt(np.maximum(self._s_kva**2 - p**2, 0.0)))
+        q = np.clip(q, -q_lim, q_lim)
+        return p, q
+
+    def _no_solution(
+        self,
+        inputs: ControlInputs,
+        status: Status,
+        message: str,
+        start: float,
+        dropped: tuple[int, ...],
+    ) -> Setpoints:
+        n_pv, n_meas = len(self.plants), self.n_meas
+        return Setpoints(
+            p_kw=np.full(n_pv, np.nan),
+            q_kvar=np.full(n_pv, np.nan),
+            status=status,
+            slack_pu=np.full(n_meas, np.nan),
+            predicted_vm_pu=np.full(n_meas, np.nan),
+            protection_pu=np.full(n_meas, np.nan),
+            solve_ms=(time.perf_counter() - start) * 1e3,
+            dropped_nodes=dropped,
+            message=message,
+        )

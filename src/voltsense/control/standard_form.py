@@ -1,0 +1,331 @@
+"""The robust voltage-control QP in solver standard form, built once, updated per cycle.
+
+Standard form (Clarabel's): minimise ``½ xᵀPx + cᵀx`` subject to ``Ax + s = b``,
+``s ∈ K`` with ``K`` = nonnegative orthant (``Ax ≤ b`` rows) × second-order cones (one
+``(S_j, p_j, q_j)`` cone per four-quadrant plant when ``capability="soc"``). With
+``capability="polygon"`` every constraint is linear and the same data is an OSQP QP
+(``l = −∞``, ``u = b``).
+
+The sparsity pattern of ``A`` never changes; each cycle only the values of the
+coefficient blocks (``K̂p``, ``K̂q``, ``ΔKp``, ``ΔKq``), the right-hand side ``b`` and the
+linear cost ``c`` are rewritten, so solvers can update their factorisation in place.
+
+Variables ``x`` (in this order): ``p`` [kW] (n_pv), ``q`` [kvar] (one per four-quadrant
+plant), ``yp`` [kW], ``yq`` [kvar], ``z`` [mpu], ``gp`` [mpu] (per protected node × plant),
+``gq`` [mpu] (per protected node × four-quadrant plant), ``s`` [mpu] (n_meas). Only nodes
+with ``ξ_i > 0`` are *protected* and get ``z``, ``g`` (for ``ξ_i = 0`` the protection is 0);
+``y`` exists only if some node is protected. Voltages are written in milli-pu
+(``VOLT_SCALE = 1000``) so that ``K`` entries (~1e-3 pu/kW) become ~1: better scaled rows.
+
+Rows (DESIGN section 2, errata applied: separate ``gp``, ``gq`` per coefficient)::
+
+    v + K̂p(p − p_m) + K̂q(q − q_m) + ξ z + Σ gp + Σ gq − s ≤ v_max        (n_meas)
+   −v − K̂p(p − p_m) − K̂q(q − q_m) + ξ z + Σ gp + Σ gq − s ≤ −v_min       (n_meas)
+    ΔKp_ij yp_j − z_i − gp_ij ≤ 0,  ΔKq_ij yq_j − z_i − gq_ij ≤ 0
+    ±(p − p_m) − yp ≤ 0,  ±(q − q_m) − yq ≤ 0
+    −p ≤ 0,  p ≤ min(p̂, S),  ±q − ζ p ≤ 0
+    −z ≤ 0, −gp ≤ 0, −gq ≤ 0, −s ≤ 0
+    polygon facets cos θ p + sin θ q ≤ S cos(π/N)    or    ‖(p, q)‖ ≤ S (cone)
+
+Objective: ``Σ (p − p̂)² + Σ q² + penalty·Σ s + ε (Σ y + Σ z + Σ g)`` where the tiny ``ε``
+keeps the auxiliary variables bounded (they are otherwise free along directions of zero
+cost, e.g. ``y`` when ``ΔK = 0``); its effect on ``p, q`` is below 1e-6 kW.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from voltsense.control.types import PlantSpec
+
+__all__ = ["VOLT_SCALE", "Capability", "CycleData", "StandardForm", "polygon_facets"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+Capability = Literal["soc", "polygon"]
+
+VOLT_SCALE = 1000.0
+"""Voltages, protection and slack are written in milli-pu inside the solver."""
+
+AUX_COST = 1e-6
+"""Linear cost ε on the auxiliary variables y, z, g [kW² per kW or per mpu]."""
+
+INACTIVE_RHS_MPU = 1.0e3
+"""Right-hand side given to the voltage rows of a node left out (1 pu: never binding)."""
+
+
+def polygon_facets(n_sides: int) -> tuple[FloatArray, float]:
+    """Facet normal angles covering ``p ≥ 0`` of a regular ``n_sides``-gon inscribed in the circle.
+
+    Parameters
+    ----------
+    n_sides : int
+        Number of sides of the full polygon (even, >= 4).
+
+    Returns
+    -------
+    angles : ndarray
+        Normal angles θ_k [rad] in ``[−π/2, π/2]``: facets ``cos θ p + sin θ q ≤ S cos(π/N)``.
+    factor : float
+        ``cos(π/N)``: the facet offset relative to ``S``. The polygon lies inside the disc
+        of radius ``S`` and contains the disc of radius ``S cos(π/N)``: its largest error is
+        ``S (1 − cos(π/N))``.
+    """
+    half = n_sides // 2
+    angles = np.asarray(-np.pi / 2 + np.arange(half + 1) * (np.pi / half), dtype=np.float64)
+    return angles, float(np.cos(np.pi / n_sides))
+
+
+@dataclass(frozen=True, eq=False)
+class CycleData:
+    """One cycle's numbers, already cleaned (NaN nodes zeroed and marked inactive)."""
+
+    vm_pu: FloatArray
+    kp: FloatArray  # (n_meas, n_pv) [pu/kW]
+    kq: FloatArray  # (n_meas, n_pv) [pu/kvar]
+    dkp: FloatArray
+    dkq: FloatArray
+    p_meas_kw: FloatArray
+    q_meas_kvar: FloatArray  # zero for P-only plants
+    p_mpp_kw: FloatArray  # >= 0
+    v_min_pu: FloatArray  # effective (margin-tightened)
+    v_max_pu: FloatArray
+    active: NDArray[np.bool_]  # (n_meas,) nodes whose constraints are enforced
+
+
+class StandardForm:
+    """Fixed-pattern standard-form data of the robust QP for given plants and nodes.
+
+    Parameters
+    ----------
+    plants : sequence of PlantSpec
+    n_meas : int
+    xi : (n_meas,) budgets in ``[0, 2 n_pv]``
+    penalty : float
+        Cost of voltage slack [kW² per pu].
+    capability : {"soc", "polygon"}
+    n_sides : int
+        Sides of the capability polygon (``capability="polygon"``).
+    """
+
+    def __init__(
+        self,
+        plants: tuple[PlantSpec, ...],
+        n_meas: int,
+        *,
+        xi: FloatArray,
+        penalty: float,
+        capability: Capability,
+        n_sides: int,
+    ) -> None:
+        self.plants = plants
+        self.n_meas = m = n_meas
+        self.n_pv = n = len(plants)
+        self.q_plants: IntArray = np.array(
+            [j for j, pl in enumerate(plants) if pl.q_control], dtype=np.intp
+        )
+        self.n_q = nq = len(self.q_plants)
+        self.capability = capability
+        self.s_kva = np.array([pl.s_kva for pl in plants])
+        self.zeta = np.array([pl.zeta for pl in plants])
+
+        # only nodes with xi > 0 get protection variables; y only if some node has them
+        self.prot: IntArray = np.flatnonzero(np.asarray(xi) > 0).astype(np.intp)
+        self.n_prot = mr = len(self.prot)
+        ny, nyq = (n, nq) if mr else (0, 0)
+        xi_r = np.asarray(xi, dtype=np.float64)[self.prot]
+
+        # variable offsets
+        self.o_p = 0
+        self.o_q = self.o_p + n
+        self.o_yp = self.o_q + nq
+        self.o_yq = self.o_yp + ny
+        self.o_z = self.o_yq + nyq
+        self.o_gp = self.o_z + mr
+        self.o_gq = self.o_gp + mr * n
+        self.o_s = self.o_gq + mr * nq
+        self.n_x = self.o_s + m
+
+        rows: list[IntArray] = []
+        cols: list[IntArray] = []
+        vals: list[FloatArray] = []
+        self._n_rows = 0
+
+        def add(r: object, cc: object, v: object) -> int:
+            """Append entries (rows r, columns cc, values v, broadcast to r's shape)."""
+            r_arr = np.asarray(r, dtype=np.intp)
+            c_arr = np.broadcast_to(np.asarray(cc, dtype=np.intp), r_arr.shape)
+            v_arr = np.broadcast_to(np.asarray(v, dtype=np.float64), r_arr.shape)
+            start = sum(len(x) for x in rows)
+            rows.append(r_arr.ravel())
+            cols.append(c_arr.ravel())
+            vals.append(v_arr.ravel().copy())
+            return start
+
+        def new_rows(k: int) -> IntArray:
+            out = np.arange(self._n_rows, self._n_rows + k, dtype=np.intp)
+            self._n_rows += k
+            return out
+
+        ii = np.arange(m)
+        rr = np.arange(mr)
+        jj = np.arange(n)
+        kk = np.arange(nq)
+        grid_i, grid_j = np.meshgrid(ii, jj, indexing="ij")  # (m, n)
+        grid_iq, grid_k = np.meshgrid(ii, kk, indexing="ij")  # (m, nq)
+        grid_r, grid_rj = np.meshgrid(rr, jj, indexing="ij")  # (mr, n)
+        grid_rq, grid_rk = np.meshgrid(rr, kk, indexing="ij")  # (mr, nq)
+
+        # voltage rows: upper then lower
+        self.r_up = new_rows(m)
+        self.r_lo = new_rows(m)
+        self._pos: dict[str, int] = {}
+        for r_block, tag in ((self.r_up, "up"), (self.r_lo, "lo")):
+            # K̂ entries are written per cycle (sign + for "up", − for "lo")
+            self._pos[f"kp_{tag}"] = add(r_block[grid_i], self.o_p + grid_j, 0.0)
+            self._pos[f"kq_{tag}"] = add(r_block[grid_iq], self.o_q + grid_k, 0.0)
+            r_prot = r_block[self.prot]
+            add(r_prot, self.o_z + rr, xi_r)
+            add(r_prot[grid_r], self.o_gp + grid_r * n + grid_rj, 1.0)
+            add(r_prot[grid_rq], self.o_gq + grid_rq * nq + grid_rk, 1.0)
+            add(r_block, self.o_s + ii, -1.0)
+        # protection rows: ΔK y − z − g <= 0 (ΔK written per cycle)
+        self.r_prot_p = new_rows(mr * n).reshape(mr, n)
+        self._pos["dkp"] = add(self.r_prot_p, self.o_yp + grid_rj, 0.0)
+        add(self.r_prot_p, self.o_z + grid_r, -1.0)
+        add(self.r_prot_p, self.o_gp + grid_r * n + grid_rj, -1.0)
+        self.r_prot_q = new_rows(mr * nq).reshape(mr, nq)
+        self._pos["dkq"] = add(self.r_prot_q, self.o_yq + grid_rk, 0.0)
+        add(self.r_prot_q, self.o_z + grid_rq, -1.0)
+        add(self.r_prot_q, self.o_gq + grid_rq * nq + grid_rk, -1.0)
+        # |Δp| <= yp, |Δq| <= yq
+        jy, ky = np.arange(ny), np.arange(nyq)
+        self.r_yp_pos = new_rows(ny)
+        add(self.r_yp_pos, self.o_p + jy, 1.0)
+        add(self.r_yp_pos, self.o_yp + jy, -1.0)
+        self.r_yp_neg = new_rows(ny)
+        add(self.r_yp_neg, self.o_p + jy, -1.0)
+        add(self.r_yp_neg, self.o_yp + jy, -1.0)
+        self.r_yq_pos = new_rows(nyq)
+        add(self.r_yq_pos, self.o_q + ky, 1.0)
+        add(self.r_yq_pos, self.o_yq + ky, -1.0)
+        self.r_yq_neg = new_rows(nyq)
+        add(self.r_yq_neg, self.o_q + ky, -1.0)
+        add(self.r_yq_neg, self.o_yq + ky, -1.0)
+        # 0 <= p <= min(p̂, S)
+        self.r_p_lo = new_rows(n)
+        add(self.r_p_lo, self.o_p + jj, -1.0)
+        self.r_p_hi = new_rows(n)
+        add(self.r_p_hi, self.o_p + jj, 1.0)
+        # power factor: ±q − ζ p <= 0
+        zeta_q = self.zeta[self.q_plants]
+        self.r_pf_pos = new_rows(nq)
+        add(self.r_pf_pos, self.o_q + kk, 1.0)
+        add(self.r_pf_pos, self.o_p + self.q_plants, -zeta_q)
+        self.r_pf_neg = new_rows(nq)
+        add(self.r_pf_neg, self.o_q + kk, -1.0)
+        add(self.r_pf_neg, self.o_p + self.q_plants, -zeta_q)
+        # nonnegativity of z, g, s
+        nonneg_cols = np.arange(self.o_z, self.n_x)
+        self.r_nonneg = new_rows(len(nonneg_cols))
+        add(self.r_nonneg, nonneg_cols, -1.0)
+        # capability
+        b_static = np.zeros(0)
+        self.polygon_factor = 1.0
+        if capability == "polygon":
+            angles, factor = polygon_facets(n_sides)
+            self.polygon_factor = factor
+            n_f = len(angles)
+            self.r_facets = new_rows(nq * n_f).reshape(nq, n_f)
+            add(self.r_facets, (self.o_p + self.q_plants)[:, None], np.cos(angles)[None, :])
+            add(self.r_facets, (self.o_q + kk)[:, None], np.sin(angles)[None, :])
+            b_static = (self.s_kva[self.q_plants][:, None] * factor * np.ones(n_f)).ravel()
+        self.n_linear = self._n_rows
+        self.cone_sizes: list[int] = []
+        if capability == "soc":
+            for k, j in enumerate(self.q_plants):
+                r = new_rows(3)
+                add(r[1:], [self.o_p + j, self.o_q + k], -1.0)
+                self.cone_sizes.append(3)
+                b_static = np.concatenate([b_static, [self.s_kva[j], 0.0, 0.0]])
+        self.n_rows = self._n_rows
+        self._b_static_tail = b_static
+
+        all_rows = np.concatenate(rows)
+        all_cols = np.concatenate(cols)
+        self._vals = np.concatenate(vals)
+        order = np.lexsort((all_rows, all_cols))  # CSC order: by column, then row
+        self._perm = order
+        key = all_cols[order] * self.n_rows + all_rows[order]
+        if np.any(np.diff(key) == 0):  # pragma: no cover - construction bug guard
+            raise AssertionError("duplicate entries in the standard form")
+        # built from (data, indices, indptr) so explicit zeros stay in the pattern
+        indptr = np.searchsorted(all_cols[order], np.arange(self.n_x + 1))
+        self.A = sp.csc_matrix(
+            (self._vals[order].copy(), all_rows[order].copy(), indptr),
+            shape=(self.n_rows, self.n_x),
+        )
+        # objective
+        diag = np.zeros(self.n_x)
+        diag[self.o_p : self.o_p + n] = 2.0
+        diag[self.o_q : self.o_q + nq] = 2.0
+        # the whole diagonal as the pattern (explicit zeros kept): upper triangular, fixed
+        self.P = sp.csc_matrix((diag, np.arange(self.n_x), np.arange(self.n_x + 1)))
+        self._c_static = np.zeros(self.n_x)
+        self._c_static[self.o_yp : self.o_s] = AUX_COST
+        self._c_static[self.o_s : self.o_s + m] = penalty / VOLT_SCALE
+
+    # ------------------------------------------------------------------ per cycle
+    def a_data(self, d: CycleData) -> FloatArray:
+        """CSC data of ``A`` for this cycle (same pattern as :attr:`A`)."""
+        c = VOLT_SCALE
+        vals = self._vals.copy()
+        m, n, nq, mr = self.n_meas, self.n_pv, self.n_q, self.n_prot
+        kp = c * d.kp
+        kq = c * d.kq[:, self.q_plants]
+        p = self._pos
+        vals[p["kp_up"] : p["kp_up"] + m * n] = kp.ravel()
+        vals[p["kp_lo"] : p["kp_lo"] + m * n] = -kp.ravel()
+        vals[p["kq_up"] : p["kq_up"] + m * nq] = kq.ravel()
+        vals[p["kq_lo"] : p["kq_lo"] + m * nq] = -kq.ravel()
+        vals[p["dkp"] : p["dkp"] + mr * n] = (c * d.dkp[self.prot]).ravel()
+        vals[p["dkq"] : p["dkq"] + mr * nq] = (c * d.dkq[self.prot][:, self.q_plants]).ravel()
+        return np.asarray(vals[self._perm], dtype=np.float64)
+
+    def b_vector(self, d: CycleData) -> FloatArray:
+        """Right-hand side ``b`` for this cycle."""
+        c = VOLT_SCALE
+        q_m = d.q_meas_kvar[self.q_plants]
+        base = d.kp @ d.p_meas_kw + d.kq[:, self.q_plants] @ q_m  # [pu]
+        b = np.zeros(self.n_rows)
+        up = c * (d.v_max_pu - d.vm_pu + base)
+        lo = c * (d.vm_pu - d.v_min_pu - base)
+        up[~d.active] = INACTIVE_RHS_MPU
+        lo[~d.active] = INACTIVE_RHS_MPU
+        b[self.r_up] = up
+        b[self.r_lo] = lo
+        b[self.r_yp_pos] = d.p_meas_kw
+        b[self.r_yp_neg] = -d.p_meas_kw
+        b[self.r_yq_pos] = q_m
+        b[self.r_yq_neg] = -q_m
+        b[self.r_p_hi] = np.minimum(d.p_mpp_kw, self.s_kva)
+        b[self.n_rows - len(self._b_static_tail) :] = self._b_static_tail
+        return b
+
+    def c_vector(self, d: CycleData) -> FloatArray:
+        """Linear cost ``c`` for this cycle."""
+        cost = self._c_static.copy()
+        cost[self.o_p : self.o_p + self.n_pv] = -2.0 * d.p_mpp_kw
+        return cost
+
+    def split(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``(p_kw (n_pv,), q_kvar (n_pv,))`` from a solution vector (q = 0 for P-only)."""
+        p = np.asarray(x[self.o_p : self.o_p + self.n_pv], dtype=np.float64).copy()
+        q = np.zeros(self.n_pv)
+        q[self.q_plants] = x[self.o_q : self.o_q + self.n_q]
+        return p, q
