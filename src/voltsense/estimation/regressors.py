@@ -1,0 +1,378 @@
+"""Regressors of the voltage model from measurements: first differences.
+
+``γ_t = |v(t)| − |v(t−1)|`` (one column per output bus) and
+``h_t = [Δp_kw, Δq_kvar, Δvm_slack_pu]`` (DESIGN section 2). Feature order: every
+``Δp`` in injection-bus order, then every ``Δq``, then (optional, on by default) the
+slack-voltage change. A difference is used only when both endpoints are present:
+a NaN anywhere in either row, or a time step longer than ``max_step_s``, breaks the
+difference chain and the pair is dropped; nothing is interpolated (that would create
+fake excitation).
+
+:class:`FeatureLayout` maps between the stacked coefficient matrix
+``X`` (features × outputs) and the blocks the controller uses, oriented like the
+grid's sensitivities: ``kp_pu_per_kw[i, j] = ∂|v_i|/∂p_j``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+
+from voltsense._options import reject_unknown
+from voltsense.errors import ConfigError, InputDataError
+
+__all__ = ["CoefficientBlocks", "FeatureLayout", "Regressors", "build_regressors"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class CoefficientBlocks:
+    """Coefficients (or half-widths) split by kind, oriented ``[..., i, j] = ∂|v_i|/∂x_j``.
+
+    Attributes
+    ----------
+    kp_pu_per_kw : numpy.ndarray, shape (..., n_outputs, n_p)
+        Active-power block [pu/kW].
+    kq_pu_per_kvar : numpy.ndarray, shape (..., n_outputs, n_q)
+        Reactive-power block [pu/kvar].
+    kv0_pu_per_pu : numpy.ndarray of shape (..., n_outputs), or None
+        Slack-voltage coefficient [pu/pu]; None without a slack regressor.
+    layout : FeatureLayout
+        Names of the rows and columns.
+    """
+
+    kp_pu_per_kw: NDArray[np.float64]
+    kq_pu_per_kvar: NDArray[np.float64]
+    kv0_pu_per_pu: NDArray[np.float64] | None
+    layout: FeatureLayout
+
+
+@dataclass(frozen=True)
+class FeatureLayout:
+    """Which bus each feature and output of the regression belongs to.
+
+    Attributes
+    ----------
+    output_buses : tuple of str
+        Buses whose voltage changes are the outputs (the slack excluded).
+    p_buses : tuple of str
+        Buses whose ``Δp_kw`` are features, in feature order.
+    q_buses : tuple of str
+        Buses whose ``Δq_kvar`` are features, in feature order (usually ``p_buses``).
+    slack_bus : str or None
+        Name of the slack bus whose voltage change is the last feature; None: no
+        slack regressor.
+    """
+
+    output_buses: tuple[str, ...]
+    p_buses: tuple[str, ...]
+    q_buses: tuple[str, ...]
+    slack_bus: str | None = None
+
+    def __post_init__(self) -> None:
+        problems = []
+        for name, buses in (
+            ("output_buses", self.output_buses),
+            ("p_buses", self.p_buses),
+            ("q_buses", self.q_buses),
+        ):
+            dup = sorted({b for b in buses if list(buses).count(b) > 1})
+            if dup:
+                problems.append(f"FeatureLayout: {name} lists {', '.join(dup)} more than once")
+        if not self.output_buses:
+            problems.append("FeatureLayout: no output bus")
+        if not (self.p_buses or self.q_buses or self.slack_bus is not None):
+            problems.append("FeatureLayout: no feature (no p, q or slack bus)")
+        if problems:
+            raise ConfigError(problems)
+
+    @property
+    def n_features(self) -> int:
+        """Number of features ``len(p_buses) + len(q_buses) (+ 1 with a slack)``."""
+        return len(self.p_buses) + len(self.q_buses) + (self.slack_bus is not None)
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of outputs."""
+        return len(self.output_buses)
+
+    @property
+    def feature_names(self) -> list[str]:
+        """``["p_kw.B03", ..., "q_kvar.B03", ..., "vm_pu.B01"]``."""
+        names = [f"p_kw.{b}" for b in self.p_buses] + [f"q_kvar.{b}" for b in self.q_buses]
+        if self.slack_bus is not None:
+            names.append(f"vm_pu.{self.slack_bus}")
+        return names
+
+    @property
+    def output_names(self) -> list[str]:
+        """``["vm_pu.B03", ...]``."""
+        return [f"vm_pu.{b}" for b in self.output_buses]
+
+    def split(self, values: ArrayLike) -> CoefficientBlocks:
+        """Split ``X`` (or half-widths) shaped (..., n_features, n_outputs) into blocks."""
+        x = np.asarray(values, dtype=float)
+        if x.ndim < 2 or x.shape[-2:] != (self.n_features, self.n_outputs):
+            raise InputDataError(
+                f"FeatureLayout.split: expected (..., {self.n_features}, {self.n_outputs}), "
+                f"got {x.shape}"
+            )
+        n_p, n_q = len(self.p_buses), len(self.q_buses)
+        kp = np.swapaxes(x[..., :n_p, :], -1, -2).copy()
+        kq = np.swapaxes(x[..., n_p : n_p + n_q, :], -1, -2).copy()
+        kv0 = x[..., n_p + n_q, :].copy() if self.slack_bus is not None else None
+        return CoefficientBlocks(kp, kq, kv0, self)
+
+    def join(
+        self,
+        kp_pu_per_kw: ArrayLike,
+        kq_pu_per_kvar: ArrayLike,
+        kv0_pu_per_pu: ArrayLike | None = None,
+    ) -> NDArray[np.float64]:
+        """Inverse of :meth:`split`: stack blocks into ``X`` (..., n_features, n_outputs).
+
+        A missing ``kv0_pu_per_pu`` is taken as 1 (the slack voltage passes through).
+        """
+        kp = np.asarray(kp_pu_per_kw, dtype=float)
+        kq = np.asarray(kq_pu_per_kvar, dtype=float)
+        m = self.n_outputs
+        if kp.shape[-2:] != (m, len(self.p_buses)) or kq.shape[-2:] != (m, len(self.q_buses)):
+            raise InputDataError(
+                f"FeatureLayout.join: kp must be (..., {m}, {len(self.p_buses)}) and kq "
+                f"(..., {m}, {len(self.q_buses)}), got {kp.shape} and {kq.shape}"
+            )
+        parts = [np.swapaxes(kp, -1, -2), np.swapaxes(kq, -1, -2)]
+        if self.slack_bus is not None:
+            kv0 = np.ones(kp.shape[:-1]) if kv0_pu_per_pu is None else kv0_pu_per_pu
+            parts.append(np.broadcast_to(np.asarray(kv0, dtype=float), kp.shape[:-1])[..., None, :])
+        return np.concatenate(parts, axis=-2)
+
+
+@dataclass(frozen=True, eq=False)
+class Regressors:
+    """Regression data built from a measurement series.
+
+    Attributes
+    ----------
+    H : numpy.ndarray, shape (M, n_features)
+        Regressor rows ``[Δp_kw, Δq_kvar, Δvm_slack_pu]``.
+    Gamma : numpy.ndarray, shape (M, n_outputs)
+        Voltage changes [pu].
+    index : numpy.ndarray of int, shape (M,)
+        Row ``t`` of the input the difference ends at (the pair is ``t−1 → t``).
+    valid : numpy.ndarray of bool, shape (T,)
+        ``valid[t]`` is True when the pair ``t−1 → t`` is a row of ``H``.
+    layout : FeatureLayout
+        Names of features and outputs.
+    n_dropped_gap, n_dropped_nan, n_dropped_no_excitation : int
+        Pairs dropped for a time gap, a NaN in either endpoint, or too little excitation
+        (each pair is counted once, in this order of precedence).
+    """
+
+    H: NDArray[np.float64]
+    Gamma: NDArray[np.float64]
+    index: NDArray[np.int64]
+    valid: NDArray[np.bool_]
+    layout: FeatureLayout
+    n_dropped_gap: int
+    n_dropped_nan: int
+    n_dropped_no_excitation: int
+
+    @property
+    def feature_names(self) -> list[str]:
+        """Feature names, see :attr:`FeatureLayout.feature_names`."""
+        return self.layout.feature_names
+
+    @property
+    def n_samples(self) -> int:
+        """Number of rows ``M``."""
+        return int(self.H.shape[0])
+
+
+def _names(given: Sequence[str] | None, count: int, what: str, prefix: str) -> tuple[str, ...]:
+    if given is None:
+        return tuple(f"{prefix}{k}" for k in range(count))
+    names = tuple(str(b) for b in given)
+    if len(names) != count:
+        raise InputDataError(f"build_regressors: {len(names)} {what} for {count} columns")
+    return names
+
+
+def _seconds(timestamps: ArrayLike | pd.DatetimeIndex) -> NDArray[np.float64]:
+    if isinstance(timestamps, pd.DatetimeIndex):
+        return np.asarray(timestamps.asi8, dtype=float) / 1e9
+    arr = np.asarray(timestamps)
+    if np.issubdtype(arr.dtype, np.datetime64):
+        return arr.astype("datetime64[ns]").astype(np.int64).astype(float) / 1e9
+    return arr.astype(float)
+
+
+def build_regressors(
+    vm_pu: ArrayLike,
+    p_kw: ArrayLike,
+    q_kvar: ArrayLike,
+    *,
+    vm_slack_pu: ArrayLike | None = None,
+    slack_regressor: bool = True,
+    timestamps: ArrayLike | pd.DatetimeIndex | None = None,
+    max_step_s: float | None = None,
+    excitation_threshold_kw: float | None = None,
+    output_buses: Sequence[str] | None = None,
+    injection_buses: Sequence[str] | None = None,
+    q_buses: Sequence[str] | None = None,
+    slack_bus: str | None = None,
+    **unknown: Any,
+) -> Regressors:
+    """First-difference regressors of the voltage model, skipping gaps.
+
+    Parameters
+    ----------
+    vm_pu : array_like, shape (T, n_outputs)
+        Voltage magnitudes of the output buses [pu] (NaN = missing).
+    p_kw : array_like, shape (T, n_p)
+        Active-power injections, generator sign [kW].
+    q_kvar : array_like, shape (T, n_q)
+        Reactive-power injections, generator sign [kvar].
+    vm_slack_pu : array_like, shape (T,), optional
+        Slack-bus voltage magnitude [pu]; needed when ``slack_regressor`` is True.
+    slack_regressor : bool, default True
+        Append ``Δvm_slack_pu`` as the last feature.
+    timestamps : DatetimeIndex or array_like of shape (T,), optional
+        Sample times (datetimes, or seconds as numbers), increasing. With them, a pair
+        whose time step exceeds ``max_step_s`` is dropped as a gap.
+    max_step_s : float, optional
+        Longest admissible step [s]; default 1.5 × the median step.
+    excitation_threshold_kw : float, optional
+        Drop pairs whose ``|Δp|`` [kW] and ``|Δq|`` [kvar] are all below this value.
+    output_buses, injection_buses, q_buses : sequence of str, optional
+        Names of the columns of ``vm_pu``, ``p_kw`` and ``q_kvar`` (``q_buses``
+        defaults to ``injection_buses``); default ``"out0"...``, ``"inj0"...``.
+    slack_bus : str, optional
+        Name of the slack bus (default ``"slack"``).
+
+    Returns
+    -------
+    Regressors
+
+    Raises
+    ------
+    InputDataError
+        Shapes disagree or timestamps are not increasing.
+    ConfigError
+        ``slack_regressor`` without ``vm_slack_pu``, or an unknown keyword.
+    """
+    if unknown:
+        reject_unknown(
+            "build_regressors",
+            unknown,
+            [
+                "vm_slack_pu",
+                "slack_regressor",
+                "timestamps",
+                "max_step_s",
+                "excitation_threshold_kw",
+                "output_buses",
+                "injection_buses",
+                "q_buses",
+                "slack_bus",
+            ],
+        )
+    v = np.asarray(vm_pu, dtype=float)
+    p = np.asarray(p_kw, dtype=float)
+    q = np.asarray(q_kvar, dtype=float)
+    if v.ndim == 1:
+        v = v[:, None]
+    problems = []
+    if v.ndim != 2:
+        problems.append(f"vm_pu must be (T, n_outputs), got {np.shape(vm_pu)}")
+    if p.ndim != 2 or q.ndim != 2:
+        problems.append(f"p_kw and q_kvar must be (T, n), got {p.shape} and {q.shape}")
+    t_len = v.shape[0] if v.ndim else 0
+    if p.shape[:1] != (t_len,) or q.shape[:1] != (t_len,):
+        problems.append(f"p_kw {p.shape} and q_kvar {q.shape} must have T={t_len} rows like vm_pu")
+    if slack_regressor and vm_slack_pu is None:
+        raise ConfigError(
+            "build_regressors: slack_regressor=True needs vm_slack_pu; pass the slack-bus "
+            "voltage or slack_regressor=False"
+        )
+    vs: NDArray[np.float64] | None = None
+    if slack_regressor and vm_slack_pu is not None:
+        vs = np.asarray(vm_slack_pu, dtype=float).reshape(-1)
+        if vs.shape != (t_len,):
+            problems.append(f"vm_slack_pu must be ({t_len},), got {np.shape(vm_slack_pu)}")
+    if problems:
+        raise InputDataError("build_regressors: " + "; ".join(problems))
+
+    inj = _names(injection_buses, p.shape[1], "injection_buses", "inj")
+    if q_buses is None and q.shape[1] == p.shape[1]:
+        qn = inj
+    else:
+        qn = _names(q_buses, q.shape[1], "q_buses", "inj")
+    layout = FeatureLayout(
+        output_buses=_names(output_buses, v.shape[1], "output_buses", "out"),
+        p_buses=inj,
+        q_buses=qn,
+        slack_bus=(slack_bus or "slack") if vs is not None else None,
+    )
+
+    n_pairs = max(t_len - 1, 0)
+    cols = [p, q] + ([vs[:, None]] if vs is not None else [])
+    x = np.concatenate(cols, axis=1)
+    dx = np.diff(x, axis=0)
+    dv = np.diff(v, axis=0)
+
+    gap = np.zeros(n_pairs, dtype=bool)
+    if timestamps is not None:
+        ts = _seconds(timestamps).reshape(-1)
+        if ts.shape != (t_len,):
+            raise InputDataError(f"build_regressors: {ts.size} timestamps for T={t_len} rows")
+        step = np.diff(ts)
+        if np.any(~(step > 0)):
+            bad = int(np.flatnonzero(~(step > 0))[0]) + 1
+            raise InputDataError(
+                f"build_regressors: timestamps must be strictly increasing (row {bad} is not)"
+            )
+        if max_step_s is not None:
+            limit = float(max_step_s)
+        else:
+            limit = 1.5 * float(np.median(step)) if n_pairs else 0.0
+        gap = step > limit
+    elif max_step_s is not None:
+        raise ConfigError("build_regressors: max_step_s needs timestamps")
+    nan = ~(np.isfinite(dx).all(axis=1) & np.isfinite(dv).all(axis=1)) & ~gap
+    low = np.zeros(n_pairs, dtype=bool)
+    if excitation_threshold_kw is not None:
+        thr = float(excitation_threshold_kw)
+        n_pq = p.shape[1] + q.shape[1]
+        with np.errstate(invalid="ignore"):
+            low = (np.abs(dx[:, :n_pq]) < thr).all(axis=1) & ~gap & ~nan
+    keep = ~(gap | nan | low)
+    index = np.flatnonzero(keep) + 1
+    valid = np.zeros(t_len, dtype=bool)
+    valid[index] = True
+    counts = (int(gap.sum()), int(nan.sum()), int(low.sum()))
+    if any(counts):
+        logger.info(
+            "build_regressors: %d of %d pairs used; dropped %d at gaps, %d with NaN, "
+            "%d without excitation",
+            index.size,
+            n_pairs,
+            *counts,
+        )
+    return Regressors(
+        H=np.ascontiguousarray(dx[keep]),
+        Gamma=np.ascontiguousarray(dv[keep]),
+        index=index.astype(np.int64),
+        valid=valid,
+        layout=layout,
+        n_dropped_gap=counts[0],
+        n_dropped_nan=counts[1],
+        n_dropped_no_excitation=counts[2],
+    )

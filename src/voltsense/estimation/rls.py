@@ -1,0 +1,612 @@
+"""Recursive least squares with forgetting (RLS-F) and selective forgetting (RLS-SF).
+
+Both estimators track the coefficient matrix ``X`` (features × outputs) of ``γ ≈ h X``
+with one covariance factor ``P`` (features × features) shared by every output: all
+outputs have the same regressor row ``h``, so ``P`` and the gain are computed once per
+sample, whatever the number of outputs (DESIGN section 2).
+
+RLS-F (forgetting factor ``0 < μ ≤ 1``)::
+
+    e = γ − h X̂,   G = P hᵀ / (μ + h P hᵀ),   X̂ ← X̂ + G e,   P ← (I − G h) P / μ
+
+RLS-SF (selective forgetting, Parkum, Poulsen & Holst 1992)::
+
+    G = P hᵀ / (1 + h P hᵀ),   X̂ ← X̂ + G e,   P̄ = (I − G h) P,
+    P ← Σ f(τ_i) u_i u_iᵀ  over the eigenpairs (τ_i, u_i) of P̄,
+    f(τ) = τ if τ > τ_max else τ_min + (1 − τ_min/τ_max) τ
+
+Implementation notes
+--------------------
+* The covariance downdate is written ``P − u uᵀ`` with ``u = P hᵀ / sqrt(s)``, which
+  keeps ``P`` exactly symmetric in floating point.
+* ``P̄ ≼ P`` (a rank-one downdate never increases an eigenvalue), so once every
+  eigenvalue of ``P`` is at most ``τ_max`` every eigenvalue of ``P̄`` is too, and the
+  selective-forgetting map is its affine branch for all of them:
+  ``Σ f(τ_i) u_i u_iᵀ = (1 − τ_min/τ_max) P̄ + τ_min I`` exactly. The eigendecomposition
+  is therefore only computed while some eigenvalue exceeds ``τ_max`` (a covariance
+  started above the bound); ``f`` is continuous at ``τ_max``, so rounding at the bound
+  is harmless. The affine map also keeps every eigenvalue at least ``τ_min``.
+* The eigenvalue bounds apply to the covariance of the *scaled* features
+  ``h / feature_scale`` so that ``τ_min, τ_max`` do not depend on the units
+  (kW, kvar, pu) of the regressors. ``coef`` and ``covariance`` are always reported in
+  the original units.
+* RLS-F winds up (``P`` grows like ``μ⁻ᵏ``) without excitation, as the paper says; to
+  keep it finite, the division by ``μ`` is skipped while the trace of the scaled
+  covariance would exceed ``covariance_limit``. Every 10 000 updates ``P`` is checked
+  with a Cholesky factorisation and, if rounding made it indefinite, repaired by
+  clipping its eigenvalues (logged, counted in ``n_repairs``).
+
+Noise variance and intervals
+----------------------------
+For a sample ``(h, γ)`` the a-priori residual ``e = γ − h X̂`` of output ``i`` has
+variance ``σ²_i (1 + h P⁻ hᵀ)``, where ``P⁻`` is the covariance factor before the
+update (``P/μ`` for RLS-F, ``P`` for RLS-SF): the noise plus the estimation error of
+``X̂``. Dividing ``e²`` by that factor gives an unbiased sample of ``σ²_i`` (for RLS-F
+with ``μ = 1`` these are the classical recursive residuals, i.i.d. ``N(0, σ²)`` on data
+that follow the model). ``σ²_i`` is the mean of the last ``noise_window`` such samples;
+until the window is full the missing samples count as the ``initial_noise_variance``
+when one is given (e.g. from the LS seed), otherwise the mean of those collected is
+used. Using the raw ``e²`` instead would overestimate ``σ²`` by the factor
+``1 + h P hᵀ``, large just after a seed on few samples. The half-width of the
+interval is ``z·sqrt(σ²_i P_jj)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping
+from typing import Any, Literal, cast
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from voltsense._options import check_choice, reject_unknown
+from voltsense.errors import ConfigError, InputDataError
+from voltsense.estimation.intervals import half_width as _half_width
+
+__all__ = [
+    "DEFAULT_FORGETTING",
+    "DEFAULT_TAU_MAX",
+    "DEFAULT_TAU_MIN",
+    "Method",
+    "RecursiveLeastSquares",
+]
+
+logger = logging.getLogger(__name__)
+
+Method = Literal["sf", "f"]
+
+#: RLS-F forgetting factor: a memory of about 1/(1 − μ) = 200 samples.
+DEFAULT_FORGETTING = 0.995
+#: RLS-SF lower eigenvalue bound [scaled units]: in a well-excited direction the
+#: covariance settles near sqrt(τ_min), a memory of about 1/sqrt(τ_min) ≈ 300 samples.
+DEFAULT_TAU_MIN = 1e-5
+#: RLS-SF upper eigenvalue bound [scaled units]: no direction is ever less certain than
+#: one sample of typical (unit-RMS) excitation would make it.
+DEFAULT_TAU_MAX = 1.0
+#: Initial scaled covariance of RLS-F without a seed (a weak prior: ridge 1e-3).
+DEFAULT_INITIAL_COVARIANCE_F = 1e3
+#: RLS-F stops forgetting while the trace of the scaled covariance would exceed this.
+DEFAULT_COVARIANCE_LIMIT = 1e8
+
+_CHECK_EVERY = 10_000
+_STATE_FORMAT = "voltsense.estimation.RecursiveLeastSquares"
+_STATE_VERSION = 1
+_OPTIONS = (
+    "method",
+    "forgetting",
+    "tau_min",
+    "tau_max",
+    "initial_coef",
+    "initial_covariance",
+    "initial_noise_variance",
+    "noise_window",
+    "feature_scale",
+    "covariance_limit",
+)
+
+
+class RecursiveLeastSquares:
+    """Online estimator of ``X`` in ``γ ≈ h X`` (RLS-F or RLS-SF) with intervals.
+
+    Parameters
+    ----------
+    n_features : int
+        Length of a regressor row ``h``.
+    n_outputs : int
+        Length of an output row ``γ``.
+    method : {"sf", "f"}, default "sf"
+        ``"sf"``: selective forgetting (bounded covariance); ``"f"``: exponential
+        forgetting.
+    forgetting : float, optional
+        RLS-F forgetting factor ``0 < μ ≤ 1`` (default 0.995). Only for ``method="f"``.
+    tau_min, tau_max : float, optional
+        RLS-SF eigenvalue bounds ``0 < τ_min < τ_max`` of the scaled covariance
+        (defaults 1e-5 and 1.0). Only for ``method="sf"``.
+    initial_coef : array_like, shape (n_features, n_outputs), optional
+        Starting coefficients (default zeros), in the original units.
+    initial_covariance : array_like, shape (n_features, n_features), optional
+        Starting covariance factor (symmetric positive semi-definite), in the original
+        units. Default: ``τ_max`` (SF) or ``1e3`` (F) times the identity in scaled units.
+    initial_noise_variance : float or array_like of shape (n_outputs,), optional
+        Prior noise variance (e.g. the LS seed's), used until ``noise_window`` residuals
+        have been collected.
+    noise_window : int, default 300
+        Number of recent a-priori residuals the noise variance is estimated from.
+    feature_scale : array_like, shape (n_features,), optional
+        Positive typical magnitude of each feature (e.g. the RMS of its differences);
+        the estimator works on ``h / feature_scale``. Default ones.
+    covariance_limit : float, default 1e8
+        RLS-F only: bound on the trace of the scaled covariance beyond which the
+        division by ``μ`` is skipped (anti-overflow guard; windup stays visible).
+
+    Raises
+    ------
+    ConfigError
+        Bad or unknown options, or options of the other method.
+    """
+
+    def __init__(
+        self,
+        n_features: int,
+        n_outputs: int,
+        *,
+        method: Method = "sf",
+        forgetting: float | None = None,
+        tau_min: float | None = None,
+        tau_max: float | None = None,
+        initial_coef: ArrayLike | None = None,
+        initial_covariance: ArrayLike | None = None,
+        initial_noise_variance: float | ArrayLike | None = None,
+        noise_window: int = 300,
+        feature_scale: ArrayLike | None = None,
+        covariance_limit: float = DEFAULT_COVARIANCE_LIMIT,
+        **unknown: Any,
+    ) -> None:
+        where = "RecursiveLeastSquares"
+        if unknown:
+            reject_unknown(where, unknown, _OPTIONS)
+        check_choice(where, "method", method, ["sf", "f"])
+        problems: list[str] = []
+        n = int(n_features)
+        m = int(n_outputs)
+        if n < 1 or m < 1:
+            raise ConfigError(
+                f"{where}: n_features={n_features} and n_outputs={n_outputs} must be >= 1"
+            )
+        if method == "sf":
+            if forgetting is not None:
+                problems.append(
+                    f"{where}: forgetting applies to method='f' only; "
+                    "method='sf' uses tau_min/tau_max"
+                )
+            t_min = DEFAULT_TAU_MIN if tau_min is None else float(tau_min)
+            t_max = DEFAULT_TAU_MAX if tau_max is None else float(tau_max)
+            if not (0.0 < t_min < t_max < math.inf):
+                problems.append(
+                    f"{where}: need 0 < tau_min < tau_max < inf, "
+                    f"got tau_min={t_min}, tau_max={t_max}"
+                )
+            mu = 1.0
+        else:
+            if tau_min is not None or tau_max is not None:
+                problems.append(
+                    f"{where}: tau_min/tau_max apply to method='sf' only; "
+                    "method='f' uses forgetting"
+                )
+            mu = DEFAULT_FORGETTING if forgetting is None else float(forgetting)
+            if not 0.0 < mu <= 1.0:
+                problems.append(
+                    f"{where}: forgetting={forgetting} must satisfy 0 < forgetting <= 1"
+                )
+            t_min, t_max = math.nan, math.nan
+        window = int(noise_window)
+        if window < 1 or window != noise_window:
+            problems.append(f"{where}: noise_window={noise_window!r} must be an integer >= 1")
+        limit = float(covariance_limit)
+        if not limit > 0.0:
+            problems.append(f"{where}: covariance_limit={covariance_limit} must be > 0")
+
+        d = np.ones(n) if feature_scale is None else np.asarray(feature_scale, dtype=float).copy()
+        if d.shape != (n,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
+            problems.append(f"{where}: feature_scale must be {n} positive finite numbers")
+            d = np.ones(n)
+        x = np.zeros((n, m)) if initial_coef is None else np.asarray(initial_coef, dtype=float)
+        if x.shape != (n, m) or not np.all(np.isfinite(x)):
+            problems.append(
+                f"{where}: initial_coef must be finite with shape ({n}, {m}), got {np.shape(x)}"
+            )
+            x = np.zeros((n, m))
+        s2_init: NDArray[np.float64] | None = None
+        if initial_noise_variance is not None:
+            s2_init = np.broadcast_to(np.asarray(initial_noise_variance, dtype=float), (m,)).copy()
+            if not np.all(np.isfinite(s2_init)) or np.any(s2_init < 0):
+                problems.append(f"{where}: initial_noise_variance must be finite and >= 0")
+                s2_init = None
+        if initial_covariance is None:
+            p = np.eye(n) * (t_max if method == "sf" else DEFAULT_INITIAL_COVARIANCE_F)
+        else:
+            p0 = np.asarray(initial_covariance, dtype=float)
+            if p0.shape != (n, n) or not np.all(np.isfinite(p0)):
+                problems.append(
+                    f"{where}: initial_covariance must be finite with shape ({n}, {n}), "
+                    f"got {np.shape(p0)}"
+                )
+                p = np.eye(n)
+            else:
+                asym = float(np.max(np.abs(p0 - p0.T), initial=0.0))
+                if asym > 1e-8 * float(np.max(np.abs(p0), initial=0.0)):
+                    problems.append(f"{where}: initial_covariance is not symmetric")
+                p = 0.5 * (p0 + p0.T) * np.outer(d, d)
+                w = np.linalg.eigvalsh(p)
+                if w[0] < -1e-10 * max(float(w[-1]), 0.0) or w[-1] <= 0:
+                    problems.append(f"{where}: initial_covariance is not positive semi-definite")
+        if problems:
+            raise ConfigError(problems)
+
+        self.method: Method = method
+        self.n_features = n
+        self.n_outputs = m
+        self.forgetting = mu
+        self.tau_min = t_min
+        self.tau_max = t_max
+        self.noise_window = window
+        self.covariance_limit = limit
+        self._d = d
+        self._x = np.ascontiguousarray(x * d[:, None])
+        self._p = np.ascontiguousarray(p)
+        self._buf = np.zeros((window, m))
+        self._buf_sum = np.zeros(m)
+        self._buf_pos = 0
+        self._buf_filled = 0
+        self._s2_init = s2_init
+        self.n_updates = 0
+        self.n_skipped = 0
+        self.n_repairs = 0
+        self.n_limited = 0
+        self._since_check = 0
+        self._fast = method == "sf" and self._max_eig() <= t_max * (1.0 + 1e-12)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def coef(self) -> NDArray[np.float64]:
+        """Current coefficients ``X̂``, shape (n_features, n_outputs) (a copy)."""
+        return self._x / self._d[:, None]
+
+    @property
+    def covariance(self) -> NDArray[np.float64]:
+        """Current covariance factor ``P`` in original units, (n_features, n_features)."""
+        return self._p / np.outer(self._d, self._d)
+
+    @property
+    def scaled_covariance(self) -> NDArray[np.float64]:
+        """The covariance of the scaled features, whose eigenvalues RLS-SF bounds."""
+        return self._p.copy()
+
+    @property
+    def feature_scale(self) -> NDArray[np.float64]:
+        """The feature scale the estimator works with (a copy)."""
+        return self._d.copy()
+
+    @property
+    def noise_variance(self) -> NDArray[np.float64]:
+        """Noise variance ``σ²_i`` of each output from the recent a-priori residuals.
+
+        NaN before any residual was collected when no initial value was given.
+        """
+        window, filled = self.noise_window, self._buf_filled
+        if filled >= window:
+            return self._buf_sum / window
+        if self._s2_init is not None:
+            return (self._buf_sum + (window - filled) * self._s2_init) / window
+        if filled > 0:
+            return self._buf_sum / filled
+        return np.full(self.n_outputs, np.nan)
+
+    @property
+    def n_noise_samples(self) -> int:
+        """Number of residuals the noise variance is currently estimated from."""
+        return self._buf_filled
+
+    def half_width(self, confidence: float = 0.99) -> NDArray[np.float64]:
+        """Interval half-widths ``z·sqrt(σ²_i P_jj)``, shape (n_features, n_outputs)."""
+        diag = np.diag(self._p) / self._d**2
+        return _half_width(diag, self.noise_variance, confidence=confidence)
+
+    def predict(self, h: ArrayLike) -> NDArray[np.float64]:
+        """Predicted outputs ``h X̂`` for rows ``h`` of shape (n_features,) or (m, n_features)."""
+        return np.asarray(h, dtype=float) @ self.coef
+
+    def scaled_eigenvalues(self) -> NDArray[np.float64]:
+        """Eigenvalues of the scaled covariance, ascending (RLS-SF keeps them in bounds)."""
+        return cast(NDArray[np.float64], np.linalg.eigvalsh(self._p))
+
+    # ------------------------------------------------------------------ updating
+    def update(self, h: ArrayLike, gamma: ArrayLike) -> NDArray[np.float64]:
+        """Process one sample or a block of samples, in order.
+
+        Parameters
+        ----------
+        h : array_like, shape (n_features,) or (m, n_features)
+            Regressor row(s).
+        gamma : array_like, shape (n_outputs,) or (m, n_outputs)
+            Output row(s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_outputs,) or (m, n_outputs)
+            The a-priori residuals ``γ − h X̂`` (NaN for skipped rows).
+
+        Notes
+        -----
+        Rows with a NaN or infinite value in ``h`` or ``γ`` are skipped (counted in
+        ``n_skipped``); they never change the state.
+        """
+        h_arr = np.asarray(h, dtype=float)
+        g_arr = np.asarray(gamma, dtype=float)
+        single = h_arr.ndim == 1
+        hb = h_arr.reshape(1, -1) if single else h_arr
+        if hb.ndim != 2 or hb.shape[1] != self.n_features:
+            raise InputDataError(
+                f"RecursiveLeastSquares.update: h must have shape ({self.n_features},) or "
+                f"(m, {self.n_features}), got {h_arr.shape}"
+            )
+        if g_arr.size != hb.shape[0] * self.n_outputs:
+            raise InputDataError(
+                f"RecursiveLeastSquares.update: gamma must have shape ({self.n_outputs},) or "
+                f"({hb.shape[0]}, {self.n_outputs}) to match h, got {g_arr.shape}"
+            )
+        gb = g_arr.reshape(hb.shape[0], self.n_outputs)
+        res = self._run(hb / self._d, gb)
+        return res[0] if single else res
+
+    def _run(self, hs: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
+        rows = hs.shape[0]
+        res = np.full((rows, self.n_outputs), np.nan)
+        if rows == 0:
+            return res
+        good = np.isfinite(hs).all(axis=1) & np.isfinite(g).all(axis=1)
+        n_bad = int(rows - good.sum())
+        if n_bad:
+            self.n_skipped += n_bad
+            logger.debug("RLS: skipped %d rows with NaN/inf", n_bad)
+        idx = np.flatnonzero(good)
+        innov = np.full(rows, np.nan)  # innovation factor s of each used row
+        p, x = self._p, self._x
+        diag = p.reshape(-1)[:: self.n_features + 1]  # a view on P's diagonal
+        sqrt, isfinite = math.sqrt, math.isfinite
+        is_f = self.method == "f"
+        mu = self.forgetting
+        inv_mu = 1.0 / mu
+        keep = 1.0 - self.tau_min / self.tau_max if not is_f else 1.0
+        tau_min = self.tau_min
+        limit = self.covariance_limit
+        for i in idx.tolist():
+            hr = hs[i]
+            k = p @ hr
+            s = float(hr @ k) + (mu if is_f else 1.0)
+            if not (s > 0.0 and isfinite(s)):
+                self._repair("non-positive innovation factor")
+                self.n_skipped += 1
+                continue
+            e = g[i] - hr @ x
+            res[i] = e
+            innov[i] = s
+            x += k[:, None] * (e * (1.0 / s))
+            u = k * (1.0 / sqrt(s))
+            p -= u[:, None] * u
+            if is_f:
+                if float(diag.sum()) * inv_mu <= limit:
+                    p *= inv_mu
+                else:
+                    self.n_limited += 1
+            elif self._fast:
+                p *= keep
+                diag += tau_min
+            else:
+                self._selective_forgetting_exact()
+        used = np.isfinite(innov)
+        n_used = int(used.sum())
+        self.n_updates += n_used
+        # Standardised squared residuals e² / (1 + h P⁻ hᵀ), with P⁻ = P/μ for RLS-F.
+        var_factor = innov[used] / mu if is_f else innov[used]
+        self._push_noise(res[used] ** 2 / var_factor[:, None])
+        self._since_check += n_used
+        if self._since_check >= _CHECK_EVERY:
+            self._since_check = 0
+            self._check_positive_definite()
+        return res
+
+    def _selective_forgetting_exact(self) -> None:
+        """Apply the SF eigenvalue map through an eigendecomposition of ``P̄`` (in place)."""
+        w, v = np.linalg.eigh(self._p)
+        f = np.where(w > self.tau_max, w, self.tau_min + (1.0 - self.tau_min / self.tau_max) * w)
+        new = (v * f) @ v.T
+        self._p[...] = 0.5 * (new + new.T)
+        if float(f.max()) <= self.tau_max * (1.0 + 1e-12):
+            self._fast = True
+
+    def _push_noise(self, w2: NDArray[np.float64]) -> None:
+        k = w2.shape[0]
+        if k == 0:
+            return
+        window = self.noise_window
+        if k >= window:
+            self._buf[...] = w2[-window:]
+            self._buf_pos = 0
+            self._buf_filled = window
+            self._buf_sum = self._buf.sum(axis=0)
+            return
+        pos = self._buf_pos
+        end = pos + k
+        if end <= window:
+            self._buf_sum += w2.sum(axis=0) - self._buf[pos:end].sum(axis=0)
+            self._buf[pos:end] = w2
+        else:
+            first = window - pos
+            self._buf[pos:] = w2[:first]
+            self._buf[: k - first] = w2[first:]
+            self._buf_sum = self._buf.sum(axis=0)
+        self._buf_pos = end % window
+        self._buf_filled = min(window, self._buf_filled + k)
+        if self._buf_pos == 0:  # once per window: remove the running sum's rounding drift
+            self._buf_sum = self._buf.sum(axis=0)
+
+    def _max_eig(self) -> float:
+        return float(np.linalg.eigvalsh(self._p)[-1])
+
+    def _check_positive_definite(self) -> None:
+        p = self._p
+        p[...] = 0.5 * (p + p.T)
+        try:
+            np.linalg.cholesky(p)
+        except np.linalg.LinAlgError:
+            self._repair("covariance lost positive definiteness")
+
+    def _repair(self, why: str) -> None:
+        p = self._p
+        w, v = np.linalg.eigh(0.5 * (p + p.T))
+        top = float(np.max(np.abs(w), initial=0.0))
+        floor = self.tau_min if self.method == "sf" else max(top, 1e-300) * 1e-12
+        w = np.clip(w, floor, None)
+        p[...] = (v * w) @ v.T
+        p[...] = 0.5 * (p + p.T)
+        self.n_repairs += 1
+        logger.warning("RLS covariance repaired (%s); eigenvalues clipped at %.3g", why, floor)
+
+    # ------------------------------------------------------------------ persistence
+    def copy(self) -> RecursiveLeastSquares:
+        """An independent copy (arrays copied; cheap)."""
+        new = object.__new__(RecursiveLeastSquares)
+        new.__dict__.update(self.__dict__)
+        for name in ("_d", "_x", "_p", "_buf", "_buf_sum"):
+            setattr(new, name, getattr(self, name).copy())
+        if self._s2_init is not None:
+            new._s2_init = self._s2_init.copy()
+        return new
+
+    def state(self) -> dict[str, Any]:
+        """The complete state as plain JSON-able data (numbers and lists).
+
+        ``RecursiveLeastSquares.from_state(est.state())`` continues bit for bit where
+        ``est`` stands (floats survive a JSON round trip exactly).
+        """
+        return {
+            "format": _STATE_FORMAT,
+            "version": _STATE_VERSION,
+            "method": self.method,
+            "n_features": self.n_features,
+            "n_outputs": self.n_outputs,
+            "forgetting": self.forgetting,
+            "tau_min": None if math.isnan(self.tau_min) else self.tau_min,
+            "tau_max": None if math.isnan(self.tau_max) else self.tau_max,
+            "noise_window": self.noise_window,
+            "covariance_limit": self.covariance_limit,
+            "feature_scale": self._d.tolist(),
+            "coef_scaled": self._x.tolist(),
+            "covariance_scaled": self._p.tolist(),
+            "noise_buffer": self._buf.tolist(),
+            "noise_sum": self._buf_sum.tolist(),
+            "noise_position": self._buf_pos,
+            "noise_filled": self._buf_filled,
+            "initial_noise_variance": None if self._s2_init is None else self._s2_init.tolist(),
+            "n_updates": self.n_updates,
+            "n_skipped": self.n_skipped,
+            "n_repairs": self.n_repairs,
+            "n_limited": self.n_limited,
+            "since_check": self._since_check,
+            "fast": self._fast,
+        }
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> RecursiveLeastSquares:
+        """Rebuild an estimator from :meth:`state` output.
+
+        Raises
+        ------
+        ConfigError
+            The mapping is not such a state (every missing key is named) or is inconsistent.
+        """
+        required = (
+            "format",
+            "version",
+            "method",
+            "n_features",
+            "n_outputs",
+            "forgetting",
+            "tau_min",
+            "tau_max",
+            "noise_window",
+            "covariance_limit",
+            "feature_scale",
+            "coef_scaled",
+            "covariance_scaled",
+            "noise_buffer",
+            "noise_sum",
+            "noise_position",
+            "noise_filled",
+            "initial_noise_variance",
+            "n_updates",
+            "n_skipped",
+            "n_repairs",
+            "n_limited",
+            "since_check",
+            "fast",
+        )
+        missing = [k for k in required if k not in state]
+        if missing:
+            raise ConfigError([f"RLS state: missing key {k!r}" for k in missing])
+        if state["format"] != _STATE_FORMAT or state["version"] != _STATE_VERSION:
+            raise ConfigError(
+                f"RLS state: format {state['format']!r} version {state['version']!r} is not "
+                f"{_STATE_FORMAT!r} version {_STATE_VERSION}"
+            )
+        method = state["method"]
+        kwargs: dict[str, Any] = {"method": method}
+        if method == "f":
+            kwargs["forgetting"] = state["forgetting"]
+        else:
+            kwargs["tau_min"] = state["tau_min"]
+            kwargs["tau_max"] = state["tau_max"]
+        n, m = int(state["n_features"]), int(state["n_outputs"])
+        est = cls(
+            n,
+            m,
+            noise_window=int(state["noise_window"]),
+            covariance_limit=float(state["covariance_limit"]),
+            feature_scale=state["feature_scale"],
+            **kwargs,
+        )
+        try:
+            x = np.array(state["coef_scaled"], dtype=float).reshape(n, m)
+            p = np.array(state["covariance_scaled"], dtype=float).reshape(n, n)
+            buf = np.array(state["noise_buffer"], dtype=float).reshape(est.noise_window, m)
+        except ValueError as exc:
+            raise ConfigError(f"RLS state: array of the wrong size ({exc})") from exc
+        est._x = np.ascontiguousarray(x)
+        est._p = np.ascontiguousarray(p)
+        est._buf = buf
+        est._buf_sum = np.array(state["noise_sum"], dtype=float).reshape(m)
+        est._buf_pos = int(state["noise_position"])
+        est._buf_filled = int(state["noise_filled"])
+        s2 = state["initial_noise_variance"]
+        est._s2_init = None if s2 is None else np.array(s2, dtype=float).reshape(m)
+        est.n_updates = int(state["n_updates"])
+        est.n_skipped = int(state["n_skipped"])
+        est.n_repairs = int(state["n_repairs"])
+        est.n_limited = int(state["n_limited"])
+        est._since_check = int(state["since_check"])
+        est._fast = bool(state["fast"])
+        return est
+
+    def __repr__(self) -> str:
+        opts = (
+            f"forgetting={self.forgetting}"
+            if self.method == "f"
+            else f"tau_min={self.tau_min}, tau_max={self.tau_max}"
+        )
+        return (
+            f"RecursiveLeastSquares({self.n_features}, {self.n_outputs}, method={self.method!r}, "
+            f"{opts}, n_updates={self.n_updates})"
+        )

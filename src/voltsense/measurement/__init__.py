@@ -1,0 +1,1 @@
+"""Measurements: reading measurement tables and sensor models."""
