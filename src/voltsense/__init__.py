@@ -6,6 +6,7 @@ The public API is what this module exports; see ``docs/`` for conventions
 
 from __future__ import annotations
 
+from voltsense import networks
 from voltsense._version import __version__
 from voltsense.errors import (
     ConfigError,
@@ -15,13 +16,18 @@ from voltsense.errors import (
     SolverError,
     VoltsenseError,
 )
+from voltsense.grid import Network, PowerFlowResult, Sensitivities
 
 __all__ = [
     "ConfigError",
     "InputDataError",
+    "Network",
     "PowerFlowDivergence",
+    "PowerFlowResult",
     "ProtocolError",
+    "Sensitivities",
     "SolverError",
     "VoltsenseError",
     "__version__",
+    "networks",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import warnings
 from typing import Any
 
@@ -23,7 +24,7 @@ def pandapower_reference(
     net: Any, network: Network, p_kw: np.ndarray, q_kvar: np.ndarray, vm_slack_pu: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve ``net`` with the extra injections ``p_kw``, ``q_kvar`` (on top of its own) by runpp."""
-    net = pp.pandapowerNet(net.deepcopy()) if hasattr(net, "deepcopy") else net
+    net = copy.deepcopy(net)
     rep = representative_pp_bus(network)
     for k in range(1, network.n_bus):
         if p_kw[k] or q_kvar[k]:

@@ -18,7 +18,9 @@ def test_nan_positions_are_named(network):
     p = np.zeros((4, network.n_bus))
     p[2, 5] = np.nan
     p[3, 1] = np.inf
-    with pytest.raises(InputDataError, match=r"p_kw has NaN or infinite entries at \(2, 5\), \(3, 1\)"):
+    with pytest.raises(
+        InputDataError, match=r"p_kw has NaN or infinite entries at \(2, 5\), \(3, 1\)"
+    ):
         network.power_flow(p, np.zeros_like(p))
 
 

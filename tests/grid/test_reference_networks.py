@@ -23,7 +23,10 @@ TOL_VA = 1e-6  # degrees
 
 @pytest.mark.parametrize(
     ("build", "build_pp", "scale_kw"),
-    [(desl_microgrid, desl_pandapower, 30.0), (cigre_lv_residential, cigre_lv_residential_pandapower, 40.0)],
+    [
+        (desl_microgrid, desl_pandapower, 30.0),
+        (cigre_lv_residential, cigre_lv_residential_pandapower, 40.0),
+    ],
 )
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_builtin_networks_match_runpp(build, build_pp, scale_kw, seed):
@@ -85,16 +88,28 @@ def _case33bw_with_shunt_and_oos():
 
 @pytest.mark.parametrize(
     "make_net",
-    [_kerber, _cigre_mv_with_open_switches, _cigre_mv_tapped, _lv_phase_shifter,
-     _case33bw_with_shunt_and_oos, pn.four_loads_with_branches_out, pn.panda_four_load_branch],
+    [
+        _kerber,
+        _cigre_mv_with_open_switches,
+        _cigre_mv_tapped,
+        _lv_phase_shifter,
+        _case33bw_with_shunt_and_oos,
+        pn.four_loads_with_branches_out,
+        pn.panda_four_load_branch,
+    ],
 )
 def test_third_party_networks_match_runpp(make_net):
     net = make_net()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         network = Network.from_pandapower(net)
-    vm_ref, va_ref = pandapower_reference(net, network, np.zeros(network.n_bus), np.zeros(network.n_bus),
-                                          float(net.ext_grid.vm_pu.iloc[0]))
+    vm_ref, va_ref = pandapower_reference(
+        net,
+        network,
+        np.zeros(network.n_bus),
+        np.zeros(network.n_bus),
+        float(net.ext_grid.vm_pu.iloc[0]),
+    )
     result = network.power_flow(network.p_kw, network.q_kvar)
     assert result.converged
     assert np.max(np.abs(result.vm_pu - vm_ref)) <= TOL_VM

@@ -57,9 +57,9 @@ def line_admittance(
     z_base = np.square(base_kv) / s_base_mva
     y_series = 1.0 / ((r_ohm + 1j * x_ohm) / z_base)
     y_half = (g_s + 1j * b_s) * z_base / 2.0
-    return BranchAdmittance(
-        y_ff=y_series + y_half, y_ft=-y_series, y_tf=-y_series, y_tt=y_series + y_half
-    )
+    y_self = np.asarray(y_series + y_half, dtype=complex)
+    y_mutual = np.asarray(-y_series, dtype=complex)
+    return BranchAdmittance(y_ff=y_self, y_ft=y_mutual, y_tf=y_mutual, y_tt=y_self.copy())
 
 
 def transformer_admittance(

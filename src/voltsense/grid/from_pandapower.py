@@ -106,14 +106,16 @@ def _as_float(df: pd.DataFrame, column: str, default: float) -> NDArray[np.float
 def _tap_adjusted_voltages(
     trafo: pd.DataFrame, problems: list[str]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Rated voltages and phase shift with the tap changers at their positions (pandapower rules)."""
+    """Rated voltages and phase shift with the tap changers in position (pandapower's rules)."""
     vn_hv = trafo["vn_hv_kv"].to_numpy(dtype=float).copy()
     vn_lv = trafo["vn_lv_kv"].to_numpy(dtype=float).copy()
     shift = _as_float(trafo, "shift_degree", 0.0).copy()
     for prefix in ("tap", "tap2"):
         if f"{prefix}_pos" not in trafo:
             continue
-        kind = trafo.get(f"{prefix}_changer_type", pd.Series([None] * len(trafo), index=trafo.index))
+        kind = trafo.get(
+            f"{prefix}_changer_type", pd.Series([None] * len(trafo), index=trafo.index)
+        )
         side = trafo.get(f"{prefix}_side", pd.Series([None] * len(trafo), index=trafo.index))
         pos = _as_float(trafo, f"{prefix}_pos", np.nan)
         neutral = _as_float(trafo, f"{prefix}_neutral", np.nan)
@@ -130,7 +132,9 @@ def _tap_adjusted_voltages(
                 )
                 continue
             if side.iloc[k] not in ("hv", "lv"):
-                problems.append(f"trafo {idx}: {prefix}_side must be 'hv' or 'lv', not {side.iloc[k]!r}")
+                problems.append(
+                    f"trafo {idx}: {prefix}_side must be 'hv' or 'lv', not {side.iloc[k]!r}"
+                )
                 continue
             diff = pos[k] - neutral[k]
             if not np.isfinite(diff):
@@ -160,7 +164,9 @@ def _tap_adjusted_voltages(
 def import_pandapower(net: Any) -> ImportedNetwork:
     """Read a pandapower network; raise :class:`ConfigError` listing every unsupported element."""
     problems: list[str] = []
-    source = f"pandapower network {net.name!r}" if getattr(net, "name", "") else "pandapower network"
+    source = (
+        f"pandapower network {net.name!r}" if getattr(net, "name", "") else "pandapower network"
+    )
 
     for table in _UNSUPPORTED_TABLES:
         if table in net and len(net[table]) and len(_in_service(net[table])):
@@ -179,11 +185,20 @@ def import_pandapower(net: Any) -> ImportedNetwork:
         )
 
     loads = _in_service(net.load)
-    for col in ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent", "const_i_q_percent",
-                "const_z_percent", "const_i_percent"):
+    for col in (
+        "const_z_p_percent",
+        "const_i_p_percent",
+        "const_z_q_percent",
+        "const_i_q_percent",
+        "const_z_percent",
+        "const_i_percent",
+    ):
         if col in loads:
             bad = loads[pd.to_numeric(loads[col], errors="coerce").fillna(0.0) != 0.0]
-            problems += [f"{e}: voltage-dependent load ({col}) is not supported" for e in _describe("load", bad)]
+            problems += [
+                f"{e}: voltage-dependent load ({col}) is not supported"
+                for e in _describe("load", bad)
+            ]
 
     # Fuse buses joined by closed bus-bus switches.
     uf = _UnionFind(active)
@@ -231,7 +246,8 @@ def import_pandapower(net: Any) -> ImportedNetwork:
         raw_names.append(name if isinstance(name, str) and name else None)
     unique = len(set(raw_names)) == len(raw_names) and all(raw_names)
     names = tuple(
-        str(raw_names[k]) if unique or (raw_names[k] and raw_names.count(raw_names[k]) == 1)
+        str(raw_names[k])
+        if unique or (raw_names[k] and raw_names.count(raw_names[k]) == 1)
         else str(roots[k])
         for k in range(n_bus)
     )
@@ -246,16 +262,22 @@ def import_pandapower(net: Any) -> ImportedNetwork:
     shunt = np.zeros(n_bus, dtype=complex)
 
     def add_branches(
-        kind: str, idx: pd.Index, f: NDArray[np.int64], t: NDArray[np.int64],
-        pp_f: NDArray[np.int64], pp_t: NDArray[np.int64], y: BranchAdmittance,
+        kind: str,
+        idx: pd.Index,
+        f: NDArray[np.int64],
+        t: NDArray[np.int64],
+        pp_f: NDArray[np.int64],
+        pp_t: NDArray[np.int64],
+        y: BranchAdmittance,
     ) -> None:
         for k, element in enumerate(idx):
             opened = open_branch_ends.get((kind, int(element)), set())
             f_open, t_open = int(pp_f[k]) in opened, int(pp_t[k]) in opened
             if f_open and t_open:
                 continue
-            one = BranchAdmittance(y.y_ff[k : k + 1], y.y_ft[k : k + 1], y.y_tf[k : k + 1],
-                                   y.y_tt[k : k + 1])
+            one = BranchAdmittance(
+                y.y_ff[k : k + 1], y.y_ft[k : k + 1], y.y_tf[k : k + 1], y.y_tt[k : k + 1]
+            )
             if t_open:
                 shunt[f[k]] += open_end_shunt(one, open_at="to")[0]
             elif f_open:
@@ -280,20 +302,36 @@ def import_pandapower(net: Any) -> ImportedNetwork:
         b_s = 2 * np.pi * f_hz * _as_float(line, "c_nf_per_km", 0.0) * 1e-9 * length * parallel
         g_s = _as_float(line, "g_us_per_km", 0.0) * 1e-6 * length * parallel
         self_loop = f == t
-        for k in np.flatnonzero(self_loop):
-            problems.append(f"line {line.index[k]} connects bus {pp_f[k]} to itself after switch fusion")
+        for loop_k in np.flatnonzero(self_loop):
+            problems.append(
+                f"line {line.index[loop_k]} connects bus {pp_f[loop_k]} to itself "
+                "after switch fusion"
+            )
         y = line_admittance(r, x, g_s, b_s, vn_kv[f], s_base)
-        add_branches("line", line.index[~self_loop], f[~self_loop], t[~self_loop],
-                     pp_f[~self_loop], pp_t[~self_loop],
-                     BranchAdmittance(y.y_ff[~self_loop], y.y_ft[~self_loop],
-                                      y.y_tf[~self_loop], y.y_tt[~self_loop]))
+        add_branches(
+            "line",
+            line.index[~self_loop],
+            f[~self_loop],
+            t[~self_loop],
+            pp_f[~self_loop],
+            pp_t[~self_loop],
+            BranchAdmittance(
+                y.y_ff[~self_loop], y.y_ft[~self_loop], y.y_tf[~self_loop], y.y_tt[~self_loop]
+            ),
+        )
         max_i = _as_float(line, "max_i_ka", np.nan) * 1000.0 * parallel
         for k, element in enumerate(line.index):
-            line_rows.append({
-                "name": line.at[element, "name"] if "name" in line else str(element),
-                "from_bus": names[f[k]], "to_bus": names[t[k]],
-                "r_ohm": r[k], "x_ohm": x[k], "b_s": b_s[k], "max_i_a": max_i[k],
-            })
+            line_rows.append(
+                {
+                    "name": line.at[element, "name"] if "name" in line else str(element),
+                    "from_bus": names[f[k]],
+                    "to_bus": names[t[k]],
+                    "r_ohm": r[k],
+                    "x_ohm": x[k],
+                    "b_s": b_s[k],
+                    "max_i_a": max_i[k],
+                }
+            )
 
     trafo = _in_service(net.trafo)
     trafo = trafo[trafo["hv_bus"].isin(active) & trafo["lv_bus"].isin(active)]
@@ -321,7 +359,10 @@ def import_pandapower(net: Any) -> ImportedNetwork:
         hv_share = _as_float(trafo, "leakage_resistance_ratio_hv", 0.5)
         ratio = (vn_hv_t / vn_lv_t) / (vn_kv[hv] / vn_kv[lv])
         y = transformer_admittance(
-            z_series_pu=z_series, y_magnetising_pu=y_m, hv_share=hv_share, ratio=ratio,
+            z_series_pu=z_series,
+            y_magnetising_pu=y_m,
+            hv_share=hv_share,
+            ratio=ratio,
             shift_degree=shift,
         )
         add_branches("trafo", trafo.index, hv, lv, pp_hv, pp_lv, y)
@@ -348,7 +389,7 @@ def import_pandapower(net: Any) -> ImportedNetwork:
     # Every bus must reach the slack through the branches that are connected.
     if slack_root is not None:
         adjacency = sp.csr_matrix(abs(ybus) > 0)
-        n_comp, labels = sp.csgraph.connected_components(adjacency, directed=False)
+        _, labels = sp.csgraph.connected_components(adjacency, directed=False)
         isolated = [names[k] for k in range(n_bus) if labels[k] != labels[0]]
         if isolated:
             problems.append(
@@ -364,9 +405,9 @@ def import_pandapower(net: Any) -> ImportedNetwork:
         el = _in_service(net[table])
         el = el[el["bus"].isin(active)]
         scaling = _as_float(el, "scaling", 1.0)
-        pos = np.array([pp_to_pos[int(b)] for b in el["bus"]], dtype=np.int64)
-        np.add.at(p_kw, pos, sign * el["p_mw"].to_numpy(dtype=float) * scaling * 1000.0)
-        np.add.at(q_kvar, pos, sign * _as_float(el, "q_mvar", 0.0) * scaling * 1000.0)
+        where = np.array([pp_to_pos[int(b)] for b in el["bus"]], dtype=np.int64)
+        np.add.at(p_kw, where, sign * el["p_mw"].to_numpy(dtype=float) * scaling * 1000.0)
+        np.add.at(q_kvar, where, sign * _as_float(el, "q_mvar", 0.0) * scaling * 1000.0)
 
     if problems:
         raise ConfigError(problems, source=source)

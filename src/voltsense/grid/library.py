@@ -6,8 +6,8 @@ import math
 from typing import Any
 
 import pandapower as pp
-import pandapower.toolbox as pp_toolbox
 import pandapower.networks as pn
+import pandapower.toolbox as pp_toolbox
 
 from voltsense.grid.network import Network
 
@@ -38,12 +38,20 @@ def desl_pandapower() -> Any:
     parameters equal the published totals; the shunt susceptance becomes ``c_nf_per_km``.
     """
     net = pp.create_empty_network(name="DESL microgrid", f_hz=DESL_F_HZ, sn_mva=1.0)
-    buses = {f"B{k:02d}": pp.create_bus(net, vn_kv=DESL_VN_KV, name=f"B{k:02d}") for k in range(1, 15)}
+    buses = {
+        f"B{k:02d}": pp.create_bus(net, vn_kv=DESL_VN_KV, name=f"B{k:02d}") for k in range(1, 15)
+    }
     pp.create_ext_grid(net, bus=buses["B01"], vm_pu=1.0, va_degree=0.0, name="MV grid (20 kV)")
     for f, t, r, x, b, amp in DESL_LINES:
         pp.create_line_from_parameters(
-            net, from_bus=buses[f], to_bus=buses[t], length_km=1.0, r_ohm_per_km=r,
-            x_ohm_per_km=x, c_nf_per_km=b / (2 * math.pi * DESL_F_HZ) * 1e9, max_i_ka=amp / 1000.0,
+            net,
+            from_bus=buses[f],
+            to_bus=buses[t],
+            length_km=1.0,
+            r_ohm_per_km=r,
+            x_ohm_per_km=x,
+            c_nf_per_km=b / (2 * math.pi * DESL_F_HZ) * 1e9,
+            max_i_ka=amp / 1000.0,
             name=f"{f}-{t}",
         )
     return net

@@ -136,9 +136,10 @@ class Network:
         lookup = {b: k for k, b in enumerate(self.bus_names)}
         missing = [b for b in names if b not in lookup]
         if missing:
+            unknown = ", ".join(map(repr, missing))
+            where = self.name or "the network"
             raise ConfigError(
-                f"unknown bus {', '.join(map(repr, missing))}; buses of {self.name or 'the network'}: "
-                + ", ".join(self.bus_names)
+                f"unknown bus {unknown}; buses of {where}: {', '.join(self.bus_names)}"
             )
         positions = [lookup[b] for b in names]
         return positions[0] if isinstance(buses, str) else np.array(positions, dtype=np.int64)

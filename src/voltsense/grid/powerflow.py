@@ -71,7 +71,7 @@ class PowerFlowResult:
     @property
     def v_pu(self) -> ComplexArray:
         """Complex voltages [pu]."""
-        return self.vm_pu * np.exp(1j * np.deg2rad(self.va_degree))
+        return np.asarray(self.vm_pu * np.exp(1j * np.deg2rad(self.va_degree)), dtype=complex)
 
     @property
     def batched(self) -> bool:
@@ -115,7 +115,9 @@ def factorise(ybus: sp.csr_matrix) -> _Factor:
 def _validate(name: str, a: FloatArray, n_bus: int) -> FloatArray:
     a = np.asarray(a, dtype=float)
     if a.ndim not in (1, 2) or a.shape[-1] != n_bus:
-        raise InputDataError(f"{name} must be shaped (n_bus,) or (T, n_bus) with n_bus={n_bus}, got {a.shape}")
+        raise InputDataError(
+            f"{name} must be shaped (n_bus,) or (T, n_bus) with n_bus={n_bus}, got {a.shape}"
+        )
     bad = ~np.isfinite(a)
     if bad.any():
         where = np.argwhere(bad)[:10]
@@ -126,7 +128,12 @@ def _validate(name: str, a: FloatArray, n_bus: int) -> FloatArray:
 
 
 def _newton(
-    ybus_dense: ComplexArray, s_pu: ComplexArray, v_start: ComplexArray, *, tol: float, max_iter: int
+    ybus_dense: ComplexArray,
+    s_pu: ComplexArray,
+    v_start: ComplexArray,
+    *,
+    tol: float,
+    max_iter: int,
 ) -> tuple[ComplexArray, bool, int]:
     """Polar Newton-Raphson for one snapshot; bus 0 is the slack."""
     v = v_start.copy()
@@ -196,7 +203,9 @@ def solve_batch(
         raise InputDataError(f"vm_slack_pu must be a scalar or shaped ({n_t},), got {vm0.shape}")
     if not np.all(np.isfinite(vm0)) or np.any(vm0 <= 0):
         bad = np.flatnonzero(~np.isfinite(vm0) | (vm0 <= 0))[:10]
-        raise InputDataError(f"vm_slack_pu must be finite and positive; bad at snapshots {bad.tolist()}")
+        raise InputDataError(
+            f"vm_slack_pu must be finite and positive; bad at snapshots {bad.tolist()}"
+        )
 
     s_scale = 1000.0 * s_base_mva
     s_l = ((p2[:, 1:] + 1j * q2[:, 1:]) / s_scale).T  # (n_l, T)
@@ -259,11 +268,22 @@ def solve_batch(
 
     if single:
         return PowerFlowResult(
-            vm_pu=vm[0], va_degree=va[0], converged=converged[0], iterations=iterations[0],
-            max_mismatch_kva=max_mismatch[0], p_kw=p_out[0], q_kvar=q_out[0],
+            vm_pu=vm[0],
+            va_degree=va[0],
+            converged=converged[0],
+            iterations=iterations[0],
+            max_mismatch_kva=max_mismatch[0],
+            p_kw=p_out[0],
+            q_kvar=q_out[0],
             vm_slack_pu=vm0[0],
         )
     return PowerFlowResult(
-        vm_pu=vm, va_degree=va, converged=converged, iterations=iterations,
-        max_mismatch_kva=max_mismatch, p_kw=p_out, q_kvar=q_out, vm_slack_pu=vm0,
+        vm_pu=vm,
+        va_degree=va,
+        converged=converged,
+        iterations=iterations,
+        max_mismatch_kva=max_mismatch,
+        p_kw=p_out,
+        q_kvar=q_out,
+        vm_slack_pu=vm0,
     )

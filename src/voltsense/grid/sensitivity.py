@@ -58,7 +58,7 @@ def sensitivities(
     kv0 = np.zeros((n_t, n_bus))
     kv0[:, 0] = 1.0
     to_kw = 1.0 / (1000.0 * s_base_mva)
-    ok = np.isfinite(v_all).all(axis=1)
+    ok: NDArray[np.bool_] = np.asarray(np.isfinite(v_all).all(axis=1))
     for start in range(0, n_t, _CHUNK):
         sl = slice(start, min(start + _CHUNK, n_t))
         v = v_all[sl]

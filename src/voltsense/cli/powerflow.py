@@ -1,0 +1,122 @@
+"""``voltsense powerflow``: one power flow on a built-in network and its coefficients as tables."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from voltsense.errors import ConfigError
+from voltsense.grid.network import Network
+from voltsense.networks import cigre_lv_residential, desl_microgrid
+
+NETWORKS = {"desl-microgrid": desl_microgrid, "cigre-lv-residential": cigre_lv_residential}
+
+EPILOG = """\
+injections use the generator sign (positive = into the grid), in kW and kvar.
+
+examples:
+  voltsense powerflow
+  voltsense powerflow --network desl-microgrid --p B11=20 --p B09=15 --p B03=-10 --vm-slack 1.02
+  voltsense powerflow --network cigre-lv-residential --p "Bus R11=30"
+"""
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "powerflow",
+        help="solve one power flow and print voltages and sensitivity coefficients",
+        description="Solve one power flow on a built-in network and print the bus voltages and "
+        "the model-based voltage sensitivity coefficients dV/dP and dV/dQ.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--network", choices=sorted(NETWORKS), default="desl-microgrid")
+    parser.add_argument(
+        "--p",
+        action="append",
+        default=[],
+        metavar="BUS=KW",
+        help="active power injection at a bus [kW] (repeatable)",
+    )
+    parser.add_argument(
+        "--q",
+        action="append",
+        default=[],
+        metavar="BUS=KVAR",
+        help="reactive power injection at a bus [kvar] (repeatable)",
+    )
+    parser.add_argument(
+        "--vm-slack",
+        type=float,
+        default=None,
+        metavar="PU",
+        help="slack voltage magnitude [pu] (default: the network's)",
+    )
+    parser.set_defaults(func=run)
+
+
+def parse_injections(network: Network, items: list[str], what: str) -> np.ndarray:
+    """Parse ``BUS=VALUE`` items into an injection vector; every bad item is reported."""
+    out = np.zeros(network.n_bus)
+    problems = []
+    for item in items:
+        bus, sep, value = item.rpartition("=")
+        if not sep:
+            problems.append(f"--{what} {item!r}: expected BUS=VALUE")
+            continue
+        if bus not in network.bus_names:
+            problems.append(
+                f"--{what} {item!r}: unknown bus {bus!r}; buses: {', '.join(network.bus_names)}"
+            )
+            continue
+        try:
+            out[network.bus_names.index(bus)] += float(value)
+        except ValueError:
+            problems.append(f"--{what} {item!r}: {value!r} is not a number")
+    if problems:
+        raise ConfigError(problems)
+    return out
+
+
+def coefficient_tables(
+    network: Network, p_kw: np.ndarray, q_kvar: np.ndarray, vm_slack_pu: float | None
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Voltages, Kp [pu/MW] and Kq [pu/Mvar] tables for one snapshot."""
+    result = network.power_flow(p_kw, q_kvar, vm_slack_pu=vm_slack_pu, strict=True)
+    sens = network.sensitivities(result)
+    names = list(network.bus_names)
+    voltages = pd.DataFrame(
+        {
+            "p_kw": result.p_kw,
+            "q_kvar": result.q_kvar,
+            "vm_pu": result.vm_pu,
+            "va_degree": result.va_degree,
+        },
+        index=pd.Index(names, name="bus"),
+    )
+    kp = pd.DataFrame(sens.kp_pu_per_kw[1:, 1:] * 1000.0, index=names[1:], columns=names[1:])
+    kq = pd.DataFrame(sens.kq_pu_per_kvar[1:, 1:] * 1000.0, index=names[1:], columns=names[1:])
+    return voltages, kp, kq
+
+
+def run(args: argparse.Namespace) -> int:
+    network = NETWORKS[args.network]()
+    p = network.p_kw + parse_injections(network, args.p, "p")
+    q = network.q_kvar + parse_injections(network, args.q, "q")
+    voltages, kp, kq = coefficient_tables(network, p, q, args.vm_slack)
+    with pd.option_context(
+        "display.width", 200, "display.max_columns", 50, "display.float_format", "{:.4f}".format
+    ):
+        print(
+            f"{network.name}: {network.n_bus} buses, slack {network.slack} "
+            f"(slack row: the injection that balances the network)\n"
+        )
+        print(voltages.to_string())
+        print("\nKp = d|v_i|/dp_j [pu/MW] (rows i, columns j):")
+        print(kp.to_string())
+        print("\nKq = d|v_i|/dq_j [pu/Mvar]:")
+        print(kq.to_string())
+    return 0
