@@ -1,0 +1,205 @@
+"""What every actuator shares: the setpoint, the delivery outcome, the protocol the loop uses.
+
+The control loop produces one :class:`Setpoint` per controllable plant every period and
+hands the list to an :class:`Actuator` with :meth:`Actuator.send`. ``send`` never blocks:
+the simulated actuator applies the setpoints at once, the live ones (UDP, SunSpec) put them
+on the wire and finish delivery (acknowledgement, timeout, retry) in the background of the
+running event loop, reporting each outcome as a :class:`Delivery` to an optional callback
+and in their counters. A cycle's deadline is therefore never spent waiting for an inverter.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import math
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal, Protocol, runtime_checkable
+
+from voltsense.errors import ConfigError
+
+_log = logging.getLogger(__name__)
+
+__all__ = [
+    "Actuator",
+    "Delivery",
+    "DeliveryStatus",
+    "RoutingActuator",
+    "Setpoint",
+    "check_bind_host",
+    "is_loopback_host",
+]
+
+DeliveryStatus = Literal["acked", "sent", "failed", "superseded"]
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """One plant's setpoint.
+
+    Attributes
+    ----------
+    plant : str
+        Plant name (as in the scenario and the site file), e.g. ``"PV1"``.
+    p_kw : float
+        Active-power cap [kW], ``>= 0``: the plant delivers ``min(p_kw, available)``.
+        ``math.inf`` means no cap (no curtailment).
+    q_kvar : float
+        Reactive-power target [kvar], generator sign (positive = into the grid); the
+        plant delivers it within its capability. ``0`` for a P-only plant.
+    valid_until : float or None
+        Expiry [s since the Unix epoch, UTC]; after it the plant reverts to its default
+        (no cap, ``q = 0``). ``None``: valid until replaced.
+    """
+
+    plant: str
+    p_kw: float
+    q_kvar: float = 0.0
+    valid_until: float | None = None
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not isinstance(self.plant, str) or not self.plant:
+            problems.append(f"plant={self.plant!r}; allowed: a non-empty name")
+        if not isinstance(self.p_kw, int | float) or math.isnan(self.p_kw) or self.p_kw < 0:
+            problems.append(f"p_kw={self.p_kw!r}; allowed: >= 0 or math.inf")
+        if not isinstance(self.q_kvar, int | float) or not math.isfinite(self.q_kvar):
+            problems.append(f"q_kvar={self.q_kvar!r}; allowed: a finite number")
+        if self.valid_until is not None and not math.isfinite(self.valid_until):
+            problems.append(f"valid_until={self.valid_until!r}; allowed: finite or None")
+        if problems:
+            raise ValueError("invalid setpoint: " + "; ".join(problems))
+
+
+@dataclass(frozen=True, slots=True)
+class Delivery:
+    """The outcome of delivering one setpoint.
+
+    Attributes
+    ----------
+    setpoint : Setpoint
+        What was sent.
+    status : {"acked", "sent", "failed", "superseded"}
+        ``acked``: the inverter confirmed it; ``sent``: on the wire, no confirmation
+        asked for; ``failed``: no confirmation after every retry (or a transport error);
+        ``superseded``: a newer setpoint for the same plant replaced it before it was
+        confirmed.
+    attempts : int
+        Transmissions made (1 + retries used).
+    rtt_s : float or None
+        Round-trip time of the confirmed attempt [s]; ``None`` unless ``acked``.
+    error : str or None
+        Why it failed, if it did.
+    """
+
+    setpoint: Setpoint
+    status: DeliveryStatus
+    attempts: int
+    rtt_s: float | None = None
+    error: str | None = None
+
+
+@runtime_checkable
+class Actuator(Protocol):
+    """What the control loop needs from an actuator.
+
+    ``send`` hands over the period's setpoints and returns at once; ``counters`` reports
+    what happened so far (at least ``setpoints_sent``) as a JSON-ready dict.
+    """
+
+    def send(self, setpoints: Sequence[Setpoint]) -> None:
+        """Hand over setpoints (at most one per plant); never blocks."""
+        ...
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Snapshot of the counters."""
+        ...
+
+
+class RoutingActuator:
+    """Dispatch each setpoint to the actuator of its plant.
+
+    Parameters
+    ----------
+    routes : mapping of str to Actuator
+        Plant name to the actuator that serves it (several plants may share one).
+
+    Notes
+    -----
+    Setpoints for a plant without a route are dropped, logged and counted as
+    ``unknown_plant``. ``counters`` sums the counters of the distinct actuators.
+    """
+
+    def __init__(self, routes: Mapping[str, Actuator]) -> None:
+        for plant, actuator in routes.items():
+            if not isinstance(actuator, Actuator):
+                raise TypeError(f"route for plant {plant!r} is not an Actuator: {actuator!r}")
+        self._routes = dict(routes)
+        self._unknown = 0
+
+    @property
+    def plants(self) -> tuple[str, ...]:
+        """The plants with a route."""
+        return tuple(self._routes)
+
+    def send(self, setpoints: Sequence[Setpoint]) -> None:
+        """Group ``setpoints`` by actuator and send each group."""
+        groups: dict[int, tuple[Actuator, list[Setpoint]]] = {}
+        for sp in setpoints:
+            actuator = self._routes.get(sp.plant)
+            if actuator is None:
+                self._unknown += 1
+                _log.warning(
+                    "no actuator for plant %r; setpoint dropped (known: %s)",
+                    sp.plant,
+                    ", ".join(self._routes),
+                )
+                continue
+            groups.setdefault(id(actuator), (actuator, []))[1].append(sp)
+        for actuator, group in groups.values():
+            actuator.send(group)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Counters of every distinct actuator, summed, plus ``unknown_plant``."""
+        total: Counter[str] = Counter()
+        seen: set[int] = set()
+        for actuator in self._routes.values():
+            if id(actuator) not in seen:
+                seen.add(id(actuator))
+                total.update(actuator.counters)
+        total["unknown_plant"] += self._unknown
+        return dict(total)
+
+
+def is_loopback_host(host: str) -> bool:
+    """Whether ``host`` names a loopback address (``localhost``, 127.0.0.0/8, ``::1``).
+
+    Host names other than ``localhost`` are not resolved and count as non-loopback;
+    ``""`` and ``0.0.0.0`` (every interface) are non-loopback.
+    """
+    if host.lower() in {"localhost", "localhost."}:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bind_host(host: str, *, allow_non_loopback: bool, where: str) -> None:
+    """Refuse to bind a non-loopback ``host`` unless explicitly allowed.
+
+    Raises
+    ------
+    ConfigError
+        If ``host`` is not loopback and ``allow_non_loopback`` is false.
+    """
+    if not allow_non_loopback and not is_loopback_host(host):
+        raise ConfigError(
+            f"{where}: refusing to listen on non-loopback address {host!r}; servers bind to "
+            "loopback (127.0.0.1, ::1, localhost) unless the site file sets "
+            "[network] allow_non_loopback = true"
+        )
