@@ -1,0 +1,682 @@
+"""The site file: which PMUs and inverters a live run talks to, and how.
+
+A site file is TOML (example: ``examples/site-loopback.toml``)::
+
+    scenario = "desl-2022-07-18"     # built-in scenario name, or a scenario file
+                                     # (relative to the site file)
+    [set]                            # scenario overrides, like --set KEY=VALUE
+    control.period_s = 30
+
+    [network]
+    allow_non_loopback = false       # default: every host must be a loopback address
+
+    [log]
+    path = "run.sqlite"              # relative to the site file
+    synchronous = "full"             # or "normal"
+
+    [security]
+    key_env = "VOLTSENSE_SETPOINT_KEY"   # or: key = "<hex, >= 32 digits>"
+
+    [actuation]                      # all optional (defaults shown)
+    sender_id = 1
+    ack = true
+    timeout_s = 0.5
+    retries = 2
+    validity_s = 90.0
+    max_age_s = 5.0
+    max_future_s = 1.0
+
+    [[pmu]]
+    name = "PMU-B01"                 # optional, default "PMU-<bus>"
+    bus = "B01"
+    host = "127.0.0.1"               # optional, default 127.0.0.1
+    port = 47001
+    idcode = 1
+    rate = 10                        # frames per second, optional, default 10
+
+    [[inverter]]
+    name = "INV-PV1"                 # optional, default the plant name
+    plant = "PV1"                    # a controllable PV plant of the scenario
+    bus = "B11"
+    protocol = "udp"                 # "udp" or "sunspec"
+    host = "127.0.0.1"
+    port = 47101
+    # unit_id = 1                    # sunspec only (1..247, default 1)
+
+:func:`load_site` checks everything and raises one :class:`~voltsense.errors.ConfigError`
+listing every problem with its file, key and the allowed values. Loopback by default:
+unless ``[network] allow_non_loopback = true``, a host that is not ``127.0.0.0/8``,
+``::1`` or ``localhost`` is an error, so neither ``emulate`` (which listens on these
+addresses) nor ``run`` leaves the machine by accident.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import date, datetime, time
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+
+from voltsense.actuation.base import is_loopback_host
+from voltsense.actuation.messages import MIN_KEY_BYTES, PLANT_NAME_BYTES
+from voltsense.errors import ConfigError
+
+__all__ = [
+    "PMU_RATES",
+    "ActuationSettings",
+    "InverterEndpoint",
+    "PmuEndpoint",
+    "SiteConfig",
+    "check_site_against",
+    "load_site",
+    "parse_site",
+]
+
+Protocol = Literal["udp", "sunspec"]
+PROTOCOLS: tuple[str, ...] = ("udp", "sunspec")
+#: Reporting rates [frames/s] accepted for a PMU (C37.118.1 rates for 50 and 60 Hz
+#: systems, plus 1, 2, 5 frames/s).
+PMU_RATES: tuple[int, ...] = (1, 2, 5, 10, 12, 15, 20, 25, 30, 50, 60, 100, 120)
+
+_TOP_KEYS = ("scenario", "set", "network", "log", "security", "actuation", "pmu", "inverter")
+_PMU_KEYS = ("name", "bus", "host", "port", "idcode", "rate")
+_INVERTER_KEYS = ("name", "plant", "bus", "protocol", "host", "port", "unit_id")
+_NAME_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,32}$")
+_DEFAULT_SCENARIO = "desl-2022-07-18"
+
+
+@dataclass(frozen=True, slots=True)
+class PmuEndpoint:
+    """One ``[[pmu]]`` entry: a C37.118.2 PMU on TCP."""
+
+    name: str
+    bus: str
+    host: str
+    port: int
+    idcode: int
+    rate: int
+
+
+@dataclass(frozen=True, slots=True)
+class InverterEndpoint:
+    """One ``[[inverter]]`` entry: a plant's inverter on UDP setpoints or SunSpec Modbus."""
+
+    name: str
+    plant: str
+    bus: str
+    protocol: Protocol
+    host: str
+    port: int
+    unit_id: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ActuationSettings:
+    """The ``[actuation]`` table (see :class:`voltsense.actuation.udp.UdpSetpointSender`)."""
+
+    sender_id: int = 1
+    ack: bool = True
+    timeout_s: float = 0.5
+    retries: int = 2
+    validity_s: float = 90.0
+    max_age_s: float = 5.0
+    max_future_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """A validated site file.
+
+    Attributes
+    ----------
+    source : str
+        The file it came from.
+    scenario : str
+        Built-in scenario name or resolved scenario file path, for ``load_scenario``.
+    overrides : dict
+        ``[set]`` as flat dotted keys; :attr:`override_items` gives ``KEY=VALUE`` texts.
+    pmus, inverters : tuple
+        The endpoints, in file order.
+    log_path : pathlib.Path
+        The run log (resolved against the site file's directory).
+    log_synchronous : {"full", "normal"}
+        SQLite ``synchronous`` for the log.
+    allow_non_loopback : bool
+        Whether hosts other than loopback are allowed.
+    actuation : ActuationSettings
+        Setpoint delivery settings.
+    key : bytes or None
+        The shared setpoint key (not shown in ``repr``); ``None`` when no inverter uses UDP
+        and no key is configured.
+    """
+
+    source: str
+    scenario: str
+    overrides: dict[str, Any]
+    pmus: tuple[PmuEndpoint, ...]
+    inverters: tuple[InverterEndpoint, ...]
+    log_path: Path
+    log_synchronous: Literal["full", "normal"] = "full"
+    allow_non_loopback: bool = False
+    actuation: ActuationSettings = field(default_factory=ActuationSettings)
+    key: bytes | None = field(default=None, repr=False)
+
+    @property
+    def override_items(self) -> tuple[str, ...]:
+        """``[set]`` as ``KEY=VALUE`` texts (TOML literals), for scenario overrides."""
+        return tuple(f"{k}={_toml_literal(v)}" for k, v in self.overrides.items())
+
+    @property
+    def sequence_path(self) -> Path:
+        """Where the UDP sender persists its sequence high-water mark (next to the log)."""
+        return self.log_path.with_name(self.log_path.name + ".seq")
+
+    def inverter(self, plant: str) -> InverterEndpoint:
+        """The inverter entry of ``plant``."""
+        for inv in self.inverters:
+            if inv.plant == plant:
+                return inv
+        raise KeyError(f"{self.source}: no [[inverter]] for plant {plant!r}")
+
+
+def _toml_literal(value: Any) -> str:
+    return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+
+
+class _Problems:
+    """Collects problems as ``key: message``."""
+
+    def __init__(self) -> None:
+        self.items: list[str] = []
+
+    def add(self, key: str, message: str) -> None:
+        self.items.append(f"{key}: {message}")
+
+    def unknown(self, where: str, table: Mapping[str, Any], allowed: Sequence[str]) -> None:
+        for name in table:
+            if name not in allowed:
+                key = f"{where}.{name}" if where else name
+                self.add(key, f"unknown key; allowed: {', '.join(allowed)}")
+
+
+def _int(p: _Problems, key: str, value: Any, lo: int, hi: int) -> int | None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        p.add(key, f"{value!r} is not an integer; allowed: integer {lo}..{hi}")
+        return None
+    if not lo <= value <= hi:
+        p.add(key, f"{value} is out of range; allowed: integer {lo}..{hi}")
+        return None
+    return value
+
+
+def _float(p: _Problems, key: str, value: Any, *, lo: float, strict: bool = True) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        p.add(key, f"{value!r} is not a number; allowed: a number {'>' if strict else '>='} {lo}")
+        return None
+    if (value <= lo) if strict else (value < lo):
+        p.add(key, f"{value} is out of range; allowed: a number {'>' if strict else '>='} {lo}")
+        return None
+    return float(value)
+
+
+def _bool(p: _Problems, key: str, value: Any) -> bool | None:
+    if not isinstance(value, bool):
+        p.add(key, f"{value!r} is not allowed; allowed: true, false")
+        return None
+    return value
+
+
+def _str(
+    p: _Problems, key: str, value: Any, *, pattern: re.Pattern[str] | None = None
+) -> str | None:
+    if not isinstance(value, str) or not value:
+        p.add(key, f"{value!r} is not allowed; allowed: a non-empty string")
+        return None
+    if pattern is not None and not pattern.match(value):
+        p.add(key, f"{value!r} is not allowed; allowed: 1-32 characters A-Z a-z 0-9 _ . : -")
+        return None
+    return value
+
+
+def _host(p: _Problems, key: str, value: Any, allow_non_loopback: bool) -> str | None:
+    host = _str(p, key, value)
+    if host is None:
+        return None
+    if not allow_non_loopback and not is_loopback_host(host):
+        p.add(
+            key,
+            f"{host!r} is not a loopback address; allowed: 127.0.0.1 (127.0.0.0/8), ::1, "
+            "localhost, or any host with [network] allow_non_loopback = true",
+        )
+        return None
+    return host
+
+
+def _table(p: _Problems, key: str, value: Any) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        p.add(key, f"expected a table [{key}], got {type(value).__name__}")
+        return {}
+    return value
+
+
+def _flatten(p: _Problems, prefix: str, table: Mapping[str, Any], out: dict[str, Any]) -> None:
+    for name, value in table.items():
+        key = f"{prefix}.{name}" if prefix else name
+        if isinstance(value, dict):
+            _flatten(p, key, value, out)
+        elif isinstance(value, str | int | float | bool | date | datetime | time) or (
+            isinstance(value, list) and all(not isinstance(v, dict | list) for v in value)
+        ):
+            out[key] = value
+        else:
+            p.add(f"set.{key}", "allowed: a scalar or a list of scalars")
+
+
+def _key(
+    p: _Problems, table: Mapping[str, Any], environ: Mapping[str, str], needed: bool
+) -> bytes | None:
+    has_key, has_env = "key" in table, "key_env" in table
+    if has_key and has_env:
+        p.add("security", "give either key or key_env, not both")
+        return None
+    if not has_key and not has_env:
+        if needed:
+            p.add(
+                "security",
+                "an inverter uses protocol 'udp', so a shared key is needed: set "
+                '[security] key = "<hex>" or key_env = "<environment variable>"',
+            )
+        return None
+    if has_env:
+        var = _str(p, "security.key_env", table["key_env"])
+        if var is None:
+            return None
+        text = environ.get(var)
+        if text is None:
+            p.add("security.key_env", f"environment variable {var} is not set")
+            return None
+        where = f"environment variable {var}"
+    else:
+        text = table["key"]
+        where = "security.key"
+        if not isinstance(text, str):
+            p.add(where, f"{type(text).__name__} is not allowed; allowed: a hex string")
+            return None
+    text = text.strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        p.add(where, "is not hexadecimal; allowed: an even number of hex digits")
+        return None
+    if len(key) < MIN_KEY_BYTES:
+        p.add(
+            where,
+            f"{len(key)} bytes is too short; allowed: at least {MIN_KEY_BYTES} bytes "
+            f"({2 * MIN_KEY_BYTES} hex digits)",
+        )
+        return None
+    return key
+
+
+def parse_site(
+    data: Mapping[str, Any],
+    *,
+    source: str = "<site>",
+    base_dir: str | os.PathLike[str] = ".",
+    environ: Mapping[str, str] | None = None,
+) -> SiteConfig:
+    """Validate a parsed site table (see the module docstring for the keys).
+
+    Parameters
+    ----------
+    data : mapping
+        The TOML document as a dict.
+    source : str
+        Named in error messages.
+    base_dir : path-like
+        Directory that relative paths (scenario file, log) are resolved against.
+    environ : mapping, optional
+        Environment for ``key_env`` (default :data:`os.environ`).
+
+    Raises
+    ------
+    ConfigError
+        With every problem found.
+    """
+    env = os.environ if environ is None else environ
+    base = Path(base_dir)
+    p = _Problems()
+    p.unknown("", data, _TOP_KEYS)
+
+    # scenario and overrides
+    scenario = _DEFAULT_SCENARIO
+    if "scenario" in data:
+        name = _str(p, "scenario", data["scenario"])
+        if name is not None:
+            scenario = name
+    scenario = _resolve_scenario(p, scenario, base)
+    overrides: dict[str, Any] = {}
+    _flatten(p, "", _table(p, "set", data.get("set")), overrides)
+
+    network = _table(p, "network", data.get("network"))
+    p.unknown("network", network, ("allow_non_loopback",))
+    allow = False
+    if "allow_non_loopback" in network:
+        allow = bool(_bool(p, "network.allow_non_loopback", network["allow_non_loopback"]))
+
+    log = _table(p, "log", data.get("log"))
+    p.unknown("log", log, ("path", "synchronous"))
+    log_path = base / "voltsense-run.sqlite"
+    if "path" in log:
+        text = _str(p, "log.path", log["path"])
+        if text is not None:
+            path = Path(text).expanduser()
+            log_path = (path if path.is_absolute() else base / path).resolve()
+    synchronous: Literal["full", "normal"] = "full"
+    if "synchronous" in log:
+        if log["synchronous"] in ("full", "normal"):
+            synchronous = log["synchronous"]
+        else:
+            p.add(
+                "log.synchronous",
+                f"{log['synchronous']!r} is not allowed; allowed: 'full', 'normal'",
+            )
+
+    actuation = _actuation(p, _table(p, "actuation", data.get("actuation")))
+    pmus = _pmus(p, data.get("pmu"), allow)
+    inverters = _inverters(p, data.get("inverter"), allow)
+    _endpoint_clashes(p, pmus, inverters)
+
+    security = _table(p, "security", data.get("security"))
+    p.unknown("security", security, ("key", "key_env"))
+    needs_key = any(inv.protocol == "udp" for inv in inverters)
+    key = _key(p, security, env, needs_key)
+
+    if p.items:
+        raise ConfigError(p.items, source=source)
+    return SiteConfig(
+        source=source,
+        scenario=scenario,
+        overrides=overrides,
+        pmus=tuple(pmus),
+        inverters=tuple(inverters),
+        log_path=log_path,
+        log_synchronous=synchronous,
+        allow_non_loopback=allow,
+        actuation=actuation,
+        key=key,
+    )
+
+
+def _resolve_scenario(p: _Problems, scenario: str, base: Path) -> str:
+    try:
+        from voltsense.scenario.loader import BUILTIN_SCENARIOS
+    except ImportError:  # pragma: no cover - the scenario package is part of voltsense
+        builtin: tuple[str, ...] = (_DEFAULT_SCENARIO,)
+    else:
+        builtin = tuple(BUILTIN_SCENARIOS)
+    if scenario in builtin:
+        return scenario
+    path = Path(scenario).expanduser()
+    path = path if path.is_absolute() else base / path
+    if not path.is_file():
+        p.add(
+            "scenario",
+            f"{scenario!r} is neither a built-in scenario ({', '.join(builtin)}) nor a file "
+            f"(looked for {path})",
+        )
+        return scenario
+    return str(path)
+
+
+def _actuation(p: _Problems, table: Mapping[str, Any]) -> ActuationSettings:
+    defaults = ActuationSettings()
+    names = ("sender_id", "ack", "timeout_s", "retries", "validity_s", "max_age_s", "max_future_s")
+    p.unknown("actuation", table, names)
+    values: dict[str, Any] = {}
+    checks = {
+        "sender_id": lambda k, v: _int(p, k, v, 0, 2**32 - 1),
+        "ack": lambda k, v: _bool(p, k, v),
+        "timeout_s": lambda k, v: _float(p, k, v, lo=0.0),
+        "retries": lambda k, v: _int(p, k, v, 0, 100),
+        "validity_s": lambda k, v: _float(p, k, v, lo=0.0),
+        "max_age_s": lambda k, v: _float(p, k, v, lo=0.0),
+        "max_future_s": lambda k, v: _float(p, k, v, lo=0.0, strict=False),
+    }
+    for name in names:
+        if name in table:
+            value = checks[name](f"actuation.{name}", table[name])
+            if value is not None:
+                values[name] = value
+    return ActuationSettings(**{**{n: getattr(defaults, n) for n in names}, **values})
+
+
+def _entries(p: _Problems, name: str, value: Any) -> list[dict[str, Any]]:
+    if value is None:
+        return []
+    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+        p.add(name, f"expected an array of tables [[{name}]]")
+        return []
+    return value
+
+
+def _pmus(p: _Problems, value: Any, allow: bool) -> list[PmuEndpoint]:
+    entries = _entries(p, "pmu", value)
+    if not entries:
+        p.add("pmu", "at least one [[pmu]] entry is required")
+    out: list[PmuEndpoint] = []
+    for i, e in enumerate(entries):
+        where = f"pmu[{i}]"
+        p.unknown(where, e, _PMU_KEYS)
+        for required in ("bus", "port", "idcode"):
+            if required not in e:
+                p.add(f"{where}.{required}", "missing (required)")
+        bus = _str(p, f"{where}.bus", e["bus"], pattern=_NAME_RE) if "bus" in e else None
+        name = (
+            _str(p, f"{where}.name", e["name"], pattern=_NAME_RE)
+            if "name" in e
+            else (f"PMU-{bus}" if bus else None)
+        )
+        host = _host(p, f"{where}.host", e.get("host", "127.0.0.1"), allow)
+        port = _int(p, f"{where}.port", e["port"], 1, 65535) if "port" in e else None
+        idcode = _int(p, f"{where}.idcode", e["idcode"], 1, 65534) if "idcode" in e else None
+        rate = 10
+        if "rate" in e:
+            r = e["rate"]
+            if isinstance(r, bool) or r not in PMU_RATES:
+                p.add(
+                    f"{where}.rate",
+                    f"{r!r} is not allowed; allowed: {', '.join(map(str, PMU_RATES))} frames/s",
+                )
+            else:
+                rate = int(r)
+        if bus and name and host and port is not None and idcode is not None:
+            out.append(PmuEndpoint(name, bus, host, port, idcode, rate))
+    _duplicates(
+        p, "pmu", [(i, e.get("name", f"PMU-{e.get('bus')}")) for i, e in enumerate(entries)], "name"
+    )
+    _duplicates(p, "pmu", [(i, e.get("idcode")) for i, e in enumerate(entries)], "idcode")
+    _duplicates(p, "pmu", [(i, e.get("bus")) for i, e in enumerate(entries)], "bus")
+    return out
+
+
+def _inverters(p: _Problems, value: Any, allow: bool) -> list[InverterEndpoint]:
+    entries = _entries(p, "inverter", value)
+    out: list[InverterEndpoint] = []
+    for i, e in enumerate(entries):
+        where = f"inverter[{i}]"
+        p.unknown(where, e, _INVERTER_KEYS)
+        for required in ("plant", "bus", "protocol", "port"):
+            if required not in e:
+                p.add(f"{where}.{required}", "missing (required)")
+        plant = _str(p, f"{where}.plant", e["plant"], pattern=_NAME_RE) if "plant" in e else None
+        bus = _str(p, f"{where}.bus", e["bus"], pattern=_NAME_RE) if "bus" in e else None
+        name = _str(p, f"{where}.name", e["name"], pattern=_NAME_RE) if "name" in e else plant
+        protocol = e.get("protocol")
+        if "protocol" in e and protocol not in PROTOCOLS:
+            p.add(
+                f"{where}.protocol",
+                f"{protocol!r} is not allowed; allowed: {', '.join(repr(x) for x in PROTOCOLS)}",
+            )
+            protocol = None
+        if protocol == "udp" and plant is not None and len(plant) > PLANT_NAME_BYTES:
+            p.add(
+                f"{where}.plant",
+                f"{plant!r} is too long for a UDP setpoint; allowed: at most "
+                f"{PLANT_NAME_BYTES} characters",
+            )
+        host = _host(p, f"{where}.host", e.get("host", "127.0.0.1"), allow)
+        port = _int(p, f"{where}.port", e["port"], 1, 65535) if "port" in e else None
+        unit_id: int | None = None
+        if "unit_id" in e:
+            if protocol == "udp":
+                p.add(f"{where}.unit_id", "only applies to protocol 'sunspec'")
+            else:
+                unit_id = _int(p, f"{where}.unit_id", e["unit_id"], 1, 247)
+        elif protocol == "sunspec":
+            unit_id = 1
+        complete = plant and bus and name and host and port is not None
+        if complete and (protocol == "udp" or (protocol == "sunspec" and unit_id is not None)):
+            assert plant and bus and name and host and port is not None
+            out.append(
+                InverterEndpoint(
+                    name, plant, bus, "udp" if protocol == "udp" else "sunspec", host, port, unit_id
+                )
+            )
+    _duplicates(p, "inverter", [(i, e.get("plant")) for i, e in enumerate(entries)], "plant")
+    _duplicates(
+        p, "inverter", [(i, e.get("name", e.get("plant"))) for i, e in enumerate(entries)], "name"
+    )
+    return out
+
+
+def _duplicates(p: _Problems, table: str, values: Sequence[tuple[int, Any]], key: str) -> None:
+    seen: dict[Any, int] = {}
+    for i, v in values:
+        if v is None or isinstance(v, dict | list):
+            continue
+        if v in seen:
+            p.add(f"{table}[{i}].{key}", f"{v!r} duplicates {table}[{seen[v]}].{key}")
+        else:
+            seen[v] = i
+
+
+def _endpoint_clashes(
+    p: _Problems, pmus: Sequence[PmuEndpoint], inverters: Sequence[InverterEndpoint]
+) -> None:
+    """Two servers cannot listen on the same TCP (PMU, SunSpec) or UDP address."""
+    tcp: dict[tuple[str, int], str] = {}
+    udp: dict[tuple[str, int], str] = {}
+    endpoints: list[tuple[str, str, int, str]] = [
+        (f"pmu {m.name}", m.host, m.port, "tcp") for m in pmus
+    ] + [
+        (f"inverter {v.name}", v.host, v.port, "udp" if v.protocol == "udp" else "tcp")
+        for v in inverters
+    ]
+    for label, host, port, transport in endpoints:
+        seen = tcp if transport == "tcp" else udp
+        addr = (_canonical_host(host), port)
+        if addr in seen:
+            p.add(label, f"{transport.upper()} {host}:{port} is also used by {seen[addr]}")
+        else:
+            seen[addr] = label
+
+
+def _canonical_host(host: str) -> str:
+    return "127.0.0.1" if host.lower() in ("localhost", "localhost.") else host
+
+
+def load_site(
+    path: str | os.PathLike[str], *, environ: Mapping[str, str] | None = None
+) -> SiteConfig:
+    """Read and validate a site file.
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML site file.
+    environ : mapping, optional
+        Environment for ``[security] key_env`` (default :data:`os.environ`).
+
+    Raises
+    ------
+    ConfigError
+        Missing file, bad TOML (with line and column), or every validation problem.
+    """
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read site file: {exc.strerror}", source=str(file)) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"invalid TOML: {exc}", source=str(file)) from None
+    return parse_site(data, source=str(file), base_dir=file.resolve().parent, environ=environ)
+
+
+def check_site_against(
+    site: SiteConfig,
+    *,
+    bus_names: Sequence[str],
+    controllable_plants: Sequence[str],
+    pmu_buses: Sequence[str] | None = None,
+) -> None:
+    """Cross-check a site against its scenario's network and plants.
+
+    Parameters
+    ----------
+    site : SiteConfig
+        The validated site.
+    bus_names : sequence of str
+        Buses of the scenario's network.
+    controllable_plants : sequence of str
+        Names of the controllable PV plants of the scenario.
+    pmu_buses : sequence of str, optional
+        The scenario's PMU buses; if given, the site must cover exactly these.
+
+    Raises
+    ------
+    ConfigError
+        Listing every bus or plant the scenario does not have and every plant without an
+        inverter.
+    """
+    p = _Problems()
+    buses = set(bus_names)
+    for i, m in enumerate(site.pmus):
+        if m.bus not in buses:
+            p.add(
+                f"pmu[{i}].bus",
+                f"{m.bus!r} is not a bus of the network; allowed: {', '.join(bus_names)}",
+            )
+    for i, v in enumerate(site.inverters):
+        if v.bus not in buses:
+            p.add(
+                f"inverter[{i}].bus",
+                f"{v.bus!r} is not a bus of the network; allowed: {', '.join(bus_names)}",
+            )
+        if v.plant not in controllable_plants:
+            p.add(
+                f"inverter[{i}].plant",
+                f"{v.plant!r} is not a controllable plant of the scenario; allowed: "
+                + ", ".join(controllable_plants),
+            )
+    served = {v.plant for v in site.inverters}
+    for plant in controllable_plants:
+        if plant not in served:
+            p.add("inverter", f"controllable plant {plant!r} has no [[inverter]] entry")
+    if pmu_buses is not None:
+        have = {m.bus for m in site.pmus}
+        for bus in pmu_buses:
+            if bus not in have:
+                p.add("pmu", f"the scenario measures bus {bus!r} but no [[pmu]] serves it")
+    if p.items:
+        raise ConfigError(p.items, source=site.source)
