@@ -1,0 +1,483 @@
+"""The control loop: one piece of code for simulation and live operation.
+
+Every second the measurement source hands the loop one row (:meth:`ControlLoop.ingest`);
+every period (:meth:`ControlLoop.cycle`) the loop
+
+1. feeds the recursive estimator the 1-s regressors that arrived since the last cycle
+   (so RLS runs once per second of data; the window of ``window_s`` seconds keeps the
+   recent rows and the estimator re-estimates the noise from its last ``window_s``
+   a-priori residuals),
+2. reads the coefficients and their intervals at the measured nodes w.r.t. the plants,
+3. forecasts the plants' maximum power (persistence of ``ghi`` and ``temp_air``),
+4. asks the disturbance margin for the limit tightening,
+5. solves the controller, and
+6. returns setpoints, or keeps the previous ones (a *fallback*) when the cycle fails, is
+   late, or the data are stale.
+
+What differs between simulation and live operation (the measurement source, the actuator and
+the clock) stays outside this module.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from voltsense.control import (
+    ControlInputs,
+    Controller,
+    DisturbanceMargin,
+    PlantSpec,
+    Setpoints,
+)
+from voltsense.control.types import USABLE_STATUSES
+from voltsense.errors import ConfigError, VoltsenseError
+from voltsense.estimation import FeatureLayout, RecursiveLeastSquares, build_regressors
+from voltsense.loop.window import MeasurementWindow
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+MppForecaster = Callable[[float, float, int], FloatArray]
+"""``(ghi, temp_air, second) -> p_mpp_kw (n_pv,)``: the plants' maximum power forecast."""
+
+FallbackReason = Literal["", "solver_failed", "invalid_input", "deadline", "stale", "error"]
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """Timing and limits of the loop.
+
+    Parameters
+    ----------
+    period_s : int
+        Control period [s] (30 in the paper).
+    window_s : int
+        Measurement window [s] (300 in the paper): rows kept, and the noise window of RLS.
+    deadline_s : float
+        Computation budget of a cycle [s]; a later result is discarded (fallback).
+    v_min_pu, v_max_pu : float
+        Voltage limits [pu].
+    confidence : float
+        Confidence of the coefficient intervals.
+    stale_after_s : float
+        Data older than this at cycle time make the cycle a fallback ("stale") [s].
+    """
+
+    period_s: int = 30
+    window_s: int = 300
+    deadline_s: float = 30.0
+    v_min_pu: float = 0.96
+    v_max_pu: float = 1.04
+    confidence: float = 0.99
+    stale_after_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not (isinstance(self.period_s, int) and self.period_s >= 1):
+            problems.append(f"period_s={self.period_s!r} must be an integer >= 1 [s]")
+        if not (isinstance(self.window_s, int) and self.window_s >= self.period_s):
+            problems.append(f"window_s={self.window_s!r} must be an integer >= period_s [s]")
+        if not (self.deadline_s > 0):
+            problems.append(f"deadline_s={self.deadline_s!r} must be > 0 [s]")
+        if not (0 < self.v_min_pu < self.v_max_pu):
+            problems.append(
+                f"limits must satisfy 0 < v_min_pu < v_max_pu, got {self.v_min_pu}, {self.v_max_pu}"
+            )
+        if not (0 < self.confidence < 1):
+            problems.append(f"confidence={self.confidence!r} must lie in (0, 1)")
+        if problems:
+            raise ConfigError(problems, source="loop settings")
+
+
+@dataclass(frozen=True)
+class CycleRecord:
+    """What one cycle did (one row of the cycle log).
+
+    Attributes
+    ----------
+    second : int
+        Cycle time [s on the loop's clock].
+    p_kw, q_kvar : (n_pv,)
+        Setpoints in force after the cycle [kW], [kvar] (the previous ones on fallback).
+    status : str
+        The controller's status, or ``"fallback"``.
+    fallback : bool
+        True when the previous setpoints were kept.
+    reason : str
+        Why the cycle fell back (empty otherwise).
+    cycle_ms : float
+        Wall time of the cycle [ms] (estimation, forecast, margin, solve).
+    solve_ms : float
+        Solver time alone [ms].
+    kp_pu_per_kw, kq_pu_per_kvar : (n_out, n_p), (n_out, n_q)
+        Coefficient estimates after this cycle's update (all outputs, all injections).
+    dkp_pu_per_kw, dkq_pu_per_kvar : same shapes
+        Their half-widths at the loop's confidence.
+    p_mpp_kw : (n_pv,)
+        MPP forecast used [kW].
+    margin_upper_pu, margin_lower_pu : (n_meas,)
+        Disturbance margins used [pu].
+    slack_pu : (n_meas,)
+        The controller's voltage slack (> 0: a violation it could not prevent) [pu].
+    rls_updates : int
+        1-s regressor rows fed to the estimator in this cycle.
+    """
+
+    second: int
+    p_kw: FloatArray
+    q_kvar: FloatArray
+    status: str
+    fallback: bool
+    reason: str
+    cycle_ms: float
+    solve_ms: float
+    kp_pu_per_kw: FloatArray
+    kq_pu_per_kvar: FloatArray
+    dkp_pu_per_kw: FloatArray
+    dkq_pu_per_kvar: FloatArray
+    p_mpp_kw: FloatArray
+    margin_upper_pu: FloatArray
+    margin_lower_pu: FloatArray
+    slack_pu: FloatArray
+    rls_updates: int
+
+
+@dataclass
+class LoopCounters:
+    """Running totals of the loop (reported by ``simulate`` and ``run``)."""
+
+    cycles: int = 0
+    fallbacks: int = 0
+    fallback_reasons: dict[str, int] = field(default_factory=dict)
+    rls_updates: int = 0
+    rows_ingested: int = 0
+
+
+class ControlLoop:
+    """Estimator + forecaster + margin + controller + deadline and fallback.
+
+    Parameters
+    ----------
+    plants : sequence of PlantSpec
+        Controllable plants; each plant's bus must be an injection bus.
+    pmu_buses : sequence of str
+        Buses whose voltage magnitude is measured, the slack first.
+    injection_buses : sequence of str
+        Buses whose P and Q are measured.
+    controller : Controller
+        From :func:`voltsense.control.make_controller`.
+    estimator : RecursiveLeastSquares
+        Seeded estimator whose features follow ``layout``.
+    layout : FeatureLayout
+        Outputs = ``pmu_buses[1:]``, p features = ``injection_buses``, q features =
+        ``q_buses``, and the slack regressor if the estimator has one.
+    mpp_forecaster : callable
+        ``(ghi, temp_air, second) -> p_mpp_kw``.
+    settings : LoopSettings
+    margin : DisturbanceMargin, optional
+        Without one, the margins are zero (the paper's formulation).
+    clock : callable
+        Monotonic clock [s] used to time cycles (``time.perf_counter``).
+    """
+
+    def __init__(
+        self,
+        *,
+        plants: Sequence[PlantSpec],
+        pmu_buses: Sequence[str],
+        injection_buses: Sequence[str],
+        controller: Controller,
+        estimator: RecursiveLeastSquares,
+        layout: FeatureLayout,
+        mpp_forecaster: MppForecaster,
+        settings: LoopSettings,
+        margin: DisturbanceMargin | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self.plants = tuple(plants)
+        self.pmu_buses = tuple(pmu_buses)
+        self.injection_buses = tuple(injection_buses)
+        self.controller = controller
+        self.estimator = estimator
+        self.layout = layout
+        self.mpp_forecaster = mpp_forecaster
+        self.settings = settings
+        self.margin = margin
+        self.clock = clock
+        problems = []
+        out = self.pmu_buses[1:]
+        if tuple(layout.output_buses) != out:
+            problems.append(
+                f"layout outputs {layout.output_buses} must be the PMU buses "
+                f"without the slack {out}"
+            )
+        if tuple(layout.p_buses) != self.injection_buses:
+            problems.append(
+                f"layout p features {layout.p_buses} must be the injection buses "
+                f"{self.injection_buses}"
+            )
+        self._plant_inj = []
+        for plant in self.plants:
+            if plant.bus not in self.injection_buses:
+                problems.append(
+                    f"plant {plant.name!r} at {plant.bus}: its bus must be an "
+                    f"injection (power-measured) bus; have {self.injection_buses}"
+                )
+            else:
+                self._plant_inj.append(self.injection_buses.index(plant.bus))
+        if (estimator.n_features, estimator.n_outputs) != (layout.n_features, layout.n_outputs):
+            problems.append("estimator and layout disagree on the numbers of features/outputs")
+        if problems:
+            raise ConfigError(problems, source="control loop")
+        self._plant_p_col = np.array(self._plant_inj, dtype=np.int64)
+        self._plant_q_col = np.array(
+            [layout.q_buses.index(p.bus) if p.bus in layout.q_buses else -1 for p in self.plants],
+            dtype=np.int64,
+        )
+        self.window = MeasurementWindow(
+            settings.window_s, len(self.pmu_buses), len(self.injection_buses)
+        )
+        self._processed = 0  # absolute row number of the last row differenced into RLS
+        self.counters = LoopCounters()
+        n_pv = len(self.plants)
+        self.setpoint_p_kw = np.array([p.s_kva for p in self.plants], dtype=float)
+        self.setpoint_q_kvar = np.zeros(n_pv)
+        self._last_valid_second: int | None = None
+
+    # -- data in ----------------------------------------------------------------------------
+
+    def ingest(
+        self,
+        second: ArrayLike,
+        vm_pu: ArrayLike,
+        p_kw: ArrayLike,
+        q_kvar: ArrayLike,
+        ghi: ArrayLike,
+        temp_air: ArrayLike,
+    ) -> int:
+        """Take one 1-s measurement row, or a block of rows (time first).
+
+        ``vm_pu`` is at ``pmu_buses``, ``p_kw``/``q_kvar`` at ``injection_buses``; NaN marks
+        a missing value (a dropout), which the estimator skips and never interpolates.
+        Returns the number of rows accepted (duplicates and late rows are counted, not kept).
+        """
+        sec = np.atleast_1d(np.asarray(second, dtype=np.int64))
+        vm = np.asarray(vm_pu, dtype=float).reshape(sec.size, -1)
+        p = np.asarray(p_kw, dtype=float).reshape(sec.size, -1)
+        q = np.asarray(q_kvar, dtype=float).reshape(sec.size, -1)
+        accepted = self.window.append(sec, vm, p, q, ghi, temp_air)
+        if accepted:
+            self.counters.rows_ingested += accepted
+            tail = slice(sec.size - accepted, None)
+            complete = np.isfinite(vm[tail]).all(axis=1) & np.isfinite(p[tail]).all(axis=1)
+            if complete.any():
+                self._last_valid_second = int(sec[tail][complete][-1])
+            if self.margin is not None:
+                self.margin.update(
+                    vm[tail][:, 1:],
+                    p[tail][:, self._plant_p_col],
+                    self._plant_q(q[tail]),
+                )
+        return accepted
+
+    def _plant_q(self, q_inj: FloatArray) -> FloatArray:
+        cols = np.array([self.injection_buses.index(p.bus) for p in self.plants], dtype=np.int64)
+        return q_inj[:, cols] if cols.size else q_inj[:, :0]
+
+    # -- the cycle --------------------------------------------------------------------------
+
+    def _update_estimator(self) -> int:
+        # Difference across the boundary: include the last row already processed.
+        rows = self.window.since(max(self._processed - 1, 0))
+        self._processed = self.window.rows_written
+        if rows.second.size < 2:
+            return 0
+        reg = build_regressors(
+            rows.vm_pu[:, 1:],
+            rows.p_kw,
+            rows.q_kvar[:, [self.injection_buses.index(b) for b in self.layout.q_buses]],
+            vm_slack_pu=rows.vm_pu[:, 0],
+            slack_regressor=self.layout.slack_bus is not None,
+            timestamps=rows.second.astype(float),
+            max_step_s=1.5,
+        )
+        if reg.n_samples:
+            self.estimator.update(reg.H, reg.Gamma)
+        return int(reg.n_samples)
+
+    def cycle(
+        self,
+        second: int,
+        *,
+        true_coefficients: tuple[ArrayLike, ArrayLike] | None = None,
+    ) -> CycleRecord:
+        """Run one control cycle at ``second`` and return what it did.
+
+        Parameters
+        ----------
+        second : int
+            Cycle time on the loop's clock [s].
+        true_coefficients : (kp, kq), optional
+            For the ``oracle`` baseline only: the true coefficients of the measured nodes
+            w.r.t. the plants, shaped ``(n_meas, n_pv)``; used instead of the estimates, with
+            zero half-widths.
+        """
+        start = self.clock()
+        n_updates = 0
+        setpoints: Setpoints | None = None
+        reason: FallbackReason = ""
+        blocks = hw = None
+        p_mpp = np.full(len(self.plants), np.nan)
+        m_up = m_lo = np.zeros(len(self.pmu_buses) - 1)
+        try:
+            n_updates = self._update_estimator()
+            blocks = self.layout.split(self.estimator.coef)
+            hw = self.layout.split(self.estimator.half_width(self.settings.confidence))
+            stale = (
+                self._last_valid_second is None
+                or second - self._last_valid_second > self.settings.stale_after_s
+            )
+            if stale:
+                reason = "stale"
+            else:
+                inputs, p_mpp, m_up, m_lo = self._inputs(second, blocks, hw, true_coefficients)
+                setpoints = self.controller.solve(inputs)
+                if setpoints.status not in USABLE_STATUSES:
+                    reason = (
+                        "invalid_input" if setpoints.status == "invalid_input" else "solver_failed"
+                    )
+        except VoltsenseError as exc:
+            log.error("cycle at %s s failed: %s", second, exc)
+            reason = "error"
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+            log.exception("cycle at %s s failed unexpectedly: %s", second, exc)
+            reason = "error"
+        elapsed_s = self.clock() - start
+        if not reason and elapsed_s > self.settings.deadline_s:
+            reason = "deadline"
+        self.counters.cycles += 1
+        self.counters.rls_updates += n_updates
+        if reason or setpoints is None:
+            reason = reason or "error"
+            self.counters.fallbacks += 1
+            self.counters.fallback_reasons[reason] = (
+                self.counters.fallback_reasons.get(reason, 0) + 1
+            )
+            log.warning("cycle at %s s: fallback (%s), previous setpoints kept", second, reason)
+        else:
+            self.setpoint_p_kw = np.asarray(setpoints.p_kw, dtype=float).copy()
+            self.setpoint_q_kvar = np.asarray(setpoints.q_kvar, dtype=float).copy()
+        n_out = self.layout.n_outputs
+        empty_p = np.full((n_out, len(self.layout.p_buses)), np.nan)
+        empty_q = np.full((n_out, len(self.layout.q_buses)), np.nan)
+        return CycleRecord(
+            second=int(second),
+            p_kw=self.setpoint_p_kw.copy(),
+            q_kvar=self.setpoint_q_kvar.copy(),
+            status="fallback" if reason else str(setpoints.status if setpoints else "fallback"),
+            fallback=bool(reason),
+            reason=reason,
+            cycle_ms=elapsed_s * 1000.0,
+            solve_ms=float(setpoints.solve_ms) if setpoints is not None else math.nan,
+            kp_pu_per_kw=blocks.kp_pu_per_kw if blocks is not None else empty_p,
+            kq_pu_per_kvar=blocks.kq_pu_per_kvar if blocks is not None else empty_q,
+            dkp_pu_per_kw=hw.kp_pu_per_kw if hw is not None else empty_p,
+            dkq_pu_per_kvar=hw.kq_pu_per_kvar if hw is not None else empty_q,
+            p_mpp_kw=p_mpp,
+            margin_upper_pu=np.asarray(m_up, dtype=float),
+            margin_lower_pu=np.asarray(m_lo, dtype=float),
+            slack_pu=(
+                np.asarray(setpoints.slack_pu, dtype=float)
+                if setpoints is not None
+                else np.zeros(n_out)
+            ),
+            rls_updates=n_updates,
+        )
+
+    def _latest(self, values: FloatArray) -> FloatArray:
+        """Latest finite value of each column of the window (NaN if none)."""
+        out = np.full(values.shape[1], np.nan)
+        for k in range(values.shape[1]):
+            finite = np.flatnonzero(np.isfinite(values[:, k]))
+            if finite.size:
+                out[k] = values[finite[-1], k]
+        return out
+
+    def _inputs(
+        self,
+        second: int,
+        blocks: Any,
+        hw: Any,
+        true_coefficients: tuple[ArrayLike, ArrayLike] | None,
+    ) -> tuple[ControlInputs, FloatArray, FloatArray, FloatArray]:
+        rows = self.window.since(self.window.rows_written - self.settings.period_s)
+        vm = self._latest(rows.vm_pu)[1:]
+        p_inj = self._latest(rows.p_kw)
+        q_inj = self._latest(rows.q_kvar)
+        p_meas = p_inj[self._plant_p_col]
+        q_meas = q_inj[[self.injection_buses.index(p.bus) for p in self.plants]]
+        ghi = self._latest(rows.ghi[:, None])[0]
+        temp = self._latest(rows.temp_air[:, None])[0]
+        p_mpp = np.asarray(self.mpp_forecaster(ghi, temp, second), dtype=float)
+        if true_coefficients is not None:
+            kp = np.asarray(true_coefficients[0], dtype=float)
+            kq = np.asarray(true_coefficients[1], dtype=float)
+            dkp = np.zeros_like(kp)
+            dkq = np.zeros_like(kq)
+        else:
+            kp = blocks.kp_pu_per_kw[:, self._plant_p_col]
+            dkp = hw.kp_pu_per_kw[:, self._plant_p_col]
+            kq = np.zeros_like(kp)
+            dkq = np.zeros_like(kp)
+            for j, col in enumerate(self._plant_q_col):
+                if col >= 0:
+                    kq[:, j] = blocks.kq_pu_per_kvar[:, col]
+                    dkq[:, j] = hw.kq_pu_per_kvar[:, col]
+        if self.margin is not None:
+            margin = self.margin.margin(kp, kq)
+            m_up, m_lo = margin.upper_pu, margin.lower_pu
+        else:
+            m_up = m_lo = np.zeros(vm.size)
+        inputs = ControlInputs(
+            vm_pu=vm,
+            kp_pu_per_kw=kp,
+            kq_pu_per_kvar=kq,
+            dkp_pu_per_kw=dkp,
+            dkq_pu_per_kvar=dkq,
+            p_meas_kw=p_meas,
+            q_meas_kvar=q_meas,
+            p_mpp_kw=p_mpp,
+            v_min_pu=self.settings.v_min_pu,
+            v_max_pu=self.settings.v_max_pu,
+            margin_upper_pu=m_up,
+            margin_lower_pu=m_lo,
+        )
+        return inputs, p_mpp, np.asarray(m_up, dtype=float), np.asarray(m_lo, dtype=float)
+
+    # -- checkpoint -------------------------------------------------------------------------
+
+    def state(self) -> dict[str, Any]:
+        """JSON-able state to resume after a restart (estimator and setpoints)."""
+        return {
+            "estimator": self.estimator.state(),
+            "setpoint_p_kw": self.setpoint_p_kw.tolist(),
+            "setpoint_q_kvar": self.setpoint_q_kvar.tolist(),
+            "cycles": self.counters.cycles,
+            "fallbacks": self.counters.fallbacks,
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Resume from :meth:`state`: the estimator and the setpoints in force."""
+        self.estimator = RecursiveLeastSquares.from_state(state["estimator"])
+        self.setpoint_p_kw = np.asarray(state["setpoint_p_kw"], dtype=float)
+        self.setpoint_q_kvar = np.asarray(state["setpoint_q_kvar"], dtype=float)
+        self.counters.cycles = int(state.get("cycles", 0))
+        self.counters.fallbacks = int(state.get("fallbacks", 0))

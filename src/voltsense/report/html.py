@@ -1,0 +1,141 @@
+"""``report.html``: one self-contained page (figures embedded) a person can open offline."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from voltsense import __version__
+from voltsense.simulation.result import PAPER_COEFFICIENTS, SimulationResult, coefficient_name
+
+# The paper's Table II (RLS-SF on the real microgrid), for side-by-side reading.
+PAPER_TABLE_II = {
+    "Kp[B09,B03]": (0.88, 1.0, 11.75, 11.75),
+    "Kp[B09,B09]": (0.37, 1.0, 3.60, 3.60),
+    "Kp[B11,B03]": (0.95, 1.0, 11.03, 11.03),
+    "Kp[B11,B11]": (0.13, 0.9, 0.78, 1.44),
+}
+
+STYLE = """
+body { font-family: system-ui, sans-serif; max-width: 1050px; margin: 2em auto; color: #222; }
+h1 { font-size: 1.6em; } h2 { margin-top: 1.6em; border-bottom: 1px solid #ddd; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
+th, td { border: 1px solid #ccc; padding: 3px 8px; text-align: right; }
+th:first-child, td:first-child { text-align: left; }
+img { max-width: 100%; border: 1px solid #eee; margin: 0.4em 0; }
+pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.8em; max-height: 28em; }
+.note { color: #555; font-size: 0.9em; }
+"""
+
+
+def _img(path: Path) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
+
+
+def _table(frame: pd.DataFrame, *, floatfmt: str = "{:.4g}") -> str:
+    return frame.to_html(border=0, float_format=floatfmt.format, na_rep="–")
+
+
+def estimation_table(result: SimulationResult) -> pd.DataFrame:
+    """The paper's Table II form for the paper's four coefficients (and the paper's values)."""
+    rows = []
+    est = result.metrics.get("estimation", {})
+    for bus, wrt in PAPER_COEFFICIENTS:
+        name = coefficient_name("p", bus, wrt)
+        if name not in est:
+            continue
+        m = est[name]
+        paper = PAPER_TABLE_II.get(name, (float("nan"),) * 4)
+        rows.append(
+            {
+                "coefficient": name,
+                "RMSE": m["rmse"],
+                "PICP": m["picp"],
+                "CWC": m["cwc"],
+                "PINAW": m["pinaw"],
+                "paper RMSE": paper[0],
+                "paper PICP": paper[1],
+                "paper CWC": paper[2],
+                "paper PINAW": paper[3],
+            }
+        )
+    return pd.DataFrame(rows).set_index("coefficient") if rows else pd.DataFrame()
+
+
+def control_table(result: SimulationResult) -> pd.DataFrame:
+    """Voltages with and without control, curtailment and timing as one table."""
+    m = result.metrics
+    rows = {
+        f"with control ({result.controller})": m["voltage"],
+        "without control": m["voltage_no_control"],
+    }
+    return pd.DataFrame(rows).T
+
+
+def write_report(
+    path: Path,
+    result: SimulationResult,
+    figures: Sequence[Path],
+    *,
+    comparison: pd.DataFrame | None = None,
+    comparison_figure: Path | None = None,
+) -> Path:
+    """Write ``report.html`` for one run (and the controller comparison, if given)."""
+    m = result.metrics
+    parts: list[str] = [
+        "<!doctype html><html><head><meta charset='utf-8'>",
+        f"<title>voltsense report: {html.escape(result.scenario_name)}</title>",
+        f"<style>{STYLE}</style></head><body>",
+        f"<h1>voltsense: {html.escape(result.scenario_name)}, controller "
+        f"<code>{html.escape(result.controller)}</code></h1>",
+        f"<p class='note'>voltsense {html.escape(__version__)}; a simulated day on the grid twin. "
+        "Voltages are the twin's true voltages at all buses; estimates are judged against the "
+        "twin's model-based coefficients at each cycle.</p>",
+        "<h2>Control summary</h2>",
+        _table(control_table(result)),
+        _table(pd.DataFrame([m["curtailment"]], index=["PV energy"])),
+        _table(pd.DataFrame([m["timing"]], index=["cycles"])),
+    ]
+    if comparison is not None:
+        parts += [
+            "<h2>Controllers compared (same scenario, same sensors)</h2>",
+            _table(comparison.set_index("controller")),
+        ]
+        if comparison_figure is not None and comparison_figure.exists():
+            parts.append(_img(comparison_figure))
+    table = estimation_table(result)
+    if len(table):
+        parts += [
+            "<h2>Estimation (paper Table II form)</h2>",
+            "<p class='note'>RMSE = ‖X_true − X̂‖/‖X_true‖ over the cycles; PICP, PINAW, CWC as "
+            "in DESIGN section 2 (α = 0.99, ν = 50). Paper columns: the real microgrid.</p>",
+            _table(table),
+        ]
+    parts.append("<h2>Figures</h2>")
+    parts += [_img(p) for p in figures if p.exists()]
+    parts += [
+        "<h2>Scenario</h2>",
+        f"<pre>{html.escape(result.scenario_toml)}</pre>",
+        "<h2>metrics.json</h2>",
+        f"<pre>{html.escape(json.dumps(_rounded(m), indent=2))}</pre>",
+        "</body></html>",
+    ]
+    path.write_text("\n".join(parts), encoding="utf-8")
+    return path
+
+
+def _rounded(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return float(f"{obj:.6g}")
+    if isinstance(obj, dict):
+        return {k: _rounded(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_rounded(v) for v in obj]
+    return obj

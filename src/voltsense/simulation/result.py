@@ -1,0 +1,124 @@
+"""The named result of a simulated day: what the twin did, what the loop saw and decided."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+# The paper's Table II coefficients: (output bus, injection bus).
+PAPER_COEFFICIENTS: tuple[tuple[str, str], ...] = (
+    ("B09", "B03"),
+    ("B09", "B09"),
+    ("B11", "B03"),
+    ("B11", "B11"),
+)
+
+
+def coefficient_name(kind: str, bus: str, wrt_bus: str) -> str:
+    """``Kp[B09,B03]``-style name of a coefficient (``kind`` is ``"p"`` or ``"q"``)."""
+    return f"K{kind}[{bus},{wrt_bus}]"
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """Everything a simulated day produced. Arrays are time-first, 1 s per row.
+
+    Attributes
+    ----------
+    controller : str
+        Controller name.
+    index : pandas.DatetimeIndex
+        UTC time of each second.
+    bus_names, pmu_buses, injection_buses, plant_names, plant_buses : tuple of str
+    vm_pu, vm_no_control_pu : (T, n_bus)
+        True voltages of the twin with this controller and without control [pu].
+    vm_meas_pu : (T, n_pmu)
+        Measured voltage magnitudes (what the loop saw) [pu].
+    p_meas_kw, q_meas_kvar : (T, n_inj)
+        Measured injections at the injection buses [kW], [kvar].
+    p_uncontrolled_kw, q_uncontrolled_kvar : (T, n_inj)
+        True uncontrollable injections at the injection buses (plants excluded).
+    p_mpp_kw : (T, n_pv)
+        True maximum power available to each controllable plant [kW].
+    p_pv_kw, q_pv_kvar : (T, n_pv)
+        What each plant delivered [kW], [kvar].
+    p_set_kw, q_set_kvar : (T, n_pv)
+        Setpoints in force (``inf`` = no cap) [kW], [kvar].
+    vm_slack_pu : (T,)
+    cycles : pandas.DataFrame
+        One row per control cycle (time, status, fallback, reason, cycle_ms, solve_ms,
+        margins, slack).
+    coefficients : pandas.DataFrame
+        Long form, one row per cycle and reported coefficient: ``timestamp, name, kind, bus,
+        wrt_bus, coef, half_width, true``.
+    metrics : dict
+        The content of ``metrics.json`` (DESIGN section 5).
+    """
+
+    controller: str
+    scenario_name: str
+    scenario_toml: str
+    index: pd.DatetimeIndex
+    bus_names: tuple[str, ...]
+    pmu_buses: tuple[str, ...]
+    injection_buses: tuple[str, ...]
+    plant_names: tuple[str, ...]
+    plant_buses: tuple[str, ...]
+    v_min_pu: float
+    v_max_pu: float
+    vm_pu: FloatArray
+    vm_no_control_pu: FloatArray
+    vm_meas_pu: FloatArray
+    p_meas_kw: FloatArray
+    q_meas_kvar: FloatArray
+    p_uncontrolled_kw: FloatArray
+    q_uncontrolled_kvar: FloatArray
+    p_mpp_kw: FloatArray
+    p_pv_kw: FloatArray
+    q_pv_kvar: FloatArray
+    p_set_kw: FloatArray
+    q_set_kvar: FloatArray
+    vm_slack_pu: FloatArray
+    cycles: pd.DataFrame
+    coefficients: pd.DataFrame
+    metrics: dict[str, Any]
+
+    def timeseries(self) -> pd.DataFrame:
+        """The 1-s time series as one wide frame (the content of ``timeseries.parquet``).
+
+        Estimates, half-widths and true values of the reported coefficients are those of the
+        latest cycle (held between cycles).
+        """
+        cols: dict[str, Any] = {"vm_slack_pu": self.vm_slack_pu}
+        for k, bus in enumerate(self.bus_names):
+            cols[f"vm_pu.{bus}"] = self.vm_pu[:, k]
+        for k, bus in enumerate(self.bus_names):
+            cols[f"vm_no_control_pu.{bus}"] = self.vm_no_control_pu[:, k]
+        for k, bus in enumerate(self.pmu_buses):
+            cols[f"vm_meas_pu.{bus}"] = self.vm_meas_pu[:, k]
+        for k, bus in enumerate(self.injection_buses):
+            cols[f"p_meas_kw.{bus}"] = self.p_meas_kw[:, k]
+            cols[f"q_meas_kvar.{bus}"] = self.q_meas_kvar[:, k]
+            cols[f"p_uncontrolled_kw.{bus}"] = self.p_uncontrolled_kw[:, k]
+            cols[f"q_uncontrolled_kvar.{bus}"] = self.q_uncontrolled_kvar[:, k]
+        for k, name in enumerate(self.plant_names):
+            cols[f"p_mpp_kw.{name}"] = self.p_mpp_kw[:, k]
+            cols[f"p_pv_kw.{name}"] = self.p_pv_kw[:, k]
+            cols[f"q_pv_kvar.{name}"] = self.q_pv_kvar[:, k]
+            cols[f"p_set_kw.{name}"] = self.p_set_kw[:, k]
+            cols[f"q_set_kvar.{name}"] = self.q_set_kvar[:, k]
+        frame = pd.DataFrame(cols, index=self.index)
+        frame.index.name = "timestamp"
+        if len(self.coefficients):
+            wide = self.coefficients.pivot_table(
+                index="timestamp", columns="name", values=["coef", "half_width", "true"]
+            )
+            wide.columns = [f"{value}.{name}" for value, name in wide.columns]
+            frame = frame.join(wide.reindex(frame.index, method="ffill"))
+        return frame

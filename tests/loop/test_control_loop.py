@@ -1,0 +1,166 @@
+"""The control loop on a synthetic linear grid: estimation, control, fallbacks, checkpoints."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from voltsense import ConfigError
+from voltsense.control import PlantSpec, make_controller
+from voltsense.estimation import build_regressors, seed_from_previous_period
+from voltsense.loop import ControlLoop, LoopSettings, MeasurementWindow
+
+PMU = ("S", "A", "B")
+INJ = ("A", "B")
+# True coefficients: voltage at A and B w.r.t. injections at A and B [pu/kW].
+KP = np.array([[0.0010, 0.0006], [0.0006, 0.0015]])
+KQ = KP * 0.3
+
+
+def _grid(p: np.ndarray, q: np.ndarray, v0: np.ndarray) -> np.ndarray:
+    """Linear twin: |v| = v0 + Kp p + Kq q at A and B; slack row first."""
+    v = v0[:, None] + p @ KP.T + q @ KQ.T
+    return np.column_stack([v0, v])
+
+
+def _seeded_loop(controller="robust", *, settings=None, clock=None):
+    rng = np.random.default_rng(0)
+    n = 3000
+    p = np.cumsum(rng.normal(0, 0.5, (n, 2)), axis=0)
+    q = np.cumsum(rng.normal(0, 0.3, (n, 2)), axis=0)
+    v0 = 1.0 + np.cumsum(rng.normal(0, 1e-5, n))
+    vm = _grid(p, q, v0) + rng.normal(0, 1e-5, (n, 3))
+    reg = build_regressors(
+        vm[:, 1:],
+        p,
+        q,
+        vm_slack_pu=vm[:, 0],
+        output_buses=PMU[1:],
+        injection_buses=INJ,
+        slack_bus="S",
+    )
+    seed = seed_from_previous_period(reg.H, reg.Gamma, method="sf")
+    plants = [
+        PlantSpec("PV_A", "A", s_kva=30.0, pf_min=0.9, q_control=True),
+        PlantSpec("PV_B", "B", s_kva=30.0, q_control=False),
+    ]
+    kwargs = {"xi": 2.0} if controller == "robust" else {}
+    loop = ControlLoop(
+        plants=plants,
+        pmu_buses=PMU,
+        injection_buses=INJ,
+        controller=make_controller(controller, plants, 2, **kwargs),
+        estimator=seed.estimator,
+        layout=reg.layout,
+        mpp_forecaster=lambda ghi, temp, second: np.array([25.0, 25.0]),
+        settings=settings or LoopSettings(period_s=30, window_s=300, v_max_pu=1.04),
+        **({"clock": clock} if clock else {}),
+    )
+    return loop
+
+
+def _feed(loop, seconds, p, q, v0=1.02, noise=1e-5, seed=1):
+    rng = np.random.default_rng(seed)
+    n = len(seconds)
+    v0s = np.full(n, v0)
+    vm = _grid(p, q, v0s) + rng.normal(0, noise, (n, 3))
+    loop.ingest(seconds, vm, p, q, np.full(n, 800.0), np.full(n, 25.0))
+
+
+def test_loop_curtails_to_keep_voltage_below_limit():
+    loop = _seeded_loop()
+    rng = np.random.default_rng(2)
+    p_set = np.array([25.0, 25.0])
+    second = 0
+    for _ in range(20):
+        secs = np.arange(second, second + 30)
+        p = np.minimum(p_set, 25.0) + rng.normal(0, 0.3, (30, 2))
+        q = np.column_stack([np.full(30, loop.setpoint_q_kvar[0]), np.zeros(30)])
+        _feed(loop, secs, p, q)
+        second += 30
+        record = loop.cycle(second)
+        assert not record.fallback
+        p_set = record.p_kw
+    # At the setpoints the true voltage respects 1.04 pu (the robust margin covers noise).
+    v = _grid(p_set[None], np.array([[loop.setpoint_q_kvar[0], 0.0]]), np.array([1.02]))[0, 1:]
+    assert np.all(v <= 1.04 + 1e-4)
+    # Without control both plants at 25 kW would give 1.02 + 0.04 = 1.06 pu at A: it curtailed.
+    assert p_set.sum() < 50.0
+    assert loop.counters.cycles == 20 and loop.counters.fallbacks == 0
+    assert loop.counters.rls_updates >= 20 * 29
+
+
+def test_stale_data_falls_back_and_keeps_setpoints():
+    loop = _seeded_loop()
+    secs = np.arange(0, 30)
+    _feed(loop, secs, np.full((30, 2), 20.0), np.zeros((30, 2)))
+    first = loop.cycle(30)
+    assert not first.fallback
+    # No data for a minute: the next cycle is stale.
+    record = loop.cycle(90)
+    assert record.fallback and record.reason == "stale"
+    np.testing.assert_array_equal(record.p_kw, first.p_kw)
+    assert loop.counters.fallback_reasons == {"stale": 1}
+
+
+def test_late_cycle_counts_as_deadline_fallback():
+    ticks = itertools.count(step=5.0)  # every clock read advances 5 s
+    loop = _seeded_loop(settings=LoopSettings(deadline_s=1.0), clock=lambda: next(ticks))
+    _feed(loop, np.arange(30), np.full((30, 2), 20.0), np.zeros((30, 2)))
+    before = loop.setpoint_p_kw.copy()
+    record = loop.cycle(30)
+    assert record.fallback and record.reason == "deadline"
+    np.testing.assert_array_equal(record.p_kw, before)
+
+
+def test_nan_dropouts_are_skipped_not_interpolated():
+    loop = _seeded_loop()
+    p = np.full((30, 2), 20.0)
+    p[10:15] = np.nan
+    _feed(loop, np.arange(30), p, np.zeros((30, 2)))
+    record = loop.cycle(30)
+    # 29 differences minus the 6 that touch the NaN rows.
+    assert record.rls_updates == 29 - 6
+
+
+def test_duplicates_and_late_rows_are_counted_once():
+    window = MeasurementWindow(10, 2, 1)
+    ones = np.ones((3, 2))
+    assert window.append([1, 2, 3], ones, np.ones((3, 1)), np.ones((3, 1)), 1.0, 1.0) == 3
+    assert window.append([3], ones[:1], [[1.0]], [[1.0]], 1.0, 1.0) == 0
+    assert window.append([2], ones[:1], [[1.0]], [[1.0]], 1.0, 1.0) == 0
+    assert (window.duplicates, window.late, window.n_rows) == (1, 1, 3)
+
+
+def test_state_restores_estimator_and_setpoints():
+    loop = _seeded_loop()
+    _feed(loop, np.arange(30), np.full((30, 2), 20.0), np.zeros((30, 2)))
+    loop.cycle(30)
+    state = loop.state()
+    other = _seeded_loop()
+    other.restore(state)
+    np.testing.assert_allclose(other.estimator.coef, loop.estimator.coef)
+    np.testing.assert_array_equal(other.setpoint_p_kw, loop.setpoint_p_kw)
+
+
+def test_plant_bus_must_be_measured():
+    loop = _seeded_loop()
+    with pytest.raises(ConfigError, match="injection"):
+        ControlLoop(
+            plants=[PlantSpec("X", "Z", s_kva=10.0)],
+            pmu_buses=PMU,
+            injection_buses=INJ,
+            controller=loop.controller,
+            estimator=loop.estimator,
+            layout=loop.layout,
+            mpp_forecaster=loop.mpp_forecaster,
+            settings=loop.settings,
+        )
+
+
+def test_settings_list_every_problem():
+    with pytest.raises(ConfigError) as info:
+        LoopSettings(period_s=0, window_s=-1, v_min_pu=1.1, v_max_pu=1.0, confidence=2.0)
+    assert len(info.value.problems) == 4
