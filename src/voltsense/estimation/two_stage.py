@@ -102,8 +102,10 @@ def seed_from_previous_period(
     regularization : float or array_like, default 0
         Ridge ``λ`` of the seed LS, in feature units².
     relative_regularization : float, default 0
-        Extra ridge relative to each feature's energy: ``λ_j += r·Σ_t h_tj²``
-        (e.g. 1e-6 keeps a collinear or unexcited seed solvable at negligible bias).
+        Extra ridge relative to each feature's energy: ``λ_j += r·M·d_j²`` with ``d`` the
+        feature scale (``= r·Σ_t h_tj²`` for the RMS scale; a column without any
+        excitation gets the median scale). 1e-6 keeps a collinear or unexcited seed
+        solvable at negligible bias.
     forgetting, tau_min, tau_max, noise_window
         Passed to :class:`RecursiveLeastSquares`.
     feature_scale : "auto" or array_like, default "auto"
@@ -146,16 +148,16 @@ def seed_from_previous_period(
     rel = float(relative_regularization)
     if not rel >= 0:
         raise ConfigError(f"seed_from_previous_period: relative_regularization={rel} must be >= 0")
-    lam = np.broadcast_to(np.asarray(regularization, dtype=float), (h.shape[-1],)).copy()
-    if rel > 0:
-        lam = lam + rel * np.nansum(h * h, axis=0)
-    ls = least_squares(h, g, regularization=lam, feature_names=feature_names)
-
     if isinstance(feature_scale, str):
         check_choice("seed_from_previous_period", "feature_scale", feature_scale, ["auto"])
         d = feature_scale_from(h)
     else:
         d = np.asarray(feature_scale, dtype=float)
+    lam = np.broadcast_to(np.asarray(regularization, dtype=float), (h.shape[-1],)).copy()
+    if rel > 0:
+        # r·Σ_t h_tj² = r·M·d_j² for the RMS scale; an all-zero column gets the median scale.
+        lam = lam + rel * h.shape[0] * d**2
+    ls = least_squares(h, g, regularization=lam, feature_names=feature_names)
     p_scaled = ls.covariance * np.outer(d, d)
     options: dict[str, Any] = {}
     if method == "sf":

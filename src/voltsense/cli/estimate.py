@@ -1,0 +1,512 @@
+"""``voltsense estimate``: sensitivity coefficients with intervals from a measurement file.
+
+Reads a CSV or Parquet table (``timestamp``, ``vm_pu.<bus>``, ``p_kw.<bus>``,
+``q_kvar.<bus>``), seeds the estimator by least squares on the first part of the file,
+runs RLS-SF (or RLS-F) over the rest and writes, in ``--out``:
+
+* ``coefficients.parquet`` (or ``.csv``): long form ``timestamp, bus, wrt_bus, kind,
+  coef, half_width``, one set of rows per ``--every`` period with data;
+* ``summary.json``: what was read and skipped, the choices made, the final estimates;
+* ``coefficients.png``: the main coefficient of each output bus with its band.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from voltsense.errors import ConfigError, InputDataError
+from voltsense.estimation.regressors import FeatureLayout, build_regressors
+from voltsense.estimation.series import CoefficientSeries, track_coefficients
+from voltsense.estimation.two_stage import seed_from_previous_period
+from voltsense.measurement.table import MeasurementTable, read_measurement_table
+
+logger = logging.getLogger(__name__)
+
+EPILOG = """\
+input: a CSV or Parquet file with a 'timestamp' column (ISO 8601, time-zone aware or
+UTC) and columns vm_pu.<bus> [pu], p_kw.<bus> [kW] and q_kvar.<bus> [kvar]
+(generator sign: positive = into the grid). Rows with unparsable or duplicated
+timestamps or out of order are dropped; unparsable cells, NaN and gaps break the
+difference chain and are skipped; all of it is counted in the summary.
+
+outputs: every vm_pu bus except the slack. Slack (its voltage change is an extra
+regressor): --slack BUS, or by default the first vm_pu bus without p/q columns;
+'--slack none' uses no slack (every vm_pu bus is an output).
+
+examples:
+  voltsense estimate pmu.csv --out out/est
+  voltsense estimate day.parquet --out out/est --slack B01 --method f --every 1min
+  voltsense estimate day.csv --out out/est --seed-hours 2 --format csv --confidence 0.999
+"""
+
+MIN_SEED_FACTOR = 3  # seed rows needed per feature
+
+
+def parse_duration(text: str, *, option: str) -> pd.Timedelta:
+    """Parse ``30s``, ``5min``, ``1h`` or a bare number of seconds."""
+    value = text.strip()
+    try:
+        out = pd.Timedelta(seconds=float(value))
+    except ValueError:
+        try:
+            out = pd.Timedelta(value)
+        except ValueError:
+            raise ConfigError(
+                f"{option} {text!r}: not a duration (examples: 30s, 5min, 1h, 300)"
+            ) from None
+    if out <= pd.Timedelta(0):
+        raise ConfigError(f"{option} {text!r}: must be positive")
+    return out
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``estimate`` subcommand."""
+    parser = subparsers.add_parser(
+        "estimate",
+        help="estimate voltage sensitivity coefficients with intervals from a measurement file",
+        description="Estimate voltage sensitivity coefficients dV/dP, dV/dQ (and dV/dV_slack) "
+        "with confidence intervals from your own PMU or smart-meter measurements: least-squares "
+        "seed on the first part of the file, then recursive least squares.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("file", type=Path, metavar="FILE", help="CSV or Parquet measurement table")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    parser.add_argument(
+        "--slack",
+        default=None,
+        metavar="BUS",
+        help="slack bus (a vm_pu column), or 'none' (default: first vm_pu bus without p/q)",
+    )
+    parser.add_argument(
+        "--method", choices=["sf", "f"], default="sf", help="RLS-SF (default) or RLS-F"
+    )
+    parser.add_argument(
+        "--every", default="30s", metavar="DURATION", help="reporting period (default 30s)"
+    )
+    parser.add_argument(
+        "--window",
+        default="300s",
+        metavar="DURATION",
+        help="noise-variance window (default 300s)",
+    )
+    parser.add_argument(
+        "--confidence", type=float, default=0.99, help="interval confidence (default 0.99)"
+    )
+    parser.add_argument(
+        "--format", choices=["parquet", "csv"], default="parquet", help="coefficients file format"
+    )
+    parser.add_argument(
+        "--seed-hours",
+        type=float,
+        default=1.0,
+        metavar="H",
+        help="least-squares seed on the first H hours (at most half the data; default 1)",
+    )
+    parser.add_argument(
+        "--forgetting", type=float, default=None, metavar="MU", help="RLS-F forgetting factor"
+    )
+    parser.add_argument("--tau-min", type=float, default=None, help="RLS-SF lower eigenvalue bound")
+    parser.add_argument("--tau-max", type=float, default=None, help="RLS-SF upper eigenvalue bound")
+    parser.add_argument(
+        "--no-slack-regressor",
+        action="store_true",
+        help="exclude the slack from the outputs but do not use its voltage as a regressor "
+        "(the paper's variant)",
+    )
+    parser.add_argument(
+        "--excitation-threshold",
+        type=float,
+        default=None,
+        metavar="KW",
+        help="skip samples whose |dp| [kW] and |dq| [kvar] are all below this",
+    )
+    parser.add_argument(
+        "--regularization",
+        type=float,
+        default=1e-6,
+        metavar="REL",
+        help="seed ridge relative to each regressor's energy (default 1e-6)",
+    )
+    parser.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def choose_slack(
+    vm_buses: list[str], injection_buses: list[str], requested: str | None
+) -> tuple[str | None, str]:
+    """The slack bus and the rule that chose it (see the epilog)."""
+    if requested is not None:
+        if requested.lower() == "none":
+            return None, "none (--slack none)"
+        if requested not in vm_buses:
+            raise InputDataError(
+                f"--slack {requested}: no column vm_pu.{requested}; vm_pu buses: "
+                + ", ".join(vm_buses)
+            )
+        return requested, "--slack"
+    for bus in vm_buses:
+        if bus not in injection_buses:
+            return bus, "first vm_pu bus without p/q columns"
+    raise InputDataError(
+        "cannot choose the slack bus: every vm_pu bus also has p/q columns; pass --slack BUS "
+        "or --slack none"
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class EstimateOutcome:
+    """What :func:`estimate_table` computed."""
+
+    series: CoefficientSeries
+    summary: dict[str, Any]
+
+
+def _not_identifiable(frame: pd.DataFrame) -> list[str]:
+    """Columns whose value never changes between consecutive rows (no excitation)."""
+    out = []
+    for col in frame.columns:
+        d = np.diff(frame[col].to_numpy())
+        d = d[np.isfinite(d)]
+        if d.size == 0 or not np.any(d != 0):
+            out.append(str(col))
+    return out
+
+
+def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> EstimateOutcome:
+    """Seed, track and summarise; the numerical part of the command."""
+    every = parse_duration(args.every, option="--every")
+    window = parse_duration(args.window, option="--window")
+    if not 0.0 < args.confidence < 1.0:
+        raise ConfigError(f"--confidence {args.confidence}: must be strictly between 0 and 1")
+    if not args.seed_hours > 0:
+        raise ConfigError(f"--seed-hours {args.seed_hours}: must be positive")
+    rep = table.report
+    vm_buses = [str(c) for c in table.vm_pu.columns]
+    injection = table.injection_buses
+    slack, rule = choose_slack(vm_buses, injection, args.slack)
+    outputs = [b for b in vm_buses if b != slack]
+    if not outputs:
+        raise InputDataError(
+            f"{rep.source}: no output bus: the only vm_pu column is the slack {slack}"
+        )
+    use_slack = slack is not None and not args.no_slack_regressor
+    dead_p = _not_identifiable(table.p_kw)
+    dead_q = _not_identifiable(table.q_kvar)
+    dead = [f"p_kw.{b}" for b in dead_p] + [f"q_kvar.{b}" for b in dead_q]
+    if dead:
+        logger.warning(
+            "%s: no excitation in %s: their coefficients are not estimated",
+            rep.source,
+            ", ".join(dead),
+        )
+    p_buses = [str(b) for b in table.p_kw.columns if b not in dead_p]
+    q_buses = [str(b) for b in table.q_kvar.columns if b not in dead_q]
+    if not (p_buses or q_buses):
+        raise InputDataError(
+            f"{rep.source}: no p_kw/q_kvar column with any change: nothing to estimate from"
+        )
+    reg = build_regressors(
+        table.vm_pu[outputs].to_numpy(),
+        table.p_kw[p_buses].to_numpy().reshape(len(table.timestamp), len(p_buses)),
+        table.q_kvar[q_buses].to_numpy().reshape(len(table.timestamp), len(q_buses)),
+        vm_slack_pu=table.vm_pu[slack].to_numpy() if use_slack and slack is not None else None,
+        slack_regressor=use_slack,
+        timestamps=table.timestamp,
+        max_step_s=1.5 * rep.sampling_period_s,
+        excitation_threshold_kw=args.excitation_threshold,
+        output_buses=outputs,
+        injection_buses=p_buses,
+        q_buses=q_buses,
+        slack_bus=slack,
+    )
+    layout = reg.layout
+    n_feat = layout.n_features
+    times = table.timestamp[reg.index]
+    if reg.n_samples == 0:
+        raise InputDataError(
+            f"{rep.source}: no usable sample pair left ({rep.rows_usable} rows; "
+            f"{reg.n_dropped_gap} pairs across gaps, {reg.n_dropped_nan} with NaN, "
+            f"{reg.n_dropped_no_excitation} without excitation)"
+        )
+    boundary = (times[0] + pd.Timedelta(hours=args.seed_hours)).ceil(every)
+    n_seed = int(np.searchsorted(times.asi8, boundary.value, side="right"))
+    if n_seed > reg.n_samples // 2:
+        half = times[max(reg.n_samples // 2 - 1, 0)].ceil(every)
+        n_seed_half = int(np.searchsorted(times.asi8, half.value, side="right"))
+        logger.warning(
+            "%s: the seed period (%g h) would take more than half of the %d samples; "
+            "seeding on the first %d",
+            rep.source,
+            args.seed_hours,
+            reg.n_samples,
+            n_seed_half,
+        )
+        n_seed, boundary = n_seed_half, half
+    need = MIN_SEED_FACTOR * n_feat
+    if n_seed < need:
+        raise InputDataError(
+            f"{rep.source}: only {n_seed} usable samples in the seed period (up to "
+            f"{boundary.isoformat()}) for {n_feat} regressors; need at least {need}: "
+            "use a longer --seed-hours or a longer file"
+        )
+    period_s = rep.sampling_period_s
+    noise_window = max(round(window.total_seconds() / period_s), 2 * n_feat)
+    options: dict[str, Any] = {}
+    if args.method == "f":
+        if args.tau_min is not None or args.tau_max is not None:
+            raise ConfigError("--tau-min/--tau-max apply to --method sf")
+        options["forgetting"] = args.forgetting
+    else:
+        if args.forgetting is not None:
+            raise ConfigError("--forgetting applies to --method f")
+        options.update(tau_min=args.tau_min, tau_max=args.tau_max)
+    two = seed_from_previous_period(
+        reg.H[:n_seed],
+        reg.Gamma[:n_seed],
+        method=args.method,
+        relative_regularization=args.regularization,
+        noise_window=noise_window,
+        feature_names=layout.feature_names,
+        **options,
+    )
+    est = two.estimator
+    seed_snapshot = (est.coef, est.half_width(args.confidence), est.noise_variance)
+
+    online = reg.n_samples - n_seed
+    bar = None
+    if not args.no_progress and online > 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=online, unit="sample", desc="estimate", disable=None, leave=False)
+    try:
+        tracked = track_coefficients(
+            est,
+            reg.H[n_seed:],
+            reg.Gamma[n_seed:],
+            times[n_seed:],
+            layout=layout,
+            every=every,
+            confidence=args.confidence,
+            progress=bar.update if bar is not None else None,
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    series = CoefficientSeries(
+        timestamp=pd.DatetimeIndex([boundary]).append(tracked.timestamp).rename("timestamp"),
+        coef=np.concatenate([seed_snapshot[0][None], tracked.coef]),
+        half_width=np.concatenate([seed_snapshot[1][None], tracked.half_width]),
+        noise_variance=np.concatenate([seed_snapshot[2][None], tracked.noise_variance]),
+        n_samples=np.concatenate([[n_seed], tracked.n_samples]).astype(np.int64),
+        layout=layout,
+        confidence=float(args.confidence),
+    )
+    summary: dict[str, Any] = {
+        "input": rep.as_dict(),
+        "slack_bus": slack,
+        "slack_rule": rule,
+        "slack_regressor": use_slack,
+        "output_buses": outputs,
+        "p_buses": p_buses,
+        "q_buses": q_buses,
+        "not_estimated": dead,
+        "features": layout.feature_names,
+        "method": args.method,
+        "options": {
+            "every_s": every.total_seconds(),
+            "confidence": args.confidence,
+            "noise_window_samples": noise_window,
+            "forgetting": est.forgetting if args.method == "f" else None,
+            "tau_min": None if math.isnan(est.tau_min) else est.tau_min,
+            "tau_max": None if math.isnan(est.tau_max) else est.tau_max,
+            "relative_regularization": args.regularization,
+            "excitation_threshold_kw": args.excitation_threshold,
+        },
+        "regressors": {
+            "pairs_used": reg.n_samples,
+            "dropped_gap": reg.n_dropped_gap,
+            "dropped_nan": reg.n_dropped_nan,
+            "dropped_no_excitation": reg.n_dropped_no_excitation,
+        },
+        "seed": {
+            "samples": n_seed,
+            "start": times[0].isoformat(),
+            "end": boundary.isoformat(),
+            "noise_std_pu": dict(
+                zip(outputs, np.sqrt(two.seed.noise_variance).tolist(), strict=True)
+            ),
+        },
+        "online": {
+            "samples": est.n_updates,
+            "skipped": est.n_skipped,
+            "covariance_repairs": est.n_repairs,
+            "periods": len(tracked.timestamp),
+        },
+        "final": final_summary(series),
+    }
+    return EstimateOutcome(series=series, summary=summary)
+
+
+def main_coefficients(series: CoefficientSeries) -> list[tuple[int, int]]:
+    """(feature, output) index of each output's main coefficient.
+
+    ``Kp[i, i]`` when output bus ``i`` has a ``p_kw`` feature, otherwise the ``Kp`` (or,
+    without p features, ``Kq``) of the largest mean magnitude over the series.
+    """
+    lay = series.layout
+    n_p = len(lay.p_buses)
+    out = []
+    for i, bus in enumerate(lay.output_buses):
+        if bus in lay.p_buses:
+            out.append((lay.p_buses.index(bus), i))
+            continue
+        lo, hi = (0, n_p) if n_p else (0, len(lay.q_buses))
+        mag = np.nanmean(np.abs(series.coef[:, lo:hi, i]), axis=0)
+        out.append((lo + int(np.nanargmax(mag)), i))
+    return out
+
+
+def _label(layout: FeatureLayout, j: int, i: int) -> str:
+    name = layout.feature_names[j]
+    kind, _, wrt = name.partition(".")
+    sym = {"p_kw": "Kp", "q_kvar": "Kq", "vm_pu": "Kv"}[kind]
+    return f"{sym}[{layout.output_buses[i]},{wrt}]"
+
+
+def final_summary(series: CoefficientSeries) -> dict[str, Any]:
+    """Last estimates of the main coefficients and the noise level."""
+    if len(series.timestamp) == 0:
+        return {}
+    lay = series.layout
+    last = -1
+    return {
+        "timestamp": series.timestamp[last].isoformat(),
+        "noise_std_pu": dict(
+            zip(lay.output_buses, np.sqrt(series.noise_variance[last]).tolist(), strict=True)
+        ),
+        "main_coefficients": [
+            {
+                "coefficient": _label(lay, j, i),
+                "coef": float(series.coef[last, j, i]),
+                "half_width": float(series.half_width[last, j, i]),
+            }
+            for j, i in main_coefficients(series)
+        ],
+    }
+
+
+_UNITS = {"p_kw": "kW", "q_kvar": "kvar", "vm_pu": "pu"}
+
+
+def plot_main(series: CoefficientSeries, path: Path) -> None:
+    """One panel per output bus: its main coefficient and the interval band (PNG)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    pairs = main_coefficients(series)
+    fig = Figure(figsize=(9, 1.9 * len(pairs) + 0.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(pairs), 1, sharex=True, squeeze=False)[:, 0]
+    t = series.timestamp.tz_convert("UTC").tz_localize(None).to_numpy()
+    for ax, (j, i) in zip(axes, pairs, strict=True):
+        c = series.coef[:, j, i]
+        w = series.half_width[:, j, i]
+        ax.fill_between(
+            t, c - w, c + w, color="0.8", step="post", label=f"±ΔK ({series.confidence:g})"
+        )
+        ax.step(t, c, where="post", color="tab:red", lw=1.0, label="estimate")
+        unit = _UNITS[series.layout.feature_names[j].split(".")[0]]
+        ax.set_ylabel(f"{_label(series.layout, j, i)}\n[pu/{unit}]")
+        ax.grid(True, lw=0.3)
+    axes[0].legend(loc="upper right", fontsize="small")
+    axes[-1].set_xlabel("time (UTC)")
+    fig.savefig(path, dpi=110)
+
+
+def write_coefficients(series: CoefficientSeries, out: Path, fmt: str) -> Path:
+    """Write the long-form table; returns its path."""
+    frame = series.to_frame()
+    if fmt == "csv":
+        path = out / "coefficients.csv"
+        ts = frame["timestamp"]
+        whole = bool((ts.dt.microsecond == 0).all() and (ts.dt.nanosecond == 0).all())
+        frame["timestamp"] = ts.dt.strftime(
+            "%Y-%m-%dT%H:%M:%SZ" if whole else "%Y-%m-%dT%H:%M:%S.%fZ"
+        )
+        frame.to_csv(path, index=False, float_format="%.10g")
+    else:
+        path = out / "coefficients.parquet"
+        frame.to_parquet(path, index=False)
+    return path
+
+
+def summary_lines(summary: dict[str, Any], table: MeasurementTable) -> list[str]:
+    """The printed summary."""
+    lines = list(table.report.lines())
+    lines.append(
+        f"slack: {summary['slack_bus']} ({summary['slack_rule']}); outputs: "
+        f"{', '.join(summary['output_buses'])}"
+    )
+    if summary["not_estimated"]:
+        lines.append(f"not estimated (no excitation): {', '.join(summary['not_estimated'])}")
+    r = summary["regressors"]
+    lines.append(
+        f"samples: {r['pairs_used']} used; dropped {r['dropped_gap']} across gaps, "
+        f"{r['dropped_nan']} with NaN, {r['dropped_no_excitation']} without excitation"
+    )
+    s = summary["seed"]
+    lines.append(
+        f"seed: least squares on {s['samples']} samples up to {s['end']}; then RLS-"
+        f"{summary['method'].upper()} on {summary['online']['samples']} samples, "
+        f"{summary['online']['periods']} periods"
+    )
+    final = summary["final"]
+    if final:
+        lines.append(f"final estimates at {final['timestamp']} (± half-width):")
+        for row in final["main_coefficients"]:
+            lines.append(f"  {row['coefficient']:<20} {row['coef']:+.4e} ± {row['half_width']:.2e}")
+    return lines
+
+
+def _jsonable(obj: Any) -> Any:
+    """NaN/inf floats become None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``voltsense estimate``."""
+    start = time.perf_counter()
+    table = read_measurement_table(args.file)
+    outcome = estimate_table(table, args)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"coefficients": write_coefficients(outcome.series, out, args.format).name}
+    if not args.no_plots:
+        plot_main(outcome.series, out / "coefficients.png")
+        files["plot"] = "coefficients.png"
+    summary = dict(outcome.summary)
+    summary["files"] = files
+    summary["wall_s"] = round(time.perf_counter() - start, 3)
+    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    for line in summary_lines(summary, table):
+        print(line)
+    print(f"wrote {', '.join(files.values())} and summary.json to {out}")
+    return 0
