@@ -532,9 +532,9 @@ class SunSpecServer:
             simdata=[SimData(BASE_ADDRESS, values=0, count=n, datatype=DataType.REGISTERS)],
             action=self._action,
         )
-        others = SimDevice(
+        others = SimDevice(  # id 0 = every other unit id: refused, counted
             id=0,
-            simdata=[SimData(0, values=0, count=1, datatype=DataType.REGISTERS)],
+            simdata=[SimData(0, values=0, count=65535, datatype=DataType.REGISTERS)],
             action=self._wrong_unit,
         )
         server = ModbusTcpServer([device, others], address=(host, port))

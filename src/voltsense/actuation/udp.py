@@ -469,9 +469,13 @@ class UdpSetpointSender:
     # -- Actuator ------------------------------------------------------------------
     def send(self, setpoints: Sequence[Setpoint]) -> None:
         """Sign and transmit each setpoint now; delivery completes in the background."""
+        self._send(setpoints)
+
+    def _send(self, setpoints: Sequence[Setpoint]) -> list[asyncio.Future[Delivery]]:
         if self._transport is None:
             raise RuntimeError("UdpSetpointSender.send called before start()")
         loop = asyncio.get_running_loop()
+        futures = []
         for sp in setpoints:
             if sp.plant not in self._targets:
                 self._counts["unknown_plant"] += 1
@@ -482,13 +486,13 @@ class UdpSetpointSender:
             self._counts["setpoints_sent"] += 1
             pending = _Pending(setpoint=sp, future=loop.create_future())
             self._pending[sp.plant] = pending
+            futures.append(pending.future)
             self._transmit(sp.plant)
+        return futures
 
     async def send_and_wait(self, setpoints: Sequence[Setpoint]) -> list[Delivery]:
         """Send and wait for every outcome (tests, benchmarks, shutdown)."""
-        self.send(setpoints)
-        futures = [self._pending[sp.plant].future for sp in setpoints if sp.plant in self._pending]
-        return list(await asyncio.gather(*futures))
+        return list(await asyncio.gather(*self._send(setpoints)))
 
     async def drain(self) -> None:
         """Wait until no delivery is pending."""
