@@ -26,6 +26,7 @@ __all__ = [
     "describe_keys",
     "fields_of",
     "literals",
+    "neutral_value",
     "parse_table",
     "plain_value",
     "to_plain",
@@ -274,65 +275,77 @@ def coerce_scalar(
     raise TypeError(f"unsupported annotation {tp!r} for {key}")  # pragma: no cover
 
 
-def parse_table(cls: type, data: Any, prefix: str, problems: list[str]) -> Any:
-    """Build dataclass ``cls`` from table ``data``; record problems; MISSING if unusable."""
+def neutral_value(tp: Any) -> Any:
+    """A stand-in of the right type for a key whose value is invalid or missing."""
+    choices = literals(tp)
+    if choices:
+        return choices[0]
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        return ()
+    return {float: math.nan, int: 0, bool: False, str: "", dt.date: dt.date(2000, 1, 1)}[tp]
+
+
+def parse_table(cls: type, data: Any, prefix: str, problems: list[str], invalid: set[str]) -> Any:
+    """Build dataclass ``cls`` from table ``data``, recording every problem.
+
+    The result is always an instance: a key whose value is missing or invalid gets its
+    default or a neutral stand-in, and its path goes into ``invalid``, so that the
+    cross-key checks can run on everything else and skip what mentions a broken key.
+    """
     where = prefix.rstrip(".") or "scenario"
     if not isinstance(data, Mapping):
         problems.append(f"{where}: expected a table, got {_describe_value(data)}")
-        return MISSING
+        invalid.add(where)
+        data = {}
     known = {f.name: (f, tp) for f, tp in fields_of(cls)}
     for name in data:
         if name not in known:
             table = f"[{where}]" if prefix else "the top level"
             problems.append(f"{prefix}{name}: unknown key; allowed in {table}: " + ", ".join(known))
     values: dict[str, Any] = {}
-    ok = True
     for name, (f, tp) in known.items():
         key = f"{prefix}{name}"
         sub = dataclass_of(tp)
         item = aot_item(tp)
         default = default_of(f)
+        raw = data.get(name, MISSING)
         if sub is not None:
-            raw = data.get(name, MISSING)
             if raw is MISSING:
                 raw = {}
             if isinstance(raw, Mapping) and default is not dataclasses.MISSING:
                 raw = {**to_plain(default), **raw}
-            v = parse_table(sub, raw, key + ".", problems)
-        elif item is not None:
-            raw = data.get(name, MISSING)
+            values[name] = parse_table(sub, raw, key + ".", problems, invalid)
+            continue
+        if item is not None:
             if raw is MISSING:
-                v = default
+                values[name] = default
             elif not isinstance(raw, list | tuple):
                 problems.append(
                     f"{key}: expected an array of tables [[{key}]], got {_describe_value(raw)}"
                 )
-                v = MISSING
+                invalid.add(key)
+                values[name] = ()
             else:
-                parsed = [parse_table(item, t, f"{key}[{i}].", problems) for i, t in enumerate(raw)]
-                v = MISSING if any(p is MISSING for p in parsed) else tuple(parsed)
-        else:
-            raw = data.get(name, MISSING)
-            if raw is MISSING:
-                if default is dataclasses.MISSING:
-                    problems.append(
-                        f"{key}: missing required key ({kind_of(tp)}"
-                        + (
-                            ", allowed: " + ", ".join(repr(c) for c in literals(tp))
-                            if literals(tp)
-                            else ""
-                        )
-                        + ")"
-                    )
-                    v = MISSING
-                else:
-                    v = default
+                values[name] = tuple(
+                    parse_table(item, t, f"{key}[{i}].", problems, invalid)
+                    for i, t in enumerate(raw)
+                )
+            continue
+        before = len(problems)
+        if raw is MISSING:
+            if default is dataclasses.MISSING:
+                choices = literals(tp)
+                allowed = ", allowed: " + ", ".join(repr(c) for c in choices) if choices else ""
+                problems.append(f"{key}: missing required key ({kind_of(tp)}{allowed})")
+                v: Any = MISSING
             else:
-                v = coerce_scalar(key, raw, tp, f.metadata, problems)
-        if v is MISSING:
-            ok = False
+                v = default
         else:
-            values[name] = v
-    if not ok:
-        return MISSING
+            v = coerce_scalar(key, raw, tp, f.metadata, problems)
+        if v is MISSING or len(problems) > before:
+            invalid.add(key)
+            if v is MISSING:
+                v = default if default is not dataclasses.MISSING else neutral_value(tp)
+        values[name] = v
     return cls(**values)

@@ -12,12 +12,12 @@ from typing import Any
 from voltsense.errors import ConfigError
 from voltsense.scenario.config import Scenario
 from voltsense.scenario.overrides import apply_override, deepcopy_plain
-from voltsense.scenario.schema import MISSING, parse_table
+from voltsense.scenario.schema import parse_table
 
 __all__ = ["parse_scenario"]
 
 
-def _validate(s: Scenario, problems: list[str]) -> Scenario:
+def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> Scenario:
     """Cross-key checks; returns the scenario with automatic bus lists filled in."""
     buses = s.bus_names
     bus_set = set(buses)
@@ -25,6 +25,8 @@ def _validate(s: Scenario, problems: list[str]) -> Scenario:
     allowed_buses = ", ".join(buses)
 
     def check_bus(key: str, bus: str, *, not_slack: bool = False) -> None:
+        if skip_buses:
+            return
         if bus not in bus_set:
             problems.append(
                 f"{key}: unknown bus {bus!r} of network {s.grid.network!r}; "
@@ -251,11 +253,26 @@ def parse_scenario(
     raw.pop("extends", None)
     for item in overrides:
         apply_override(raw, item, problems, root=Scenario)
-    parsed = parse_table(Scenario, raw, "", problems)
-    if parsed is MISSING:
-        raise ConfigError(problems, source=source)
+    invalid: set[str] = set()
+    parsed = parse_table(Scenario, raw, "", problems, invalid)
     scenario = dataclasses.replace(parsed, source=source, base_dir=str(base_dir))
-    scenario = _validate(scenario, problems)
+    cross: list[str] = []
+    scenario = _validate(scenario, cross, skip_buses="grid.network" in invalid or "grid" in invalid)
+    # a cross-key problem that mentions a key already reported as broken adds nothing
+    problems += [c for c in cross if not any(_mentions(c, k) for k in invalid)]
     if problems:
         raise ConfigError(problems, source=source)
     return scenario
+
+
+def _mentions(message: str, key: str) -> bool:
+    """Whether ``message`` names ``key`` (as a whole key, not as a prefix of a longer one)."""
+    start = 0
+    while (i := message.find(key, start)) >= 0:
+        end = i + len(key)
+        before_ok = i == 0 or not (message[i - 1].isalnum() or message[i - 1] in "_.[")
+        after_ok = end == len(message) or not (message[end].isalnum() or message[end] == "_")
+        if before_ok and after_ok:
+            return True
+        start = end
+    return False
