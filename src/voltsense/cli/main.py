@@ -16,7 +16,7 @@ from voltsense import __version__
 from voltsense.errors import VoltsenseError
 
 # Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS: tuple[str, ...] = ("demo", "powerflow", "estimate")
+SUBCOMMANDS: tuple[str, ...] = ("demo", "powerflow", "estimate", "scenario")
 
 DESCRIPTION = """\
 voltsense keeps the voltages of a low-voltage grid within limits without a grid model:
