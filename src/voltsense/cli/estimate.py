@@ -243,7 +243,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
     boundary = (times[0] + pd.Timedelta(hours=args.seed_hours)).ceil(every)
     n_seed = int(np.searchsorted(times.asi8, boundary.value, side="right"))
     if n_seed > reg.n_samples // 2:
-        half = times[max(reg.n_samples // 2 - 1, 0)].ceil(every)
+        half = times[max(reg.n_samples // 2 - 1, 0)].floor(every)
         n_seed_half = int(np.searchsorted(times.asi8, half.value, side="right"))
         logger.warning(
             "%s: the seed period (%g h) would take more than half of the %d samples; "

@@ -178,6 +178,11 @@ def _parse_timestamps(raw: pd.Series) -> tuple[pd.DatetimeIndex, np.ndarray]:
         )
     text = raw.astype("string").str.strip()
     parsed = pd.to_datetime(text, utc=True, errors="coerce", format="ISO8601")
+    if len(text) and parsed.isna().all() and pd.to_numeric(text, errors="coerce").notna().all():
+        raise InputDataError(
+            "column 'timestamp' holds numbers (epoch seconds?); it must hold ISO 8601 "
+            "date-times (e.g. 2022-07-18T12:00:00Z)"
+        )
     has_tz = text.str.contains(_TZ_SUFFIX).to_numpy(dtype=bool, na_value=False)
     return pd.DatetimeIndex(parsed), parsed.notna().to_numpy() & ~has_tz
 
