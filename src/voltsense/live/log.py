@@ -286,7 +286,11 @@ class RunLog:
         self._acquire_lock()
         try:
             self._con = sqlite3.connect(self.path, isolation_level=None, timeout=busy_timeout_s)
-            mode = self._con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            try:
+                mode = self._con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            except sqlite3.DatabaseError as exc:
+                self._con.close()
+                raise VoltsenseError(f"log {self.path} is not a SQLite database: {exc}") from None
             if str(mode).lower() != "wal":
                 _log.warning("log %s: journal_mode is %s, not WAL", self.path, mode)
             self._con.execute(f"PRAGMA synchronous={synchronous.upper()}")
