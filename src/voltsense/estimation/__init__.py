@@ -6,6 +6,7 @@
 * :class:`RecursiveLeastSquares`: RLS-F / RLS-SF online, one covariance shared by all
   outputs, calibrated intervals ``z·sqrt(σ²_i P_jj)``;
 * :func:`seed_from_previous_period`: LS on a previous period → RLS;
+* :func:`track_coefficients`: run an estimator over a series, one snapshot per period;
 * :class:`FeatureLayout`: split ``X`` into ``kp_pu_per_kw``, ``kq_pu_per_kvar``,
   ``kv0_pu_per_pu`` oriented ``[i, j] = ∂|v_i|/∂p_j``.
 """
@@ -27,6 +28,7 @@ from voltsense.estimation.rls import (
     Method,
     RecursiveLeastSquares,
 )
+from voltsense.estimation.series import CoefficientSeries, track_coefficients
 from voltsense.estimation.two_stage import (
     TwoStageSeed,
     feature_scale_from,
@@ -38,6 +40,7 @@ __all__ = [
     "DEFAULT_TAU_MAX",
     "DEFAULT_TAU_MIN",
     "CoefficientBlocks",
+    "CoefficientSeries",
     "FeatureLayout",
     "LeastSquaresResult",
     "Method",
@@ -49,5 +52,6 @@ __all__ = [
     "half_width",
     "least_squares",
     "seed_from_previous_period",
+    "track_coefficients",
     "z_score",
 ]

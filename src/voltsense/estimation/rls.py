@@ -358,8 +358,56 @@ class RecursiveLeastSquares:
                 f"({hb.shape[0]}, {self.n_outputs}) to match h, got {g_arr.shape}"
             )
         gb = g_arr.reshape(hb.shape[0], self.n_outputs)
-        res = self._run(hb / self._d, gb)
-        return res[0] if single else res
+        if single:
+            return self._run_one(h_arr / self._d, gb[0])
+        return self._run(hb / self._d, gb)
+
+    def _run_one(self, hr: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
+        """One row, with less per-call overhead than a block of one (same arithmetic)."""
+        p, x = self._p, self._x
+        k = p @ hr
+        is_f = self.method == "f"
+        mu = self.forgetting
+        s = float(hr @ k) + (mu if is_f else 1.0)
+        e = g - hr @ x
+        if not (math.isfinite(s) and math.isfinite(float(e @ e))):
+            self.n_skipped += 1
+            return np.full(self.n_outputs, np.nan)
+        if not s > 0.0:
+            self._repair("non-positive innovation factor")
+            self.n_skipped += 1
+            return np.full(self.n_outputs, np.nan)
+        x += k[:, None] * (e * (1.0 / s))
+        u = k * (1.0 / math.sqrt(s))
+        p -= u[:, None] * u
+        diag = p.reshape(-1)[:: self.n_features + 1]
+        if is_f:
+            if float(diag.sum()) / mu <= self.covariance_limit:
+                p *= 1.0 / mu
+            else:
+                self.n_limited += 1
+        elif self._fast:
+            p *= 1.0 - self.tau_min / self.tau_max
+            diag += self.tau_min
+        else:
+            self._selective_forgetting_exact()
+        self.n_updates += 1
+        w2 = e * e * ((mu / s) if is_f else (1.0 / s))
+        pos = self._buf_pos
+        self._buf_sum += w2 - self._buf[pos]
+        self._buf[pos] = w2
+        pos += 1
+        if pos == self.noise_window:
+            pos = 0
+            self._buf_sum = self._buf.sum(axis=0)  # once per window: no rounding drift
+        self._buf_pos = pos
+        if self._buf_filled < self.noise_window:
+            self._buf_filled += 1
+        self._since_check += 1
+        if self._since_check >= _CHECK_EVERY:
+            self._since_check = 0
+            self._check_positive_definite()
+        return e
 
     def _run(self, hs: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
         rows = hs.shape[0]
@@ -382,6 +430,7 @@ class RecursiveLeastSquares:
         keep = 1.0 - self.tau_min / self.tau_max if not is_f else 1.0
         tau_min = self.tau_min
         limit = self.covariance_limit
+        trace = float(diag.sum())  # RLS-F: tracked exactly enough for the guard
         for i in idx.tolist():
             hr = hs[i]
             k = p @ hr
@@ -389,6 +438,7 @@ class RecursiveLeastSquares:
             if not (s > 0.0 and isfinite(s)):
                 self._repair("non-positive innovation factor")
                 self.n_skipped += 1
+                trace = float(diag.sum())
                 continue
             e = g[i] - hr @ x
             res[i] = e
@@ -397,8 +447,10 @@ class RecursiveLeastSquares:
             u = k * (1.0 / sqrt(s))
             p -= u[:, None] * u
             if is_f:
-                if float(diag.sum()) * inv_mu <= limit:
+                trace -= float(u @ u)
+                if trace * inv_mu <= limit:
                     p *= inv_mu
+                    trace *= inv_mu
                 else:
                     self.n_limited += 1
             elif self._fast:
