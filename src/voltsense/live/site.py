@@ -500,9 +500,19 @@ def _pmus(p: _Problems, value: Any, allow: bool) -> list[PmuEndpoint]:
                 rate = int(r)
         if bus and name and host and port is not None and idcode is not None:
             out.append(PmuEndpoint(name, bus, host, port, idcode, rate))
-    _duplicates(
-        p, "pmu", [(i, e.get("name", f"PMU-{e.get('bus')}")) for i, e in enumerate(entries)], "name"
-    )
+    buses = [e.get("bus") for e in entries]
+    names = [
+        (
+            i,
+            e["name"]
+            if "name" in e
+            else None
+            if buses.count(e.get("bus")) > 1
+            else f"PMU-{e.get('bus')}",
+        )
+        for i, e in enumerate(entries)
+    ]  # a defaulted name of a duplicated bus is reported as the bus duplicate only
+    _duplicates(p, "pmu", names, "name")
     _duplicates(p, "pmu", [(i, e.get("idcode")) for i, e in enumerate(entries)], "idcode")
     _duplicates(p, "pmu", [(i, e.get("bus")) for i, e in enumerate(entries)], "bus")
     return out
