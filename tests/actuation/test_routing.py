@@ -14,6 +14,7 @@ from voltsense.actuation import (
     SimulatedActuator,
     check_bind_host,
     is_loopback_host,
+    setpoints_from_arrays,
 )
 from voltsense.errors import ConfigError
 
@@ -69,3 +70,10 @@ def test_loopback_hosts(host: str, loopback: bool) -> None:
         with pytest.raises(ConfigError, match="allow_non_loopback"):
             check_bind_host(host, allow_non_loopback=False, where="test")
         check_bind_host(host, allow_non_loopback=True, where="test")
+
+
+def test_setpoints_from_controller_arrays() -> None:
+    sps = setpoints_from_arrays(["PV1", "PV2"], [5.0, 21.0], [0.0, -1.5], valid_until=100.0)
+    assert sps == [Setpoint("PV1", 5.0, 0.0, 100.0), Setpoint("PV2", 21.0, -1.5, 100.0)]
+    with pytest.raises(ValueError, match="lengths"):
+        setpoints_from_arrays(["PV1"], [1.0, 2.0], [0.0])

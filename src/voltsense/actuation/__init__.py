@@ -9,8 +9,8 @@
 * :mod:`~voltsense.actuation.sunspec_map` and :mod:`~voltsense.actuation.sunspec`:
   SunSpec Modbus TCP (models 1, 103, 120, 121, 123), an inverter-side server and a client.
 
-The live modules import pymodbus and asyncio lazily through their own modules; importing
-this package only loads the light pieces.
+Importing this package loads only the light pieces (base, simulated); the live endpoints
+(``udp``, ``sunspec``, which need asyncio and pymodbus) are imported from their modules.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from voltsense.actuation.base import (
     Setpoint,
     check_bind_host,
     is_loopback_host,
+    setpoints_from_arrays,
 )
 from voltsense.actuation.simulated import (
     DeliveredInjection,
@@ -45,4 +46,5 @@ __all__ = [
     "check_bind_host",
     "deliver_injection",
     "is_loopback_host",
+    "setpoints_from_arrays",
 ]

@@ -30,6 +30,7 @@ __all__ = [
     "Setpoint",
     "check_bind_host",
     "is_loopback_host",
+    "setpoints_from_arrays",
 ]
 
 DeliveryStatus = Literal["acked", "sent", "failed", "superseded"]
@@ -71,6 +72,34 @@ class Setpoint:
             problems.append(f"valid_until={self.valid_until!r}; allowed: finite or None")
         if problems:
             raise ValueError("invalid setpoint: " + "; ".join(problems))
+
+
+def setpoints_from_arrays(
+    plants: Sequence[str],
+    p_kw: Sequence[float],
+    q_kvar: Sequence[float],
+    *,
+    valid_until: float | None = None,
+) -> list[Setpoint]:
+    """One :class:`Setpoint` per plant from the controller's arrays (plant order).
+
+    Parameters
+    ----------
+    plants : sequence of str
+        Plant names, in the order of the arrays.
+    p_kw, q_kvar : sequence of float
+        Active-power caps [kW] and reactive-power setpoints [kvar], shaped ``(n_plant,)``.
+    valid_until : float, optional
+        Common expiry [s, Unix time UTC].
+    """
+    if not len(plants) == len(p_kw) == len(q_kvar):
+        raise ValueError(
+            f"plants, p_kw, q_kvar have lengths {len(plants)}, {len(p_kw)}, {len(q_kvar)}"
+        )
+    return [
+        Setpoint(plant=name, p_kw=float(p), q_kvar=float(q), valid_until=valid_until)
+        for name, p, q in zip(plants, p_kw, q_kvar, strict=True)
+    ]
 
 
 @dataclass(frozen=True, slots=True)

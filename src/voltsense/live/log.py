@@ -60,6 +60,7 @@ import pandas as pd
 from numpy.typing import ArrayLike
 
 from voltsense._version import __version__
+from voltsense.actuation.base import Setpoint
 from voltsense.errors import ConfigError, InputDataError, VoltsenseError
 
 __all__ = [
@@ -505,7 +506,7 @@ class RunLog:
     def add_setpoints(
         self,
         timestamp: TimeLike,
-        setpoints: Sequence[Any],
+        setpoints: Sequence[Setpoint],
         *,
         source: str = "controller",
         status: str | None = None,
@@ -514,9 +515,8 @@ class RunLog:
 
         Parameters
         ----------
-        setpoints : sequence of Setpoint
-            Objects with ``plant``, ``p_kw``, ``q_kvar``, ``valid_until``
-            (:class:`voltsense.actuation.Setpoint`).
+        setpoints : sequence of voltsense.actuation.Setpoint
+            What was decided (``plant``, ``p_kw``, ``q_kvar``, ``valid_until``).
         source : str
             Who decided: ``"controller"``, ``"fallback"``, ``"safe"``...
         status : str, optional
@@ -526,7 +526,7 @@ class RunLog:
         t = _to_ns(timestamp)
         rows = []
         for sp in setpoints:
-            vu = getattr(sp, "valid_until", None)
+            vu = sp.valid_until
             rows.append(
                 (
                     t,
