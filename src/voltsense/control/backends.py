@@ -9,6 +9,7 @@ result into ``status="solver_failed"``).
 from __future__ import annotations
 
 import logging
+import warnings
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
@@ -35,6 +36,12 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
+OSQP_SETTINGS: dict[str, Any] = {
+    "eps_abs": 1e-5,
+    "eps_rel": 1e-5,
+    "polishing": True,
+    "max_iter": 10000,
+}
 Formulation = Literal["direct", "cvxpy"]
 SolverName = Literal["clarabel", "osqp"]
 
@@ -72,6 +79,10 @@ class ClarabelBackend:
         settings.verbose = False
         settings.presolve_enable = False  # required for in-place data updates
         settings.max_iter = 100
+        # the objective carries the constant −Σp̂² that the standard form drops, so a relative
+        # gap would stop early; an absolute gap of 1e-9 kW² puts p within ~1e-4 kW
+        settings.tol_gap_abs = 1e-9
+        settings.tol_gap_rel = 1e-10
         self._settings = settings
         self._cones: list[Any] = [clarabel.NonnegativeConeT(form.n_linear)]
         self._cones += [clarabel.SecondOrderConeT(k) for k in form.cone_sizes]
@@ -120,14 +131,10 @@ class OsqpBackend:
         self.form = form
         self._prob: Any = None
         self._lower = np.full(form.n_rows, -np.inf)
-        self._settings = {
-            "verbose": False,
-            "eps_abs": 1e-7,
-            "eps_rel": 1e-7,
-            "polishing": True,
-            "max_iter": 20000,
-            "warm_starting": True,
-        }
+        # ADMM on this degenerate QP (the bound p ≤ p̂ is often weakly active) does not reach
+        # 1e-6 reliably; 1e-5 plus polishing (an active-set refinement) is exact when the
+        # polish succeeds and within ~1e-2 kW otherwise
+        self._settings = OSQP_SETTINGS | {"verbose": False, "warm_starting": True}
         self._ok = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
 
     def solve(self, data: CycleData) -> BackendResult:
@@ -273,11 +280,7 @@ class CvxpyBackend:
         if solver == "osqp" and capability == "soc":
             raise ValueError("OSQP needs capability='polygon'")
         self._solver = {"clarabel": cp.CLARABEL, "osqp": cp.OSQP}[solver]
-        self._solver_kwargs: dict[str, Any] = (
-            {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True, "max_iter": 20000}
-            if solver == "osqp"
-            else {}
-        )
+        self._solver_kwargs: dict[str, Any] = dict(OSQP_SETTINGS) if solver == "osqp" else {}
 
     def solve(self, data: CycleData) -> BackendResult:
         """Set the parameters and re-solve (cvxpy reuses its compiled DPP program)."""
@@ -303,7 +306,11 @@ class CvxpyBackend:
                 self.dkq.value = data.dkq[self.prot_nodes][:, self.q_plants]
             self.q_meas.value = data.q_meas_kvar[self.q_plants]
         try:
-            self.problem.solve(solver=self._solver, warm_start=True, **self._solver_kwargs)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                self.problem.solve(solver=self._solver, warm_start=True, **self._solver_kwargs)
+            for w in caught:
+                logger.debug("cvxpy: %s", w.message)
         except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
             logger.warning("cvxpy solve raised %s: %s", type(exc).__name__, exc)
             return _failed(self.n_pv, f"cvxpy raised {type(exc).__name__}: {exc}")

@@ -83,7 +83,8 @@ def excursions(
     Returns
     -------
     up, down : ndarray, shape (T − lag, n)
-        Excursions per origin ``t``; NaN where the window ``[t, t+lag]`` has a NaN sample.
+        Excursions per origin ``t``; NaN where the window ``[t, t+lag]`` has a NaN sample
+        (``max``) or where either end is NaN (``end``).
     """
     arr = np.asarray(w, dtype=np.float64)
     t_len = arr.shape[0]

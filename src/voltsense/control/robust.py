@@ -48,6 +48,10 @@ feasible provided the penalty exceeds the largest voltage-constraint multiplier,
 by more than ``2·(p̂ − p)/penalty`` pu/kW is curtailed (fully, for realistic ``K``)."""
 
 
+SNAP_KW = 1e-2
+"""Plants this close to their cap [kW] are moved onto it if admissible (see _snap_to_mpp)."""
+
+
 def predict_voltage(
     vm_pu: ArrayLike,
     kp_pu_per_kw: ArrayLike,
@@ -233,15 +237,8 @@ class RobustController:
             logger.warning("controller %s: solver failed: %s", self.name, result.message)
             return self._no_solution(inputs, "solver_failed", result.message, start, dropped)
         p, q = self._project(result.p_kw, result.q_kvar, data.p_mpp_kw)
-        dp = p - data.p_meas_kw
-        dq = np.where(self._q_control, q - data.q_meas_kvar, 0.0)
-        predicted = predict_voltage(data.vm_pu, data.kp, data.kq, dp, dq)
-        deviation = np.concatenate([data.dkp * np.abs(dp), data.dkq * np.abs(dq)], axis=1)
-        prot = protection(deviation, self.xi)
-        slack = np.maximum(
-            0.0,
-            np.maximum(predicted + prot - data.v_max_pu, data.v_min_pu - predicted + prot),
-        )
+        predicted, prot, slack = self._evaluate(data, p, q)
+        p, q, predicted, prot, slack = self._snap_to_mpp(data, p, q, predicted, prot, slack)
         slack[~data.active] = 0.0
         predicted[~data.active] = np.nan
         status: Status = "optimal_with_slack" if slack.max() > self.slack_tol_pu else "optimal"
@@ -314,6 +311,49 @@ class RobustController:
             active=node_ok,
         )
         return data, dropped, ""
+
+    def _evaluate(
+        self, data: CycleData, p: FloatArray, q: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Nominal prediction, Bertsimas–Sim protection (closed form) and violation [pu]."""
+        dp = p - data.p_meas_kw
+        dq = np.where(self._q_control, q - data.q_meas_kvar, 0.0)
+        predicted = predict_voltage(data.vm_pu, data.kp, data.kq, dp, dq)
+        deviation = np.concatenate([data.dkp * np.abs(dp), data.dkq * np.abs(dq)], axis=1)
+        prot = protection(deviation, self.xi)
+        slack = np.maximum(
+            0.0,
+            np.maximum(predicted + prot - data.v_max_pu, data.v_min_pu - predicted + prot),
+        )
+        slack[~data.active] = 0.0
+        return predicted, prot, slack
+
+    def _snap_to_mpp(
+        self,
+        data: CycleData,
+        p: FloatArray,
+        q: FloatArray,
+        predicted: FloatArray,
+        prot: FloatArray,
+        slack: FloatArray,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Put plants within ``SNAP_KW`` of their cap exactly on it, if that stays admissible.
+
+        Where the voltage does not bind, the optimum is ``p = p̂`` with the bound
+        ``p ≤ p̂`` active at a zero multiplier (no strict complementarity), which interior
+        point methods approach only to ~1e-4..1e-3 kW. Moving those plants to the cap
+        lowers the objective; it is kept only if the robust violation does not grow.
+        """
+        cap = np.minimum(data.p_mpp_kw, self._s_kva)
+        near = (cap - p > 0) & (cap - p < SNAP_KW)
+        if not near.any():
+            return p, q, predicted, prot, slack
+        p_new = np.where(near, cap, p)
+        p_new, q_new = self._project(p_new, q, data.p_mpp_kw)
+        pred_new, prot_new, slack_new = self._evaluate(data, p_new, q_new)
+        if np.all(slack_new <= slack + 1e-12):
+            return p_new, q_new, pred_new, prot_new, slack_new
+        return p, q, predicted, prot, slack
 
     def _project(
         self, p: FloatArray, q: FloatArray, p_mpp: FloatArray

@@ -309,10 +309,11 @@ class StandardForm:
         lo[~d.active] = INACTIVE_RHS_MPU
         b[self.r_up] = up
         b[self.r_lo] = lo
-        b[self.r_yp_pos] = d.p_meas_kw
-        b[self.r_yp_neg] = -d.p_meas_kw
-        b[self.r_yq_pos] = q_m
-        b[self.r_yq_neg] = -q_m
+        if self.n_prot:
+            b[self.r_yp_pos] = d.p_meas_kw
+            b[self.r_yp_neg] = -d.p_meas_kw
+            b[self.r_yq_pos] = q_m
+            b[self.r_yq_neg] = -q_m
         b[self.r_p_hi] = np.minimum(d.p_mpp_kw, self.s_kva)
         b[self.n_rows - len(self._b_static_tail) :] = self._b_static_tail
         return b

@@ -1,0 +1,47 @@
+"""The closed-form Bertsimas–Sim protection against LP over the uncertainty set."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from tests.control.reference import budget_vertices, lp_protection
+from voltsense.control import protection
+
+deviations = arrays(np.float64, st.integers(1, 6), elements=st.floats(0.0, 10.0, allow_nan=False))
+
+
+@settings(max_examples=200, deadline=None)
+@given(d=deviations, frac=st.floats(0.0, 1.0))
+def test_closed_form_equals_lp(d: np.ndarray, frac: float) -> None:
+    budget = frac * d.size
+    # HiGHS solves to ~1e-7 (primal feasibility tolerance)
+    tol = 1e-7 * max(1.0, float(d.sum()))
+    assert protection(d, budget) == pytest.approx(lp_protection(d, budget), abs=tol)
+
+
+@settings(max_examples=100, deadline=None)
+@given(d=deviations, frac=st.floats(0.0, 1.0))
+def test_closed_form_equals_vertex_enumeration(d: np.ndarray, frac: float) -> None:
+    budget = frac * d.size
+    worst = max(float(np.abs(v) @ d) for v in budget_vertices(d.size, budget))
+    assert protection(d, budget) == pytest.approx(worst, abs=1e-9)
+
+
+def test_hand_values() -> None:
+    d = np.array([1.0, 4.0, 2.0])
+    assert protection(d, 0.0) == 0.0
+    assert protection(d, 1.0) == 4.0
+    assert protection(d, 1.5) == 5.0  # 4 + 0.5·2
+    assert protection(d, 3.0) == 7.0  # full box: the sum
+    assert protection(d, 10.0) == 7.0  # clipped to J
+    assert protection(-d, 2.0) == 6.0  # |d| is used
+
+
+def test_vectorised_over_constraints() -> None:
+    d = np.array([[1.0, 4.0, 2.0], [3.0, 0.0, 1.0]])
+    np.testing.assert_allclose(protection(d, [1.0, 2.5]), [4.0, 4.0])
+    np.testing.assert_allclose(protection(d, 3.0), [7.0, 4.0])

@@ -1,0 +1,64 @@
+"""The robust QP against the hand-solved cases of tests/data/control (closed form / KKT)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from voltsense.control import ControlInputs, PlantSpec, RobustController
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "control" / "hand_cases.json"
+CASES = json.loads(DATA.read_text())["cases"]
+
+BACKENDS = [
+    {"formulation": "direct", "solver": "clarabel", "capability": "soc"},
+    {"formulation": "direct", "solver": "clarabel", "capability": "polygon"},
+    {"formulation": "direct", "solver": "osqp", "capability": "polygon"},
+    {"formulation": "cvxpy", "solver": "clarabel", "capability": "soc"},
+    {"formulation": "cvxpy", "solver": "osqp", "capability": "polygon"},
+]
+
+
+def _build(case: dict) -> tuple[list[PlantSpec], ControlInputs]:
+    pl = case["plant"]
+    plants = [PlantSpec("PV", "B11", pl["s_kva"], pl["pf_min"], pl["q_control"])]
+    x = case["inputs"]
+    inputs = ControlInputs(
+        vm_pu=[x["vm_pu"]],
+        kp_pu_per_kw=[[x["kp"]]],
+        kq_pu_per_kvar=[[x["kq"]]],
+        dkp_pu_per_kw=[[x["dkp"]]],
+        dkq_pu_per_kvar=[[x["dkq"]]],
+        p_meas_kw=[x["p_meas_kw"]],
+        q_meas_kvar=[x["q_meas_kvar"]],
+        p_mpp_kw=[x["p_mpp_kw"]],
+        v_min_pu=x["v_min_pu"],
+        v_max_pu=x["v_max_pu"],
+    )
+    return plants, inputs
+
+
+@pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: "-".join(b.values()))
+@pytest.mark.parametrize("case", CASES, ids=[c["id"] for c in CASES])
+def test_hand_case(case: dict, backend: dict) -> None:
+    plants, inputs = _build(case)
+    ctrl = RobustController(plants, 1, xi=case["xi"], **backend)
+    result = ctrl.solve(inputs)
+    exp = case["expected"]
+    assert result.status == exp["status"], result.message
+    np.testing.assert_allclose(result.p_kw, [exp["p_kw"]], atol=1e-5)
+    np.testing.assert_allclose(result.q_kvar, [exp["q_kvar"]], atol=1e-5)
+    np.testing.assert_allclose(result.slack_pu, [exp["slack_pu"]], atol=1e-8)
+
+
+def test_solving_twice_gives_the_same_answer() -> None:
+    """In-place updates: a second solve of the same data repeats the first."""
+    case = CASES[1]
+    plants, inputs = _build(case)
+    ctrl = RobustController(plants, 1, xi=case["xi"])
+    first = ctrl.solve(inputs)
+    second = ctrl.solve(inputs)
+    np.testing.assert_allclose(first.p_kw, second.p_kw, atol=1e-9)

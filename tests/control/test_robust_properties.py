@@ -1,0 +1,224 @@
+"""Properties of the robust QP on random realistic instances (hypothesis-driven seeds).
+
+References: the cvxpy formulation vs the hand-built standard form (Clarabel, OSQP), the
+vertex-enumerated robust QP (no dual variables), brute-force worst cases over the
+uncertainty set, and a phase-1 feasibility problem for the slack.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import cvxpy as cp
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tests.control.reference import (
+    objective,
+    random_inputs,
+    random_plants,
+    vertex_robust_qp,
+    worst_case_voltages,
+)
+from voltsense.control import DEFAULT_PENALTY, PlantSpec, RobustController
+
+SETTINGS = settings(
+    max_examples=25,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+    derandomize=True,
+)
+seeds = st.integers(0, 2**32 - 1)
+
+
+@functools.cache
+def _plants(seed: int, n_pv: int) -> tuple[PlantSpec, ...]:
+    return tuple(random_plants(np.random.default_rng(seed), n_pv))
+
+
+@functools.cache
+def _controller(
+    plant_seed: int,
+    n_pv: int,
+    n_meas: int,
+    xi: float,
+    formulation: str,
+    solver: str,
+    capability: str,
+) -> RobustController:
+    """Cached so that later examples exercise the in-place updates of a built controller."""
+    return RobustController(
+        _plants(plant_seed, n_pv),
+        n_meas,
+        xi=xi,
+        formulation=formulation,
+        solver=solver,
+        capability=capability,
+    )
+
+
+def _instance(seed: int, plant_seed: int, n_pv: int, n_meas: int):
+    plants = list(_plants(plant_seed, n_pv))
+    return plants, random_inputs(np.random.default_rng(seed), plants, n_meas)
+
+
+shapes = st.tuples(st.integers(0, 3), st.integers(1, 3), st.integers(1, 4))  # plant seed, n_pv, m
+budgets = st.sampled_from([0.0, 0.5, 1.0, 1.7, 2.0, 6.0])
+
+
+@SETTINGS
+@given(seed=seeds, shape=shapes, xi_frac=st.sampled_from([0.0, 0.3, 0.5, 1.0]))
+def test_direct_clarabel_equals_cvxpy(seed: int, shape: tuple, xi_frac: float) -> None:
+    plant_seed, n_pv, m = shape
+    xi = xi_frac * 2 * n_pv
+    _, inputs = _instance(seed, plant_seed, n_pv, m)
+    a = _controller(plant_seed, n_pv, m, xi, "direct", "clarabel", "soc").solve(inputs)
+    b = _controller(plant_seed, n_pv, m, xi, "cvxpy", "clarabel", "soc").solve(inputs)
+    assert a.status == b.status
+    np.testing.assert_allclose(a.p_kw, b.p_kw, atol=5e-4)
+    np.testing.assert_allclose(a.q_kvar, b.q_kvar, atol=5e-4)
+    np.testing.assert_allclose(a.slack_pu, b.slack_pu, atol=1e-7)
+
+
+@SETTINGS
+@given(seed=seeds, shape=shapes, xi_frac=st.sampled_from([0.0, 0.5, 1.0]))
+def test_direct_osqp_equals_cvxpy_polygon(seed: int, shape: tuple, xi_frac: float) -> None:
+    plant_seed, n_pv, m = shape
+    xi = xi_frac * 2 * n_pv
+    _, inputs = _instance(seed, plant_seed, n_pv, m)
+    a = _controller(plant_seed, n_pv, m, xi, "direct", "osqp", "polygon").solve(inputs)
+    b = _controller(plant_seed, n_pv, m, xi, "cvxpy", "clarabel", "polygon").solve(inputs)
+    assert a.ok and b.ok
+    # OSQP (ADMM, eps 1e-5 + polishing) is the least accurate of the solvers
+    np.testing.assert_allclose(a.p_kw, b.p_kw, atol=1e-2)
+    np.testing.assert_allclose(a.q_kvar, b.q_kvar, atol=1e-2)
+    np.testing.assert_allclose(a.slack_pu, b.slack_pu, atol=1e-5)
+
+
+@SETTINGS
+@given(
+    seed=seeds,
+    plant_seed=st.integers(0, 3),
+    n_pv=st.integers(1, 2),
+    m=st.integers(1, 2),
+    xi=budgets,
+)
+def test_equals_vertex_enumerated_robust_qp(
+    seed: int, plant_seed: int, n_pv: int, m: int, xi: float
+) -> None:
+    """Bertsimas–Sim's dual reformulation solves the same problem as enumerating the set."""
+    xi = min(xi, 2 * n_pv)
+    plants, inputs = _instance(seed, plant_seed, n_pv, m)
+    res = _controller(plant_seed, n_pv, m, xi, "direct", "clarabel", "soc").solve(inputs)
+    p, q, s = vertex_robust_qp(plants, inputs, xi, DEFAULT_PENALTY)
+    # both are interior-point solutions: where p = p̂ with a zero multiplier they are only
+    # ~1e-3 kW accurate; ours is snapped onto p̂ there, so compare the objective first
+    f_ours = objective(inputs, res.p_kw, res.q_kvar, res.slack_pu, DEFAULT_PENALTY)
+    f_ref = objective(inputs, p, q, s, DEFAULT_PENALTY)
+    assert f_ours <= f_ref + 1e-6 * max(1.0, abs(f_ref))
+    np.testing.assert_allclose(res.p_kw, p, atol=5e-3)
+    np.testing.assert_allclose(res.q_kvar, q, atol=5e-3)
+    np.testing.assert_allclose(res.slack_pu, s, atol=1e-7)
+
+
+@SETTINGS
+@given(seed=seeds, shape=shapes, xi=budgets)
+def test_protection_is_the_worst_case_over_the_set(seed: int, shape: tuple, xi: float) -> None:
+    """At the solution, the reported protection equals the brute-force worst case, and the
+    worst-case voltages respect the limits up to the reported slack."""
+    plant_seed, n_pv, m = shape
+    xi = min(xi, 2 * n_pv)
+    if 2 * n_pv > 4:
+        xi = min(xi, 2.0)  # keep the vertex count small
+    plants, inputs = _instance(seed, plant_seed, n_pv, m)
+    res = _controller(plant_seed, n_pv, m, xi, "direct", "clarabel", "soc").solve(inputs)
+    assert res.ok
+    hi, lo = worst_case_voltages(plants, inputs, res.p_kw, res.q_kvar, xi)
+    np.testing.assert_allclose(hi - res.predicted_vm_pu, res.protection_pu, atol=1e-12)
+    np.testing.assert_allclose(res.predicted_vm_pu - lo, res.protection_pu, atol=1e-12)
+    assert np.all(hi <= inputs.v_max_pu + res.slack_pu + 1e-9)
+    assert np.all(lo >= inputs.v_min_pu - res.slack_pu - 1e-9)
+
+
+@SETTINGS
+@given(seed=seeds, shape=shapes)
+def test_robust_costs_at_least_nonrobust(seed: int, shape: tuple) -> None:
+    """The robust feasible set is inside the non-robust one: its optimum is never better,
+    and with one plant it never delivers more power when the upper limit binds."""
+    plant_seed, n_pv, m = shape
+    _, inputs = _instance(seed, plant_seed, n_pv, m)
+    rob = _controller(plant_seed, n_pv, m, 2.0 * n_pv, "direct", "clarabel", "soc").solve(inputs)
+    non = _controller(plant_seed, n_pv, m, 0.0, "direct", "clarabel", "soc").solve(inputs)
+    f_rob = objective(inputs, rob.p_kw, rob.q_kvar, rob.slack_pu, DEFAULT_PENALTY)
+    f_non = objective(inputs, non.p_kw, non.q_kvar, non.slack_pu, DEFAULT_PENALTY)
+    assert f_rob >= f_non - 1e-6 * max(1.0, abs(f_non))
+    assert rob.slack_pu.sum() >= non.slack_pu.sum() - 1e-9
+
+
+@SETTINGS
+@given(seed=seeds, shape=shapes, xi=budgets, capability=st.sampled_from(["soc", "polygon"]))
+def test_plant_constraints_hold(seed: int, shape: tuple, xi: float, capability: str) -> None:
+    plant_seed, n_pv, m = shape
+    xi = min(xi, 2 * n_pv)
+    plants, inputs = _instance(seed, plant_seed, n_pv, m)
+    res = _controller(plant_seed, n_pv, m, xi, "direct", "clarabel", capability).solve(inputs)
+    s = np.array([p.s_kva for p in plants])
+    zeta = np.array([p.zeta for p in plants])
+    qc = np.array([p.q_control for p in plants])
+    assert np.all(res.p_kw >= 0)
+    assert np.all(res.p_kw <= np.maximum(inputs.p_mpp_kw, 0))
+    assert np.all(np.abs(res.q_kvar) <= zeta * res.p_kw + 1e-12)
+    assert np.all(res.q_kvar[~qc] == 0)
+    assert np.all(res.p_kw**2 + res.q_kvar**2 <= s**2 * (1 + 1e-12))
+
+
+@SETTINGS
+@given(seed=seeds, shape=shapes, xi=st.sampled_from([0.0, 2.0]))
+def test_slack_only_when_the_limits_cannot_be_met(seed: int, shape: tuple, xi: float) -> None:
+    """Phase 1 (minimise the total slack alone, vertex form) tells whether the hard problem
+    is feasible: slack appears exactly when it is not, and is then near the least possible."""
+    plant_seed, n_pv, m = shape
+    xi = min(xi, 2 * n_pv)
+    plants, inputs = _instance(seed, plant_seed, n_pv, m)
+    # voltages spread wider so that infeasible cases occur
+    inputs = random_inputs(np.random.default_rng(seed), plants, m, v_range=(0.95, 1.1))
+    res = _controller(plant_seed, n_pv, m, xi, "direct", "clarabel", "soc").solve(inputs)
+    min_slack = _phase1(plants, inputs, xi)
+    if min_slack > 1e-6:
+        assert res.status == "optimal_with_slack"
+    if min_slack < 1e-9:
+        assert res.status == "optimal"
+    p_hat = np.maximum(inputs.p_mpp_kw, 0)
+    s = np.array([p.s_kva for p in plants])
+    f_max = float(np.sum(p_hat**2) + np.sum(s**2))
+    assert res.slack_pu.sum() <= min_slack + f_max / DEFAULT_PENALTY + 1e-7
+
+
+def _phase1(plants: list[PlantSpec], inputs, xi: float) -> float:
+    """Least total slack of the robust voltage constraints over all admissible setpoints."""
+    from tests.control.reference import budget_vertices
+
+    n, m = len(plants), inputs.n_meas
+    qc = np.array([p.q_control for p in plants])
+    zeta = np.array([p.zeta for p in plants])
+    s_kva = np.array([p.s_kva for p in plants])
+    p = cp.Variable(n)
+    q = cp.Variable(n)
+    s = cp.Variable(m, nonneg=True)
+    dp = p - inputs.p_meas_kw
+    dq = q - np.where(qc, inputs.q_meas_kvar, 0)
+    cons = [p >= 0, p <= np.maximum(inputs.p_mpp_kw, 0), p <= s_kva]
+    cons += [cp.abs(q) <= cp.multiply(zeta, p)]
+    cons += [q[j] == 0 for j in range(n) if not qc[j]]
+    cons += [cp.norm(cp.hstack([p[j], q[j]])) <= s_kva[j] for j in range(n) if qc[j]]
+    for i in range(m):
+        for d in budget_vertices(2 * n, xi):
+            kp = inputs.kp_pu_per_kw[i] + d[:n] * inputs.dkp_pu_per_kw[i]
+            kq = inputs.kq_pu_per_kvar[i] + d[n:] * inputs.dkq_pu_per_kvar[i]
+            v = inputs.vm_pu[i] + kp @ dp + kq @ dq
+            cons += [v <= inputs.v_max_pu[i] + s[i], v >= inputs.v_min_pu[i] - s[i]]
+    prob = cp.Problem(cp.Minimize(cp.sum(s)), cons)
+    prob.solve(solver=cp.CLARABEL)
+    assert prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+    return float(prob.value)
