@@ -142,6 +142,9 @@ class PdcClient:
         Timeout of a TCP connect [s].
     config_timeout_s : float
         Time to wait for the CFG-2 after asking for it [s].
+    config_refresh_s : float
+        Least time between two requests for a fresh CFG-2 [s]. One is asked for when a
+        data frame does not match the configuration or STAT announces a change.
     clock : callable
         Wall clock in integer ns since the Unix epoch (for event times).
     """
@@ -160,6 +163,7 @@ class PdcClient:
         backoff_max_s: float = 30.0,
         connect_timeout_s: float = 5.0,
         config_timeout_s: float = 5.0,
+        config_refresh_s: float = 5.0,
         clock: Callable[[], int] = time.time_ns,
     ) -> None:
         problems = []
@@ -173,6 +177,7 @@ class PdcClient:
             ("backoff_max_s", backoff_max_s),
             ("connect_timeout_s", connect_timeout_s),
             ("config_timeout_s", config_timeout_s),
+            ("config_refresh_s", config_refresh_s),
         ):
             if not value > 0:
                 problems.append(f"{name} must be > 0, got {value!r}")
@@ -193,6 +198,7 @@ class PdcClient:
         self.backoff_max_s = backoff_max_s
         self.connect_timeout_s = connect_timeout_s
         self.config_timeout_s = config_timeout_s
+        self.config_refresh_s = config_refresh_s
         self.clock = clock
         #: The CFG-2 in use (None until one was received).
         self.config: ConfigFrame | None = None
@@ -346,7 +352,8 @@ class PdcClient:
         self._session_config = None
         reassembler = FrameReassembler()
         loop = asyncio.get_running_loop()
-        writer.write(self._command(Command.TURN_OFF))
+        # one command per write and per round trip: some PMUs (pyc37's, for one) read a
+        # single frame per receive and lose commands that arrive in the same segment
         writer.write(self._command(Command.SEND_CFG2))
         self._last_cfg_request = loop.time()
         await writer.drain()
@@ -369,10 +376,10 @@ class PdcClient:
                 self._account(reassembler)
                 return self._frames_since_connect > 0
             self._feed(reassembler, chunk, before_config=False)
-            if self._resend_cfg and loop.time() - self._last_cfg_request > 5.0:
+            if self._resend_cfg and loop.time() - self._last_cfg_request >= self.config_refresh_s:
                 writer.write(self._command(Command.SEND_CFG2))
                 self._last_cfg_request = loop.time()
-            self._resend_cfg = False
+                self._resend_cfg = False
             await writer.drain()
 
     def _account(self, reassembler: FrameReassembler) -> None:
