@@ -257,7 +257,11 @@ def read_measurement_table(
         if fmt == "parquet":
             frame = pd.read_parquet(path)
         else:
-            frame = pd.read_csv(path, dtype=str, skipinitialspace=True, encoding="utf-8-sig")
+            # Numeric columns parse at C speed; a column with any non-number comes back as
+            # text and is coerced cell by cell below (so that garbage is counted).
+            frame = pd.read_csv(
+                path, dtype={"timestamp": str}, skipinitialspace=True, encoding="utf-8-sig"
+            )
             frame.columns = [str(c).strip() for c in frame.columns]
     except Exception as exc:  # pandas/pyarrow raise many types; all mean "unreadable"
         raise InputDataError(f"{src}: cannot read the table ({type(exc).__name__}: {exc})") from exc
@@ -290,10 +294,14 @@ def read_measurement_table(
         for col, bus in columns[kind]:
             raw = kept[col]
             missing = raw.isna().to_numpy()
-            if raw.dtype == object or pd.api.types.is_string_dtype(raw.dtype):
-                raw = raw.astype("string").str.strip()
-                missing |= (raw == "").to_numpy(dtype=bool, na_value=True)
-            values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+            if pd.api.types.is_numeric_dtype(raw.dtype) and not pd.api.types.is_bool_dtype(
+                raw.dtype
+            ):
+                values = raw.to_numpy(dtype=float, na_value=np.nan)
+            else:
+                text = raw.astype("string").str.strip()
+                missing |= (text == "").to_numpy(dtype=bool, na_value=True)
+                values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
             bad = np.isnan(values) & ~missing
             rng = ~np.isfinite(values) & ~np.isnan(values)
             if kind == "vm_pu":
