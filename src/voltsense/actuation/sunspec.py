@@ -95,7 +95,7 @@ _SF = {
 }
 
 
-def scaled(value: float, sf: int) -> int:
+def _raw_value(value: float, sf: int) -> int:
     """``round(value / 10**sf)``: a physical value as a raw register value."""
     return round(value / 10.0**sf)
 
@@ -270,34 +270,34 @@ class SunSpecServer:
             img.set(inv, sf_name, w_sf)
         for sf_name in ("A_SF", "V_SF", "Hz_SF", "PF_SF", "WH_SF", "Tmp_SF"):
             img.set(inv, sf_name, _SF[sf_name])
-        img.set(inv, "TmpCab", scaled(35.0, _SF["Tmp_SF"]))
+        img.set(inv, "TmpCab", _raw_value(35.0, _SF["Tmp_SF"]))
         img.set(inv, "Evt1", 0)
         img.set(inv, "Evt2", 0)
         nameplate = NAMEPLATE
         img.set(nameplate, "DERTyp", 4)  # PV
         for sf_name in ("WRtg_SF", "VARtg_SF", "VArRtg_SF"):
             img.set(nameplate, sf_name, w_sf)
-        img.set(nameplate, "WRtg", scaled(s_w, w_sf))
-        img.set(nameplate, "VARtg", scaled(s_w, w_sf))
+        img.set(nameplate, "WRtg", _raw_value(s_w, w_sf))
+        img.set(nameplate, "VARtg", _raw_value(s_w, w_sf))
         for quadrant, sign in (("Q1", 1), ("Q2", 1), ("Q3", -1), ("Q4", -1)):
-            img.set(nameplate, f"VArRtg{quadrant}", sign * scaled(q_w, w_sf))
-            img.set(nameplate, f"PFRtg{quadrant}", scaled(r.pf_min, _SF["PFRtg_SF"]))
+            img.set(nameplate, f"VArRtg{quadrant}", sign * _raw_value(q_w, w_sf))
+            img.set(nameplate, f"PFRtg{quadrant}", _raw_value(r.pf_min, _SF["PFRtg_SF"]))
         img.set(nameplate, "ARtg_SF", _SF["A_SF"])
-        img.set(nameplate, "ARtg", scaled(a_rated, _SF["A_SF"]))
+        img.set(nameplate, "ARtg", _raw_value(a_rated, _SF["A_SF"]))
         img.set(nameplate, "PFRtg_SF", _SF["PFRtg_SF"])
         settings = SETTINGS
         for sf_name in ("WMax_SF", "VAMax_SF", "VArMax_SF"):
             img.set(settings, sf_name, w_sf)
-        img.set(settings, "WMax", scaled(s_w, w_sf))
-        img.set(settings, "VAMax", scaled(s_w, w_sf))
+        img.set(settings, "WMax", _raw_value(s_w, w_sf))
+        img.set(settings, "VAMax", _raw_value(s_w, w_sf))
         for quadrant, sign in (("Q1", 1), ("Q2", 1), ("Q3", -1), ("Q4", -1)):
-            img.set(settings, f"VArMax{quadrant}", sign * scaled(q_w, w_sf))
-            img.set(settings, f"PFMin{quadrant}", scaled(r.pf_min, _SF["PFMin_SF"]))
+            img.set(settings, f"VArMax{quadrant}", sign * _raw_value(q_w, w_sf))
+            img.set(settings, f"PFMin{quadrant}", _raw_value(r.pf_min, _SF["PFMin_SF"]))
         for sf_name in ("VRef_SF", "VRefOfs_SF", "PFMin_SF", "ECPNomHz_SF"):
             img.set(settings, sf_name, _SF[sf_name])
-        img.set(settings, "VRef", scaled(r.v_ll_nominal_v / _SQRT3, _SF["VRef_SF"]))
+        img.set(settings, "VRef", _raw_value(r.v_ll_nominal_v / _SQRT3, _SF["VRef_SF"]))
         img.set(settings, "VRefOfs", 0)
-        img.set(settings, "ECPNomHz", scaled(r.f_nominal_hz, _SF["ECPNomHz_SF"]))
+        img.set(settings, "ECPNomHz", _raw_value(r.f_nominal_hz, _SF["ECPNomHz_SF"]))
         c = CONTROLS
         for name in (
             "Conn_WinTms",
@@ -323,8 +323,8 @@ class SunSpecServer:
         img.set(c, "VArPct_Mod", 1)
         for sf_name in ("WMaxLimPct_SF", "OutPFSet_SF", "VArPct_SF"):
             img.set(c, sf_name, _SF[sf_name])
-        img.set(c, "WMaxLimPct", scaled(100.0, _SF["WMaxLimPct_SF"]))
-        img.set(c, "OutPFSet", scaled(1.0, _SF["OutPFSet_SF"]))
+        img.set(c, "WMaxLimPct", _raw_value(100.0, _SF["WMaxLimPct_SF"]))
+        img.set(c, "OutPFSet", _raw_value(1.0, _SF["OutPFSet_SF"]))
 
     def update_measurements(
         self,
@@ -802,11 +802,11 @@ class SunSpecInverterClient:
         var_max: float | None = None
         if SETTINGS.model_id in found:
             s = await self._read_model(found[SETTINGS.model_id])
-            w_max_w = _scaled(SETTINGS, s, "WMax", "WMax_SF")
-            var_max = _scaled(SETTINGS, s, "VArMaxQ1", "VArMax_SF")
+            w_max_w = _read_scaled(SETTINGS, s, "WMax", "WMax_SF")
+            var_max = _read_scaled(SETTINGS, s, "VArMaxQ1", "VArMax_SF")
         if w_max_w is None and NAMEPLATE.model_id in found:
             n = await self._read_model(found[NAMEPLATE.model_id])
-            w_max_w = _scaled(NAMEPLATE, n, "WRtg", "WRtg_SF")
+            w_max_w = _read_scaled(NAMEPLATE, n, "WRtg", "WRtg_SF")
         if w_max_w is None or not w_max_w > 0:
             raise ProtocolError(f"{where}: neither WMax (model 121) nor WRtg (model 120) is set")
         controls = await self._read_model(found[CONTROLS.model_id])
@@ -982,7 +982,7 @@ def _raw(model: ModelLayout, regs: list[int], name: str) -> int | None:
     return value if isinstance(value, int) else None
 
 
-def _scaled(model: ModelLayout, regs: list[int], name: str, sf_name: str) -> float | None:
+def _read_scaled(model: ModelLayout, regs: list[int], name: str, sf_name: str) -> float | None:
     value, sf = _raw(model, regs, name), _raw(model, regs, sf_name)
     if value is None or sf is None:
         return None
