@@ -765,19 +765,24 @@ class SunSpecInverterClient:
 
     async def _discover(self) -> SunSpecDeviceInfo:
         base = None
+        tried: list[str] = []
         for candidate in self._bases:
             try:
                 regs = await self._request("read", candidate, 2)
             except _AttemptFailed as exc:
                 if exc.retry:
                     raise
+                tried.append(f"{candidate} ({exc})")
                 continue
             if tuple(regs) == SUNS_MARKER:
                 base = candidate
                 break
+            tried.append(f"{candidate} (found {regs})")
         where = f"SunSpec inverter {self.plant} at {self._host}:{self._port}"
         if base is None:
-            raise ProtocolError(f"{where}: no 'SunS' marker at {list(self._bases)}")
+            raise ProtocolError(
+                f"{where} (unit id {self.unit_id}): no 'SunS' marker at " + ", ".join(tried)
+            )
         models: list[tuple[int, int, int]] = []
         addr = base + 2
         for _ in range(64):
