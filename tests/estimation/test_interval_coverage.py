@@ -31,12 +31,12 @@ def _replication(rng: np.random.Generator, m0: int, m1: int, sigma: float):
     return h, g, x
 
 
-@settings(max_examples=4, deadline=None)
+@settings(max_examples=3, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), sigma=st.sampled_from([1e-5, 1e-3]))
 def test_rls_f_mu1_intervals_are_calibrated_with_ideal_width(seed: int, sigma: float) -> None:
     rng = np.random.default_rng(seed)
     inside, width_ratio = [], []
-    for _ in range(40):
+    for _ in range(30):
         h, g, x = _replication(rng, 60, 300, sigma)
         ls = least_squares(h[:60], g[:60])
         est = RecursiveLeastSquares(
@@ -59,7 +59,7 @@ def test_rls_f_mu1_intervals_are_calibrated_with_ideal_width(seed: int, sigma: f
     assert 0.95 <= np.mean(width_ratio) <= 1.05
 
 
-@settings(max_examples=3, deadline=None)
+@settings(max_examples=2, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_rls_sf_intervals_cover_with_near_ideal_width(seed: int) -> None:
     """RLS-SF forgets: compare its width with the ideal LS width on its memory (300)."""

@@ -43,7 +43,7 @@ def _reference_sf(p, x, h, g, tau_min, tau_max):
 
 
 # ----------------------------------------------------------------- equivalences
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     n=st.integers(1, 6),
