@@ -1,0 +1,1 @@
+"""Tests of voltsense.estimation and the measurement table reader."""
