@@ -16,7 +16,7 @@ from voltsense import __version__
 from voltsense.errors import VoltsenseError
 
 # Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS: tuple[str, ...] = ("demo", "powerflow", "estimate", "scenario")
+SUBCOMMANDS: tuple[str, ...] = ("demo", "simulate", "scenario", "estimate", "powerflow")
 
 DESCRIPTION = """\
 voltsense keeps the voltages of a low-voltage grid within limits without a grid model:
@@ -27,8 +27,11 @@ inverter active/reactive power with a robust optimisation every 30 s.
 
 EPILOG = """\
 examples:
-  voltsense demo --out out/demo          the main job on the built-in default
-  voltsense powerflow --network desl     one power flow and its coefficients as a table
+  voltsense demo --out out/demo          the main job on the built-in default, with report
+  voltsense simulate --controller all    every controller on the default day, compared
+  voltsense scenario show                the complete default scenario as TOML
+  voltsense estimate data.csv --out est  coefficients with intervals from your measurements
+  voltsense powerflow                    one power flow and its coefficients as a table
 
 Run 'voltsense COMMAND --help' for the options of a command.
 """

@@ -45,8 +45,10 @@ from voltsense.loop.window import MeasurementWindow
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-MppForecaster = Callable[[float, float, int], FloatArray]
-"""``(ghi, temp_air, second) -> p_mpp_kw (n_pv,)``: the plants' maximum power forecast."""
+MppForecaster = Callable[[FloatArray, FloatArray, int], FloatArray]
+"""``(ghi, temp_air, second) -> p_mpp_kw (n_pv,)``: the plants' maximum power forecast for the
+next period, from the measured ``ghi`` [W/m²] and ``temp_air`` [°C] of the last period (oldest
+first, NaN where missing) at cycle time ``second``."""
 
 FallbackReason = Literal["", "solver_failed", "invalid_input", "deadline", "stale", "error"]
 
@@ -180,7 +182,7 @@ class ControlLoop:
         Outputs = ``pmu_buses[1:]``, p features = ``injection_buses``, q features =
         ``q_buses``, and the slack regressor if the estimator has one.
     mpp_forecaster : callable
-        ``(ghi, temp_air, second) -> p_mpp_kw``.
+        ``(ghi, temp_air, second) -> p_mpp_kw`` (see :data:`MppForecaster`).
     settings : LoopSettings
     margin : DisturbanceMargin, optional
         Without one, the margins are zero (the paper's formulation).
@@ -424,9 +426,7 @@ class ControlLoop:
         q_inj = self._latest(rows.q_kvar)
         p_meas = p_inj[self._plant_p_col]
         q_meas = q_inj[[self.injection_buses.index(p.bus) for p in self.plants]]
-        ghi = self._latest(rows.ghi[:, None])[0]
-        temp = self._latest(rows.temp_air[:, None])[0]
-        p_mpp = np.asarray(self.mpp_forecaster(ghi, temp, second), dtype=float)
+        p_mpp = np.asarray(self.mpp_forecaster(rows.ghi, rows.temp_air, second), dtype=float)
         if true_coefficients is not None:
             kp = np.asarray(true_coefficients[0], dtype=float)
             kq = np.asarray(true_coefficients[1], dtype=float)

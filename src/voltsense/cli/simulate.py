@@ -1,0 +1,109 @@
+"""``voltsense simulate``: a closed-loop day on the grid twin, with outputs and report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from voltsense.control import CONTROLLER_NAMES
+from voltsense.simulation.engine import prepare, simulate
+from voltsense.simulation.outputs import comparison_table, write_all, write_run
+
+EPILOG = """\
+outputs in --out: metrics.json (DESIGN section 5 keys), timeseries.parquet (1 s: true and
+measured voltages, injections, setpoints, MPP, estimates with half-widths, true coefficients),
+cycles.parquet, coefficients.parquet, the paper's figures as PNG and report.html.
+With --controller all: comparison.csv and comparison.png, each controller in its own folder.
+
+examples:
+  voltsense simulate                                   robust control, default scenario
+  voltsense simulate --controller all --out out/all
+  voltsense simulate --scenario cigre-lv-residential --set weather.sky=cloudy
+  voltsense simulate --set slack.vm_pu=1.03 --set control.xi=4
+"""
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="simulate a closed-loop day on the grid twin and write a report",
+        description="Simulate a day: the grid twin at 1 s with sensors, the control loop every "
+        "control.period_s (estimation, forecast, robust optimisation), and the no-control "
+        "counterfactual; write metrics, time series, figures and an HTML report.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--scenario",
+        default="desl-2022-07-18",
+        metavar="NAME|FILE",
+        help="built-in scenario name or TOML file (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key (repeatable)",
+    )
+    parser.add_argument(
+        "--controller",
+        default="robust",
+        choices=[*CONTROLLER_NAMES, "all"],
+        help="controller to run, or all of them (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/simulate"),
+        metavar="DIR",
+        help="output directory (default: %(default)s)",
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def _progress(quiet: bool) -> Any:
+    if quiet:
+        return None
+
+    def factory(total: int, description: str) -> Any:
+        return tqdm(
+            total=total,
+            desc=description,
+            unit="s",
+            unit_scale=True,
+            leave=False,
+            file=sys.stderr,
+            mininterval=0.5,
+        )
+
+    return factory
+
+
+def run(args: argparse.Namespace) -> int:
+    prep = prepare(args.scenario, overrides=args.overrides)
+    names = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
+    results = {name: simulate(prep, name, progress=_progress(args.quiet)) for name in names}
+    if args.controller == "all":
+        write_all(args.out, results)
+        print(comparison_table(results).to_string(index=False, float_format="{:.4g}".format))
+    else:
+        write_run(args.out, results[names[0]])
+    head = results.get("robust") or results[names[0]]
+    summary = {
+        k: head.metrics[k] for k in ("controller", "voltage", "voltage_no_control", "curtailment")
+    }
+    summary["timing"] = {
+        k: head.metrics["timing"][k]
+        for k in ("cycles", "cycle_ms_p50", "cycle_ms_p99", "fallbacks", "wall_s")
+    }
+    print(json.dumps(summary, indent=2))
+    print(f"report: {args.out / 'report.html'}")
+    return 0

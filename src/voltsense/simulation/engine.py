@@ -1,0 +1,569 @@
+"""A simulated day: the grid twin at 1 s, the sensors, and the control loop at its period.
+
+``simulate(scenario, controller)`` is a pure function of (scenario, controller, seed): it
+builds everything it needs, keeps no global state, writes no file, and returns a
+:class:`~voltsense.simulation.result.SimulationResult`. ``prepare`` does the work every
+controller shares (the day's inputs, the uncontrolled day, the LS seed from the previous day),
+so that ``--controller all`` compares controllers on the same scenario and the same sensors.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from voltsense import metrics as est_metrics
+from voltsense.actuation.simulated import deliver_injection
+from voltsense.control import (
+    CONTROLLER_NAMES,
+    DisturbanceMargin,
+    LocalInverterControl,
+    LocalSettings,
+    PlantSpec,
+    make_controller,
+)
+from voltsense.errors import ConfigError
+from voltsense.estimation import FeatureLayout, build_regressors, seed_from_previous_period
+from voltsense.grid.network import Network
+from voltsense.loop import ControlLoop, CycleRecord, LoopSettings
+from voltsense.measurement.sensors import SensorModel
+from voltsense.networks import cigre_lv_residential, desl_microgrid
+from voltsense.scenario import Scenario, build_day, load_scenario
+from voltsense.scenario.day import DayInputs, DaySeries, with_pv
+from voltsense.simulation.outcome import curtailment_metrics, timing_metrics, voltage_metrics
+from voltsense.simulation.result import PAPER_COEFFICIENTS, SimulationResult, coefficient_name
+from voltsense.simulation.twin_sensors import mpp_forecaster
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+NETWORK_BUILDERS: dict[str, Callable[[], Network]] = {
+    "desl-microgrid": desl_microgrid,
+    "cigre-lv-residential": cigre_lv_residential,
+}
+
+ProgressFactory = Callable[[int, str], Any]
+
+
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """What every controller of one scenario shares."""
+
+    scenario: Scenario
+    network: Network
+    inputs: DayInputs
+    plants: tuple[PlantSpec, ...]
+    pmu_buses: tuple[str, ...]
+    injection_buses: tuple[str, ...]
+    q_buses: tuple[str, ...]
+    pmu_idx: NDArray[np.int64]
+    inj_idx: NDArray[np.int64]
+    vm_no_control_pu: FloatArray
+    seed_state: dict[str, Any]
+    layout: FeatureLayout
+
+
+def _plant_specs(inputs: DayInputs) -> tuple[PlantSpec, ...]:
+    return tuple(
+        PlantSpec(name=p.name, bus=p.bus, s_kva=p.s_kva, pf_min=p.pf_min, q_control=p.q_control)
+        for p in inputs.plants
+    )
+
+
+def _network(scenario: Scenario) -> Network:
+    name = scenario.grid.network
+    if name not in NETWORK_BUILDERS:
+        raise ConfigError(
+            f"grid.network={name!r} is not a built-in network; allowed: "
+            + ", ".join(sorted(NETWORK_BUILDERS)),
+            source=scenario.source,
+        )
+    return NETWORK_BUILDERS[name]()
+
+
+def _deliver(
+    plants: Sequence[PlantSpec], p_set: FloatArray, q_set: FloatArray, p_avail: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    out = deliver_injection(
+        p_set,
+        q_set,
+        p_avail,
+        s_kva=np.array([p.s_kva for p in plants]),
+        pf_min=np.array([p.pf_min for p in plants]),
+        q_capable=np.array([p.q_control for p in plants]),
+    )
+    return out.p_kw, out.q_kvar
+
+
+def _open_loop(network: Network, series: DaySeries, bus_index: NDArray[np.int64]) -> Any:
+    """The day with every controllable plant at its maximum power (no control)."""
+    p, q = with_pv(
+        series.p_kw,
+        series.q_kvar,
+        p_pv_kw=series.p_mpp_kw,
+        q_pv_kvar=np.zeros_like(series.p_mpp_kw),
+        bus_index=bus_index,
+    )
+    return network.power_flow(p, q, vm_slack_pu=series.vm_slack_pu), p, q
+
+
+def _sensors(
+    scenario: Scenario,
+    network: Network,
+    pmu_buses: Sequence[str],
+    injection_buses: Sequence[str],
+    series: DaySeries,
+) -> SensorModel:
+    """The scenario's sensors; the noise streams are keyed by the date (same biases daily)."""
+    return SensorModel(
+        bus_names=network.bus_names,
+        pmu_buses=pmu_buses,
+        injection_buses=injection_buses,
+        settings=scenario.measurement,
+        seed=scenario.seed,
+        key=series.date.isoformat(),
+    )
+
+
+def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepared:
+    """Build the day, the uncontrolled day and the LS seed of the estimator."""
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario, overrides=overrides)
+    elif overrides:
+        scenario = scenario.with_overrides(overrides)
+    network = _network(scenario)
+    inputs = build_day(scenario, bus_names=network.bus_names)
+    plants = _plant_specs(inputs)
+    meas = scenario.measurement
+    pmu_buses = tuple(meas.pmu_buses) or network.bus_names
+    if pmu_buses[0] != network.slack:
+        pmu_buses = (network.slack, *[b for b in pmu_buses if b != network.slack])
+    injection_buses = tuple(meas.injection_buses) or tuple(
+        dict.fromkeys(
+            [
+                *(p.bus for p in scenario.pv),
+                *(ld.bus for ld in scenario.load),
+                *(pr.bus for pr in scenario.prosumer),
+            ]
+        )
+    )
+    p_only = {p.bus for p in plants if not p.q_control}
+    q_buses = tuple(b for b in injection_buses if b not in p_only)
+
+    no_control, _, _ = _open_loop(network, inputs.day, inputs.plant_bus_index)
+    previous, p_prev, q_prev = _open_loop(network, inputs.previous, inputs.plant_bus_index)
+
+    sensors = _sensors(scenario, network, pmu_buses, injection_buses, inputs.previous)
+    seen = sensors.measure(previous.vm_pu, previous.va_degree, p_prev, q_prev)
+    q_cols = [injection_buses.index(b) for b in q_buses]
+    reg = build_regressors(
+        seen.vm_pu[:, 1:],
+        seen.p_kw,
+        seen.q_kvar[:, q_cols],
+        vm_slack_pu=seen.vm_pu[:, 0],
+        slack_regressor=scenario.estimation.slack_regressor,
+        timestamps=np.arange(inputs.previous.n_steps, dtype=float),
+        max_step_s=1.5,
+        output_buses=pmu_buses[1:],
+        injection_buses=injection_buses,
+        q_buses=q_buses,
+        slack_bus=pmu_buses[0],
+    )
+    est = scenario.estimation
+    options: dict[str, Any] = {"method": est.method, "noise_window": scenario.control.window_s}
+    if est.method == "sf":
+        options.update(tau_min=est.tau_min, tau_max=est.tau_max)
+    else:
+        options.update(forgetting=est.forgetting)
+    seed = seed_from_previous_period(
+        reg.H,
+        reg.Gamma,
+        regularization=est.regularization,
+        relative_regularization=1e-6,
+        feature_names=reg.feature_names,
+        **options,
+    )
+    return Prepared(
+        scenario=scenario,
+        network=network,
+        inputs=inputs,
+        plants=plants,
+        pmu_buses=pmu_buses,
+        injection_buses=injection_buses,
+        q_buses=q_buses,
+        pmu_idx=network.index(list(pmu_buses)),
+        inj_idx=network.index(list(injection_buses)),
+        vm_no_control_pu=no_control.vm_pu,
+        seed_state=seed.estimator.state(),
+        layout=reg.layout,
+    )
+
+
+def _controller(prep: Prepared, name: str) -> Any:
+    c = prep.scenario.control
+    n_meas = len(prep.pmu_buses) - 1
+    capability = "soc" if c.capability == "cone" else "polygon"  # the scenario's words
+    qp = {"penalty": c.slack_penalty, "capability": capability, "n_sides": c.polygon_sides}
+    if name == "robust":
+        return make_controller(name, prep.plants, n_meas, xi=c.xi, **qp)
+    if name in ("nonrobust", "oracle"):
+        return make_controller(name, prep.plants, n_meas, **qp)
+    return make_controller(name, prep.plants, n_meas)
+
+
+def _local_settings(scenario: Scenario) -> LocalSettings:
+    s = scenario.control.local
+    return LocalSettings(
+        volt_var_v_pu=tuple(s.volt_var_v_pu),  # type: ignore[arg-type]
+        volt_var_q_frac=tuple(s.volt_var_q_pu),  # type: ignore[arg-type]
+        volt_var_response_s=s.volt_var_response_s,
+        volt_watt_v_pu=tuple(s.volt_watt_v_pu),  # type: ignore[arg-type]
+        volt_watt_p_frac=tuple(s.volt_watt_p_pu),  # type: ignore[arg-type]
+        volt_watt_response_s=s.volt_watt_response_s,
+    )
+
+
+def simulate(
+    scenario: Scenario | str | Prepared = "desl-2022-07-18",
+    controller: str = "robust",
+    *,
+    overrides: Sequence[str] = (),
+    progress: ProgressFactory | None = None,
+) -> SimulationResult:
+    """Simulate one day in closed loop with ``controller``.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Prepared
+        A scenario, a built-in name or a TOML path, or the output of :func:`prepare`.
+    controller : {"robust", "nonrobust", "oracle", "local", "none"}
+    overrides : sequence of "KEY=VALUE"
+        Scenario overrides (ignored for a ``Prepared``).
+    progress : callable, optional
+        ``progress(total, description)`` returning an object with ``update(n)`` and
+        ``close()`` (a tqdm factory); None for silence.
+    """
+    if controller not in CONTROLLER_NAMES:
+        raise ConfigError(
+            f"controller {controller!r} is not known; allowed: {', '.join(CONTROLLER_NAMES)}"
+        )
+    wall_start = time.perf_counter()
+    prep = scenario if isinstance(scenario, Prepared) else prepare(scenario, overrides=overrides)
+    return _closed_loop(prep, controller, progress=progress, wall_start=wall_start)
+
+
+def _closed_loop(
+    prep: Prepared, name: str, *, progress: ProgressFactory | None, wall_start: float
+) -> SimulationResult:
+    from voltsense.estimation import RecursiveLeastSquares
+
+    sc = prep.scenario
+    day = prep.inputs.day
+    network = prep.network
+    plants = prep.plants
+    n_t = day.n_steps
+    period = sc.control.period_s
+    n_pv = len(plants)
+    bus_idx = prep.inputs.plant_bus_index
+    settings = LoopSettings(
+        period_s=period,
+        window_s=max(sc.control.window_s, period),
+        deadline_s=sc.control.deadline_s,
+        v_min_pu=sc.control.v_min_pu,
+        v_max_pu=sc.control.v_max_pu,
+        confidence=sc.control.confidence,
+    )
+    n_meas = len(prep.pmu_buses) - 1
+    margin = None
+    if sc.control.margin == "learned" and name != "none":
+        margin = DisturbanceMargin(
+            n_meas,
+            n_pv,
+            method="unexplained",
+            horizon_s=float(sc.control.margin_window_s),
+            period_s=float(period),
+            quantile=sc.control.margin_quantile,
+            max_margin_pu=sc.control.margin_max_pu,
+        )
+    loop = ControlLoop(
+        plants=plants,
+        pmu_buses=prep.pmu_buses,
+        injection_buses=prep.injection_buses,
+        controller=_controller(prep, name),
+        estimator=RecursiveLeastSquares.from_state(prep.seed_state),
+        layout=prep.layout,
+        mpp_forecaster=mpp_forecaster(prep.inputs, period_s=period),
+        settings=settings,
+        margin=margin,
+    )
+    local = LocalInverterControl(plants, _local_settings(sc)) if name == "local" else None
+    sensors = _sensors(sc, network, prep.pmu_buses, prep.injection_buses, day)
+    weather = sensors.measure_weather(day.ghi, day.temp_air)
+
+    vm = np.full((n_t, network.n_bus), np.nan)
+    vm_meas = np.full((n_t, len(prep.pmu_buses)), np.nan)
+    p_meas = np.full((n_t, len(prep.injection_buses)), np.nan)
+    q_meas = np.full_like(p_meas, np.nan)
+    p_pv = np.zeros((n_t, n_pv))
+    q_pv = np.zeros((n_t, n_pv))
+    p_set = np.full((n_t, n_pv), np.inf)
+    q_set = np.zeros((n_t, n_pv))
+    records: list[CycleRecord] = []
+    truth: list[tuple[int, Any]] = []
+    cap_p = np.full(n_pv, np.inf)
+    cap_q = np.zeros(n_pv)
+    plant_pmu = np.array(
+        [prep.pmu_buses.index(p.bus) if p.bus in prep.pmu_buses else -1 for p in plants],
+        dtype=np.int64,
+    )
+    out_idx = prep.pmu_idx[1:]
+    bar = progress(n_t, f"{sc.name} / {name}") if progress else None
+    seconds = np.arange(n_t, dtype=np.int64)
+
+    start = 0
+    while start < n_t:
+        stop = min(start + period, n_t)
+        sl = slice(start, stop)
+        if local is not None:
+            # IEEE 1547 curves act at the inverter every second on its own voltage.
+            for t in range(start, stop):
+                v_local = vm_meas[t - 1, plant_pmu] if t > 0 else np.ones(n_pv)
+                v_local = np.where(np.isfinite(v_local), v_local, 1.0)
+                out = local.step(v_local, day.p_mpp_kw[t], 1.0)
+                p_pv[t], q_pv[t] = out.p_kw, out.q_kvar
+                p_set[t], q_set[t] = out.p_kw, out.q_kvar
+                p_t, q_t = with_pv(
+                    day.p_kw[t],
+                    day.q_kvar[t],
+                    p_pv_kw=p_pv[t],
+                    q_pv_kvar=q_pv[t],
+                    bus_index=bus_idx,
+                )
+                res_t = network.power_flow(p_t, q_t, vm_slack_pu=day.vm_slack_pu[t])
+                vm[t] = res_t.vm_pu
+                seen = sensors.measure(
+                    res_t.vm_pu[None], res_t.va_degree[None], p_t[None], q_t[None]
+                )
+                vm_meas[t], p_meas[t], q_meas[t] = seen.vm_pu[0], seen.p_kw[0], seen.q_kvar[0]
+        else:
+            p_pv[sl], q_pv[sl] = _deliver(
+                plants,
+                np.broadcast_to(cap_p, (stop - start, n_pv)),
+                np.broadcast_to(cap_q, (stop - start, n_pv)),
+                day.p_mpp_kw[sl],
+            )
+            p_set[sl], q_set[sl] = cap_p, cap_q
+            p_tot, q_tot = with_pv(
+                day.p_kw[sl],
+                day.q_kvar[sl],
+                p_pv_kw=p_pv[sl],
+                q_pv_kvar=q_pv[sl],
+                bus_index=bus_idx,
+            )
+            res = network.power_flow(p_tot, q_tot, vm_slack_pu=day.vm_slack_pu[sl])
+            vm[sl] = res.vm_pu
+            seen = sensors.measure(res.vm_pu, res.va_degree, p_tot, q_tot)
+            vm_meas[sl], p_meas[sl], q_meas[sl] = seen.vm_pu, seen.p_kw, seen.q_kvar
+        loop.ingest(
+            seconds[sl], vm_meas[sl], p_meas[sl], q_meas[sl], weather.ghi[sl], weather.temp_air[sl]
+        )
+        if stop < n_t:
+            # The twin's operating point at the cycle: the truth the estimates are judged by.
+            t_last = stop - 1
+            p_l, q_l = with_pv(
+                day.p_kw[t_last],
+                day.q_kvar[t_last],
+                p_pv_kw=p_pv[t_last],
+                q_pv_kvar=q_pv[t_last],
+                bus_index=bus_idx,
+            )
+            sens = network.sensitivities(
+                network.power_flow(p_l, q_l, vm_slack_pu=day.vm_slack_pu[t_last])
+            )
+            truth.append((stop, sens))
+            kp_true = sens.kp_pu_per_kw[np.ix_(out_idx, bus_idx)]
+            kq_true = sens.kq_pu_per_kvar[np.ix_(out_idx, bus_idx)]
+            record = loop.cycle(
+                stop, true_coefficients=(kp_true, kq_true) if name == "oracle" else None
+            )
+            records.append(record)
+            if local is None:
+                cap_p, cap_q = record.p_kw, record.q_kvar
+        if bar is not None:
+            bar.update(stop - start)
+        start = stop
+    if bar is not None:
+        bar.close()
+
+    return _result(
+        prep,
+        name,
+        vm,
+        vm_meas,
+        p_meas,
+        q_meas,
+        p_pv,
+        q_pv,
+        p_set,
+        q_set,
+        records,
+        truth,
+        loop,
+        wall_start,
+    )
+
+
+def _coefficient_rows(
+    prep: Prepared, records: Sequence[CycleRecord], truth: Sequence[tuple[int, Any]]
+) -> pd.DataFrame:
+    """Long-form estimates vs truth for every (output, injection) pair, per cycle."""
+    index = prep.inputs.day.index
+    lay = prep.layout
+    out_idx = prep.network.index(list(lay.output_buses))
+    rows: list[dict[str, Any]] = []
+    for rec, (second, sens) in zip(records, truth, strict=True):
+        ts = index[min(second, len(index) - 1)]
+        for kind, est, hw, true_full, wrt_buses in (
+            ("p", rec.kp_pu_per_kw, rec.dkp_pu_per_kw, sens.kp_pu_per_kw, lay.p_buses),
+            ("q", rec.kq_pu_per_kvar, rec.dkq_pu_per_kvar, sens.kq_pu_per_kvar, lay.q_buses),
+        ):
+            wrt_idx = prep.network.index(list(wrt_buses))
+            true = true_full[np.ix_(out_idx, wrt_idx)]
+            for i, bus in enumerate(lay.output_buses):
+                for j, wrt in enumerate(wrt_buses):
+                    rows.append(
+                        {
+                            "timestamp": ts,
+                            "name": coefficient_name(kind, bus, wrt),
+                            "kind": kind,
+                            "bus": bus,
+                            "wrt_bus": wrt,
+                            "coef": est[i, j],
+                            "half_width": hw[i, j],
+                            "true": true[i, j],
+                        }
+                    )
+    return pd.DataFrame(rows)
+
+
+def estimation_metrics(coefficients: pd.DataFrame, *, confidence: float) -> dict[str, Any]:
+    """RMSE, PICP, PINAW, CWC per coefficient over the cycles (paper Table I)."""
+    out: dict[str, Any] = {}
+    if not len(coefficients):
+        return out
+    for name, rows in coefficients.groupby("name", sort=False):
+        x_true = rows["true"].to_numpy(dtype=float)
+        x_est = rows["coef"].to_numpy(dtype=float)
+        hw = rows["half_width"].to_numpy(dtype=float)
+        lower, upper = x_est - hw, x_est + hw
+        p = float(est_metrics.picp(x_true, lower, upper))
+        w = float(est_metrics.pinaw(lower, upper, x_true))
+        out[str(name)] = {
+            "rmse": float(est_metrics.rmse(x_true, x_est)),
+            "picp": p,
+            "pinaw": w,
+            "cwc": float(est_metrics.cwc(p, w, alpha=confidence)),
+        }
+    # The paper's four first, then the others in their order.
+    paper = [coefficient_name("p", b, w) for b, w in PAPER_COEFFICIENTS]
+    ordered = {k: out[k] for k in paper if k in out}
+    ordered.update({k: v for k, v in out.items() if k not in ordered})
+    return ordered
+
+
+def _result(
+    prep: Prepared,
+    name: str,
+    vm: FloatArray,
+    vm_meas: FloatArray,
+    p_meas: FloatArray,
+    q_meas: FloatArray,
+    p_pv: FloatArray,
+    q_pv: FloatArray,
+    p_set: FloatArray,
+    q_set: FloatArray,
+    records: Sequence[CycleRecord],
+    truth: Sequence[tuple[int, Any]],
+    loop: ControlLoop,
+    wall_start: float,
+) -> SimulationResult:
+    sc = prep.scenario
+    day = prep.inputs.day
+    c = sc.control
+    coefficients = _coefficient_rows(prep, records, truth)
+    cycles = pd.DataFrame(
+        {
+            "timestamp": [day.index[min(r.second, day.n_steps - 1)] for r in records],
+            "status": [r.status for r in records],
+            "fallback": [r.fallback for r in records],
+            "reason": [r.reason for r in records],
+            "cycle_ms": [r.cycle_ms for r in records],
+            "solve_ms": [r.solve_ms for r in records],
+            "rls_updates": [r.rls_updates for r in records],
+            "margin_upper_max_pu": [
+                float(np.nanmax(r.margin_upper_pu)) if r.margin_upper_pu.size else 0.0
+                for r in records
+            ],
+            "slack_max_pu": [
+                float(np.nanmax(r.slack_pu)) if r.slack_pu.size else 0.0 for r in records
+            ],
+        }
+    )
+    inj = prep.inj_idx
+    p_unc = day.p_kw[:, inj].copy()
+    q_unc = day.q_kvar[:, inj].copy()
+    wall = time.perf_counter() - wall_start
+    metrics: dict[str, Any] = {
+        "controller": name,
+        "scenario": sc.name,
+        "voltage": voltage_metrics(vm, v_min_pu=c.v_min_pu, v_max_pu=c.v_max_pu),
+        "voltage_no_control": voltage_metrics(
+            prep.vm_no_control_pu, v_min_pu=c.v_min_pu, v_max_pu=c.v_max_pu
+        ),
+        "curtailment": curtailment_metrics(day.p_mpp_kw, p_pv),
+        "estimation": estimation_metrics(coefficients, confidence=c.confidence),
+        "timing": timing_metrics(
+            [r.cycle_ms for r in records], fallbacks=loop.counters.fallbacks, wall_s=wall
+        ),
+    }
+    metrics["timing"]["fallback_reasons"] = dict(loop.counters.fallback_reasons)
+    metrics["controller_slack_cycles"] = (
+        int(np.sum(cycles["slack_max_pu"] > 1e-9)) if len(cycles) else 0
+    )
+    return SimulationResult(
+        controller=name,
+        scenario_name=sc.name,
+        scenario_toml=sc.to_toml(comments=False),
+        index=day.index,
+        bus_names=prep.network.bus_names,
+        pmu_buses=prep.pmu_buses,
+        injection_buses=prep.injection_buses,
+        plant_names=tuple(p.name for p in prep.plants),
+        plant_buses=tuple(p.bus for p in prep.plants),
+        v_min_pu=c.v_min_pu,
+        v_max_pu=c.v_max_pu,
+        vm_pu=vm,
+        vm_no_control_pu=prep.vm_no_control_pu,
+        vm_meas_pu=vm_meas,
+        p_meas_kw=p_meas,
+        q_meas_kvar=q_meas,
+        p_uncontrolled_kw=p_unc,
+        q_uncontrolled_kvar=q_unc,
+        p_mpp_kw=np.asarray(day.p_mpp_kw),
+        p_pv_kw=p_pv,
+        q_pv_kvar=q_pv,
+        p_set_kw=p_set,
+        q_set_kvar=q_set,
+        vm_slack_pu=np.asarray(day.vm_slack_pu),
+        cycles=cycles,
+        coefficients=coefficients,
+        metrics=metrics,
+    )

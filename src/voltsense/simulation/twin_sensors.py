@@ -1,0 +1,44 @@
+"""The MPP forecast the simulated loop uses: persistence of the measured weather through the
+plants' PV model (:mod:`voltsense.forecast`), on the twin's solar geometry."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from voltsense.forecast import persistence_mpp
+from voltsense.loop import MppForecaster
+from voltsense.scenario.day import DayInputs
+
+FloatArray = NDArray[np.float64]
+
+
+def mpp_forecaster(inputs: DayInputs, *, period_s: int) -> MppForecaster:
+    """Forecaster of the largest MPP of each plant over the next period [kW].
+
+    The measured ``ghi`` of the last period persists as a clear-sky index (so the forecast
+    follows the sun's course over the period), ``temp_air`` persists as is.
+    """
+    geometry = inputs.day.geometry
+    n_t = len(geometry)
+    plants = inputs.plants
+    albedo = inputs.scenario.weather.albedo
+
+    def forecast(ghi: FloatArray, temp_air: FloatArray, second: int) -> FloatArray:
+        n_hist = len(ghi)
+        past = geometry.take(slice(max(second - n_hist, 0), max(second, 1)))
+        future = geometry.take(slice(min(second, n_t - 1), min(second + period_s, n_t)))
+        if len(past) != n_hist:
+            ghi, temp_air = ghi[-len(past) :], temp_air[-len(past) :]
+        result = persistence_mpp(
+            ghi,
+            temp_air,
+            geometry_past=past,
+            geometry_future=future,
+            plants=plants,
+            albedo=albedo,
+        )
+        p = np.asarray(result.p_mpp_kw, dtype=float)
+        return p.max(axis=0) if p.ndim == 2 and p.shape[0] else np.zeros(len(plants))
+
+    return forecast
