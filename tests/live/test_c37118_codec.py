@@ -883,3 +883,26 @@ def test_random_bodies_of_the_right_size_decode_or_fail_cleanly(times: bytes, se
         assert exc.reason == "bad_field"  # FRACSEC >= TIME_BASE, nothing else can be wrong
     else:
         assert len(frame.pmus[0].phasors) == 3
+
+
+def test_pyc37_deviations_documented_in_the_docs() -> None:
+    """The pyc37 limitations docs/c37118.md lists; a fixed pyc37 makes this test fail."""
+
+    def frame_for(fmt: DataFormat, stat: Stat | None = None) -> tuple[bytes, bytes]:
+        cfg = ConfigFrame(5, (PmuConfig("S", 5, fmt, (PhasorChannel("V", "voltage", 1000),)),))
+        sample = PhasorSample((cmath.rect(230.0, 1.0),), 50.0, 0.0, stat=stat or Stat())
+        return encode_config(cfg), encode_data(DataFrame(5, Timestamp(9, 0), (sample,)), cfg)
+
+    def pyc37_decode(pair: tuple[bytes, bytes]) -> object:
+        cfg = pyc37_frame.CommonFrame.convert2frame(pair[0])
+        return pyc37_frame.CommonFrame.convert2frame(pair[1], cfg)
+
+    with pytest.raises(pyc37_frame.FrameError):  # float FREQ = 50 Hz, as the standard says
+        pyc37_decode(frame_for(DataFormat(freq_float=True)))
+    with pytest.raises(pyc37_frame.FrameError):  # PMU time quality bits set
+        pyc37_decode(frame_for(DataFormat(), Stat(time_quality=5)))
+    polar_int = pyc37_decode(frame_for(DataFormat(polar=True, phasor_float=False)))
+    ((mag, ang),) = polar_int.get_phasors()  # type: ignore[attr-defined]
+    assert mag == pytest.approx(230.0)
+    assert ang == pytest.approx(10000 * 1000 * 1e-5)  # angle scaled by PHUNIT, not 1e-4
+    assert pyc37_decode(frame_for(DataFormat())) is not None  # the defaults work

@@ -12,6 +12,7 @@ import textwrap
 from collections.abc import Callable, Coroutine
 from typing import Any, TypeVar
 
+import pandas as pd
 import pytest
 
 from voltsense.errors import ConfigError
@@ -123,8 +124,6 @@ def test_reads_our_pmu_and_feeds_the_aligner() -> None:
             assert [e.kind for e in events][:2] == ["connected", "config"]
             for f in frames:
                 t = f.timestamp.to_unix_ns(1_000_000)
-                import pandas as pd
-
                 want = source(pd.Timestamp(t, unit="ns", tz="UTC"))
                 assert all(
                     abs(a - b) < 1e-4 * abs(b)
