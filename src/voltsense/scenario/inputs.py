@@ -63,7 +63,7 @@ def _read_frame(path: Path) -> pd.DataFrame:
     try:
         if path.suffix.lower() in (".parquet", ".pq"):
             return pd.read_parquet(path)
-        return pd.read_csv(path)
+        return pd.read_csv(path, float_precision="round_trip")
     except (OSError, ValueError) as exc:
         raise InputDataError(f"{path}: cannot read: {exc}") from None
 
@@ -208,10 +208,11 @@ def resample_to_index(series: pd.Series, index: pd.DatetimeIndex, *, where: str)
         raise InputDataError(
             f"{where}: covers {first} to {last}, but {index[0]} to {index[-1]} is needed"
         )
-    x = _ns(index).astype(float)
-    xp = _ns(s.index).astype(float)
+    ref = _ns(index[:1])[0]  # relative seconds: exact in float64, unlike raw nanoseconds
+    x = (_ns(index) - ref) / 1e9
+    xp = (_ns(s.index) - ref) / 1e9
     values = np.interp(x, xp, s.to_numpy(dtype=float))
-    gaps = np.diff(xp) / 1e9
+    gaps = np.diff(xp)
     long = int(np.sum(gaps > 60.0))
     if long:
         log.info("%s: %d gap(s) longer than 60 s bridged by linear interpolation", where, long)
