@@ -204,12 +204,20 @@ class CvxpyBackend:
         self.p_mpp = cp.Parameter(n, name="p_mpp_kw")
         self.p_cap = cp.Parameter(n, name="p_cap_kw")
 
-        prot_nodes = np.flatnonzero(np.asarray(xi) > 0)
-        mr = len(prot_nodes)
-        select = np.zeros((m, mr))  # maps protected nodes' protection into all nodes
+        # node kinds as in StandardForm: none (ξ = 0), budget (0 < ξ < J), box (ξ >= J)
+        xi = np.asarray(xi, dtype=np.float64)
+        n_uncertain = n + nq
+        prot_nodes = np.flatnonzero((xi > 0) & (xi < n_uncertain))
+        box_nodes = np.flatnonzero(xi >= n_uncertain)
+        mr, mb = len(prot_nodes), len(box_nodes)
+        select = np.zeros((m, mr))  # maps budget nodes' protection into all nodes
         select[prot_nodes, np.arange(mr)] = 1.0
-        xi_r = np.asarray(xi, dtype=np.float64)[prot_nodes]
+        select_box = np.zeros((m, mb))
+        select_box[box_nodes, np.arange(mb)] = 1.0
+        xi_r = xi[prot_nodes]
         self.prot_nodes = prot_nodes
+        self.box_nodes = box_nodes
+        has_y = bool(mr or mb)
 
         p = cp.Variable(n, name="p_kw")
         dp = cp.Variable(n, name="dp_kw")
@@ -220,19 +228,25 @@ class CvxpyBackend:
         objective = cp.sum_squares(p - self.p_mpp) + (penalty / c) * cp.sum(s)
         aux: Any = 0.0
         prot_r: Any = None
+        prot_box: Any = None
+        if has_y:
+            yp = cp.Variable(n, name="yp_kw")
+            cons.append(cp.abs(dp) <= yp)
+            aux = cp.sum(yp)
+        if mb:
+            self.dkp_box = cp.Parameter((mb, n), nonneg=True, name="dkp_box")
+            prot_box = c * (self.dkp_box @ yp)
         if mr:
             self.dkp = cp.Parameter((mr, n), nonneg=True, name="dkp")
-            yp = cp.Variable(n, name="yp_kw")
             z = cp.Variable(mr, name="z_mpu")
             gp = cp.Variable((mr, n), name="gp_mpu")
             prot_r = cp.multiply(xi_r, z) + cp.sum(gp, axis=1)
             cons += [
-                cp.abs(dp) <= yp,
                 z[:, None] + gp >= cp.multiply(c * self.dkp, cp.reshape(yp, (1, n), order="C")),
                 z >= 0,
                 gp >= 0,
             ]
-            aux = cp.sum(yp) + cp.sum(z) + cp.sum(gp)
+            aux = aux + cp.sum(z) + cp.sum(gp)
         self._q: Any = None
         if nq:
             self.kq = cp.Parameter((m, nq), name="kq")
@@ -254,25 +268,33 @@ class CvxpyBackend:
                 for k, j in enumerate(self.q_plants):
                     cons.append(np.cos(angles) * pq[k] + np.sin(angles) * q[k] <= s_kva[j] * factor)
             objective = objective + cp.sum_squares(q)
+            if has_y:
+                yq = cp.Variable(nq, name="yq_kvar")
+                cons.append(cp.abs(dq) <= yq)
+                aux = aux + cp.sum(yq)
+            if mb:
+                self.dkq_box = cp.Parameter((mb, nq), nonneg=True, name="dkq_box")
+                prot_box = prot_box + c * (self.dkq_box @ yq)
             if mr:
                 self.dkq = cp.Parameter((mr, nq), nonneg=True, name="dkq")
-                yq = cp.Variable(nq, name="yq_kvar")
                 gq = cp.Variable((mr, nq), name="gq_mpu")
                 prot_r = prot_r + cp.sum(gq, axis=1)
                 cons += [
-                    cp.abs(dq) <= yq,
                     z[:, None] + gq
                     >= cp.multiply(c * self.dkq, cp.reshape(yq, (1, nq), order="C")),
                     gq >= 0,
                 ]
-                aux = aux + cp.sum(yq) + cp.sum(gq)
+                aux = aux + cp.sum(gq)
         upper = c * (self.vm + change - self.v_max) - s
         lower = c * (self.v_min - self.vm - change) - s
         if mr:
             upper = upper + select @ prot_r
             lower = lower + select @ prot_r
+        if mb:
+            upper = upper + select_box @ prot_box
+            lower = lower + select_box @ prot_box
         cons += [upper <= 0, lower <= 0]
-        if mr:
+        if has_y:
             objective = objective + AUX_COST * aux
         self.problem = cp.Problem(cp.Minimize(objective), cons)
         if not self.problem.is_dpp():  # pragma: no cover - formulation bug guard
@@ -297,6 +319,8 @@ class CvxpyBackend:
         self.kp.value = data.kp
         if len(self.prot_nodes):
             self.dkp.value = data.dkp[self.prot_nodes]
+        if len(self.box_nodes):
+            self.dkp_box.value = data.dkp[self.box_nodes]
         self.p_meas.value = data.p_meas_kw
         self.p_mpp.value = data.p_mpp_kw
         self.p_cap.value = np.minimum(data.p_mpp_kw, self.s_kva)
@@ -304,6 +328,8 @@ class CvxpyBackend:
             self.kq.value = data.kq[:, self.q_plants]
             if len(self.prot_nodes):
                 self.dkq.value = data.dkq[self.prot_nodes][:, self.q_plants]
+            if len(self.box_nodes):
+                self.dkq_box.value = data.dkq[self.box_nodes][:, self.q_plants]
             self.q_meas.value = data.q_meas_kvar[self.q_plants]
         try:
             with warnings.catch_warnings(record=True) as caught:

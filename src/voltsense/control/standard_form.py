@@ -11,16 +11,26 @@ coefficient blocks (``K̂p``, ``K̂q``, ``ΔKp``, ``ΔKq``), the right-hand side
 linear cost ``c`` are rewritten, so solvers can update their factorisation in place.
 
 Variables ``x`` (in this order): ``p`` [kW] (n_pv), ``q`` [kvar] (one per four-quadrant
-plant), ``yp`` [kW], ``yq`` [kvar], ``z`` [mpu], ``gp`` [mpu] (per protected node × plant),
-``gq`` [mpu] (per protected node × four-quadrant plant), ``s`` [mpu] (n_meas). Only nodes
-with ``ξ_i > 0`` are *protected* and get ``z``, ``g`` (for ``ξ_i = 0`` the protection is 0);
-``y`` exists only if some node is protected. Voltages are written in milli-pu
-(``VOLT_SCALE = 1000``) so that ``K`` entries (~1e-3 pu/kW) become ~1: better scaled rows.
+plant), ``yp`` [kW], ``yq`` [kvar], ``z`` [mpu], ``gp`` [mpu] (per budget node × plant),
+``gq`` [mpu] (per budget node × four-quadrant plant), ``s`` [mpu] (n_meas). Voltages are
+written in milli-pu (``VOLT_SCALE = 1000``) so that ``K`` entries (~1e-3 pu/kW) become ~1.
+
+Three kinds of node, by their budget ``ξ_i`` against the number of coefficients that can
+move the voltage, ``J = n_pv + n_q`` (a P-only plant's ``Kq`` multiplies ``Δq = 0``):
+
+- ``ξ_i = 0``: no protection;
+- ``0 < ξ_i < J`` (*budget* nodes): Bertsimas–Sim's dual with ``z_i``, ``gp_ij``, ``gq_ij``;
+- ``ξ_i ≥ J`` (*box* nodes, the default ``ξ = 2 n_pv``): the dual's optimum is ``z = 0``,
+  ``g = ΔK y``, so the protection ``Σ ΔKp y + Σ ΔKq y`` is written into the voltage row
+  directly: the same problem with far fewer variables.
+
+``y`` exists only if some node is protected.
 
 Rows (DESIGN section 2, errata applied: separate ``gp``, ``gq`` per coefficient)::
 
-    v + K̂p(p − p_m) + K̂q(q − q_m) + ξ z + Σ gp + Σ gq − s ≤ v_max        (n_meas)
-   −v − K̂p(p − p_m) − K̂q(q − q_m) + ξ z + Σ gp + Σ gq − s ≤ −v_min       (n_meas)
+    v + K̂p(p − p_m) + K̂q(q − q_m) + ξ z + Σ gp + Σ gq − s ≤ v_max        (budget nodes)
+   −v − K̂p(p − p_m) − K̂q(q − q_m) + ξ z + Σ gp + Σ gq − s ≤ −v_min
+    ±(v + K̂p(p − p_m) + K̂q(q − q_m)) + ΔKp yp + ΔKq yq − s ≤ ±v_lim      (box nodes)
     ΔKp_ij yp_j − z_i − gp_ij ≤ 0,  ΔKq_ij yq_j − z_i − gq_ij ≤ 0
     ±(p − p_m) − yp ≤ 0,  ±(q − q_m) − yq ≤ 0
     −p ≤ 0,  p ≤ min(p̂, S),  ±q − ζ p ≤ 0
@@ -135,10 +145,15 @@ class StandardForm:
         self.zeta = np.array([pl.zeta for pl in plants])
 
         # only nodes with xi > 0 get protection variables; y only if some node has them
-        self.prot: IntArray = np.flatnonzero(np.asarray(xi) > 0).astype(np.intp)
+        xi = np.asarray(xi, dtype=np.float64)
+        n_uncertain = n + nq  # coefficients whose Δu can be non-zero (Δq = 0 if P-only)
+        self.box_nodes: IntArray = np.flatnonzero(xi >= n_uncertain).astype(np.intp)
+        self.prot: IntArray = np.flatnonzero((xi > 0) & (xi < n_uncertain)).astype(np.intp)
+        self.n_box = mb = len(self.box_nodes)
         self.n_prot = mr = len(self.prot)
-        ny, nyq = (n, nq) if mr else (0, 0)
-        xi_r = np.asarray(xi, dtype=np.float64)[self.prot]
+        self.has_y = bool(mr or mb)
+        ny, nyq = (n, nq) if self.has_y else (0, 0)
+        xi_r = xi[self.prot]
 
         # variable offsets
         self.o_p = 0
@@ -157,9 +172,10 @@ class StandardForm:
         self._n_rows = 0
 
         def add(r: object, cc: object, v: object) -> int:
-            """Append entries (rows r, columns cc, values v, broadcast to r's shape)."""
-            r_arr = np.asarray(r, dtype=np.intp)
-            c_arr = np.broadcast_to(np.asarray(cc, dtype=np.intp), r_arr.shape)
+            """Append entries (rows r, columns cc, values v, broadcast together)."""
+            r_arr, c_arr = np.broadcast_arrays(
+                np.asarray(r, dtype=np.intp), np.asarray(cc, dtype=np.intp)
+            )
             v_arr = np.broadcast_to(np.asarray(v, dtype=np.float64), r_arr.shape)
             start = sum(len(x) for x in rows)
             rows.append(r_arr.ravel())
@@ -193,6 +209,10 @@ class StandardForm:
             add(r_prot, self.o_z + rr, xi_r)
             add(r_prot[grid_r], self.o_gp + grid_r * n + grid_rj, 1.0)
             add(r_prot[grid_rq], self.o_gq + grid_rq * nq + grid_rk, 1.0)
+            # full box nodes: the protection is Σ ΔK y itself (ΔK written per cycle)
+            r_box = r_block[self.box_nodes]
+            self._pos[f"box_p_{tag}"] = add(r_box[:, None], self.o_yp + jj[None, :], 0.0)
+            self._pos[f"box_q_{tag}"] = add(r_box[:, None], self.o_yq + kk[None, :], 0.0)
             add(r_block, self.o_s + ii, -1.0)
         # protection rows: ΔK y − z − g <= 0 (ΔK written per cycle)
         self.r_prot_p = new_rows(mr * n).reshape(mr, n)
@@ -295,6 +315,12 @@ class StandardForm:
         vals[p["kq_lo"] : p["kq_lo"] + m * nq] = -kq.ravel()
         vals[p["dkp"] : p["dkp"] + mr * n] = (c * d.dkp[self.prot]).ravel()
         vals[p["dkq"] : p["dkq"] + mr * nq] = (c * d.dkq[self.prot][:, self.q_plants]).ravel()
+        mb = self.n_box
+        box_p = (c * d.dkp[self.box_nodes]).ravel()
+        box_q = (c * d.dkq[self.box_nodes][:, self.q_plants]).ravel()
+        for tag in ("up", "lo"):
+            vals[p[f"box_p_{tag}"] : p[f"box_p_{tag}"] + mb * n] = box_p
+            vals[p[f"box_q_{tag}"] : p[f"box_q_{tag}"] + mb * nq] = box_q
         return np.asarray(vals[self._perm], dtype=np.float64)
 
     def b_vector(self, d: CycleData) -> FloatArray:
@@ -309,7 +335,7 @@ class StandardForm:
         lo[~d.active] = INACTIVE_RHS_MPU
         b[self.r_up] = up
         b[self.r_lo] = lo
-        if self.n_prot:
+        if self.has_y:
             b[self.r_yp_pos] = d.p_meas_kw
             b[self.r_yp_neg] = -d.p_meas_kw
             b[self.r_yq_pos] = q_m
