@@ -359,7 +359,9 @@ class LocalControlSettings:
         (1.06, 1.10), "volt-watt breakpoints V1, V2", unit="pu"
     )
     volt_watt_p_pu: tuple[float, ...] = _key(
-        (1.0, 0.2), "volt-watt P limit at V1, V2, share of kwp-side MPP rating", unit="pu"
+        (1.0, 0.2),
+        "volt-watt P limit at V1, V2, share of the rated active power (s_kva)",
+        unit="pu",
     )
     volt_var_response_s: float = _key(5.0, "volt-var open-loop response time", lo=0, unit="s")
     volt_watt_response_s: float = _key(10.0, "volt-watt open-loop response time", lo=0, unit="s")
@@ -416,6 +418,21 @@ class EstimationSettings:
     tau_max: float = _key(0.1, "upper eigenvalue bound of RLS-SF", lo=0, lo_open=True)
     slack_regressor: bool = _key(True, "use the slack voltage change as one more regressor")
     regularization: float = _key(1e-6, "ridge term lambda of the LS seed", lo=0)
+    deadband_rel: float = _key(
+        0.002,
+        "noise deadband: a 1-s change of P or Q below deadband_kw + deadband_rel*|P| is set "
+        "to 0 before regression (about 3 sigma of the class 0.2/0.5 PMU power noise; 0 = off)",
+        lo=0,
+        hi=0.1,
+    )
+    deadband_kw: float = _key(0.002, "absolute part of the noise deadband", lo=0, unit="kW")
+    seed_probe_share: float = _key(
+        0.05,
+        "previous day (LS seed): each controllable plant's cap is lowered by this share of "
+        "its MPP in random periods, so that the seed sees the plants move (0 = no probing)",
+        lo=0,
+        hi=0.5,
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

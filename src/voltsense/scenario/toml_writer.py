@@ -6,6 +6,8 @@ import dataclasses
 import datetime as dt
 import json
 import math
+import types
+import typing
 from typing import Any
 
 from voltsense.scenario.schema import aot_item, dataclass_of, fields_of, literals, plain_value
@@ -46,7 +48,8 @@ def _comment(f: dataclasses.Field[Any], tp: Any) -> str:
         bits.append(meta["doc"])
     choices = literals(tp)
     if choices:
-        bits.append("(" + " | ".join(repr(c) for c in choices) + ")")
+        number = "a number | " if typing.get_origin(tp) in (typing.Union, types.UnionType) else ""
+        bits.append("(" + number + " | ".join(repr(c) for c in choices) + ")")
     return " ".join(bits)
 
 
@@ -69,6 +72,7 @@ def _write_table(obj: Any, header: str, lines: list[str], *, comments: bool, aot
             )
     if header:
         doc = (type(obj).__doc__ or "").strip().splitlines()[0] if comments else ""
+        doc = doc.replace("``", "")
         lines.append("")
         if doc:
             lines.append(f"# {doc}")
