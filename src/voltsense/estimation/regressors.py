@@ -224,6 +224,8 @@ def build_regressors(
     timestamps: ArrayLike | pd.DatetimeIndex | None = None,
     max_step_s: float | None = None,
     excitation_threshold_kw: float | None = None,
+    deadband_rel: float = 0.0,
+    deadband_kw: float = 0.0,
     output_buses: Sequence[str] | None = None,
     injection_buses: Sequence[str] | None = None,
     q_buses: Sequence[str] | None = None,
@@ -251,6 +253,14 @@ def build_regressors(
         Longest admissible step [s]; default 1.5 × the median step.
     excitation_threshold_kw : float, optional
         Drop pairs whose ``|Δp|`` [kW] and ``|Δq|`` [kvar] are all below this value.
+    deadband_rel, deadband_kw : float, default 0
+        Per-feature noise deadband: a ``Δp`` (``Δq``) smaller than
+        ``deadband_kw + deadband_rel·|p|`` is set to 0 (the level ``|p|`` is the larger of
+        the pair). P and Q computed by a PMU from the same noisy voltage phasor as the
+        voltage output share that noise; when an injection hardly moves (a PV plant under a
+        clear sky), its ``Δp`` is that noise alone and regressing on it biases the
+        coefficient by about ``|v|/|p|·σ_v²/(σ_v² + σ_i²)`` however small the noise. Zeroing
+        such entries removes the bias and keeps the genuine steps (see docs/estimation.md).
     output_buses, injection_buses, q_buses : sequence of str, optional
         Names of the columns of ``vm_pu``, ``p_kw`` and ``q_kvar`` (``q_buses``
         defaults to ``injection_buses``); default ``"out0"...``, ``"inj0"...``.
@@ -278,6 +288,8 @@ def build_regressors(
                 "timestamps",
                 "max_step_s",
                 "excitation_threshold_kw",
+                "deadband_rel",
+                "deadband_kw",
                 "output_buses",
                 "injection_buses",
                 "q_buses",
@@ -347,6 +359,13 @@ def build_regressors(
     elif max_step_s is not None:
         raise ConfigError("build_regressors: max_step_s needs timestamps")
     nan = ~(np.isfinite(dx).all(axis=1) & np.isfinite(dv).all(axis=1)) & ~gap
+    if deadband_rel or deadband_kw:
+        n_pq = p.shape[1] + q.shape[1]
+        pq = x[:, :n_pq]
+        with np.errstate(invalid="ignore"):
+            level = np.maximum(np.abs(pq[1:]), np.abs(pq[:-1]))
+            small = np.abs(dx[:, :n_pq]) < float(deadband_kw) + float(deadband_rel) * level
+        dx[:, :n_pq][small] = 0.0
     low = np.zeros(n_pairs, dtype=bool)
     if excitation_threshold_kw is not None:
         thr = float(excitation_threshold_kw)

@@ -78,6 +78,21 @@ class PowerFlowResult:
         """True when the result holds a batch ``(T, n_bus)``."""
         return self.vm_pu.ndim == 2
 
+    def snapshot(self, t: int) -> PowerFlowResult:
+        """The single-snapshot result of row ``t`` of a batch."""
+        if not self.batched:
+            raise IndexError("snapshot() needs a batched result")
+        return PowerFlowResult(
+            vm_pu=self.vm_pu[t],
+            va_degree=self.va_degree[t],
+            converged=self.converged[t],
+            iterations=self.iterations[t],
+            max_mismatch_kva=self.max_mismatch_kva[t],
+            p_kw=self.p_kw[t],
+            q_kvar=self.q_kvar[t],
+            vm_slack_pu=self.vm_slack_pu[t],
+        )
+
     @property
     def losses_kw(self) -> FloatArray:
         """Active power losses per snapshot [kW]: the sum of all injections, slack included."""

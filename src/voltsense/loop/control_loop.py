@@ -71,6 +71,11 @@ class LoopSettings:
         Confidence of the coefficient intervals.
     stale_after_s : float
         Data older than this at cycle time make the cycle a fallback ("stale") [s].
+    deadband_rel, deadband_kw : float
+        Noise deadband of the regressors (:func:`voltsense.estimation.build_regressors`).
+    margin_every : int
+        Recompute the disturbance margin every this many cycles (it is learned from an hour
+        of history, so a refresh every few minutes loses nothing and saves most of its cost).
     """
 
     period_s: int = 30
@@ -80,6 +85,9 @@ class LoopSettings:
     v_max_pu: float = 1.04
     confidence: float = 0.99
     stale_after_s: float = 10.0
+    margin_every: int = 10
+    deadband_rel: float = 0.0
+    deadband_kw: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
@@ -253,6 +261,7 @@ class ControlLoop:
         self.setpoint_p_kw = np.array([p.s_kva for p in self.plants], dtype=float)
         self.setpoint_q_kvar = np.zeros(n_pv)
         self._last_valid_second: int | None = None
+        self._margin_cache: tuple[FloatArray, FloatArray] | None = None
 
     # -- data in ----------------------------------------------------------------------------
 
@@ -310,6 +319,8 @@ class ControlLoop:
             slack_regressor=self.layout.slack_bus is not None,
             timestamps=rows.second.astype(float),
             max_step_s=1.5,
+            deadband_rel=self.settings.deadband_rel,
+            deadband_kw=self.settings.deadband_kw,
         )
         if reg.n_samples:
             self.estimator.update(reg.H, reg.Gamma)
@@ -351,7 +362,11 @@ class ControlLoop:
                 reason = "stale"
             else:
                 inputs, p_mpp, m_up, m_lo = self._inputs(second, blocks, hw, true_coefficients)
-                setpoints = self.controller.solve(inputs)
+                setpoints = (
+                    _nothing_to_control(inputs)
+                    if np.all(inputs.p_mpp_kw <= 0.0)
+                    else self.controller.solve(inputs)
+                )
                 if setpoints.status not in USABLE_STATUSES:
                     reason = (
                         "invalid_input" if setpoints.status == "invalid_input" else "solver_failed"
@@ -442,8 +457,11 @@ class ControlLoop:
                     kq[:, j] = blocks.kq_pu_per_kvar[:, col]
                     dkq[:, j] = hw.kq_pu_per_kvar[:, col]
         if self.margin is not None:
-            margin = self.margin.margin(kp, kq)
-            m_up, m_lo = margin.upper_pu, margin.lower_pu
+            refresh = self.counters.cycles % max(self.settings.margin_every, 1) == 0
+            if refresh or self._margin_cache is None:
+                margin = self.margin.margin(kp, kq)
+                self._margin_cache = (margin.upper_pu, margin.lower_pu)
+            m_up, m_lo = self._margin_cache
         else:
             m_up = m_lo = np.zeros(vm.size)
         inputs = ControlInputs(
@@ -481,3 +499,26 @@ class ControlLoop:
         self.setpoint_q_kvar = np.asarray(state["setpoint_q_kvar"], dtype=float)
         self.counters.cycles = int(state.get("cycles", 0))
         self.counters.fallbacks = int(state.get("fallbacks", 0))
+
+
+def _nothing_to_control(inputs: ControlInputs) -> Setpoints:
+    """No PV available (night): the only admissible setpoint is p = q = 0, no solve needed.
+
+    The slack reports the violation no plant can remove, as the QP's slack would.
+    """
+    n_pv = inputs.p_mpp_kw.size
+    v = inputs.vm_pu
+    with np.errstate(invalid="ignore"):
+        over = np.clip(v - (inputs.v_max_pu - inputs.margin_upper_pu), 0.0, None)
+        under = np.clip((inputs.v_min_pu + inputs.margin_lower_pu) - v, 0.0, None)
+    slack = np.nan_to_num(np.maximum(over, under))
+    return Setpoints(
+        p_kw=np.zeros(n_pv),
+        q_kvar=np.zeros(n_pv),
+        status="optimal_with_slack" if np.any(slack > 0) else "optimal",
+        slack_pu=slack,
+        predicted_vm_pu=np.asarray(v, dtype=float).copy(),
+        protection_pu=np.zeros_like(v),
+        solve_ms=0.0,
+        message="no PV available: p = q = 0",
+    )

@@ -37,6 +37,7 @@ from voltsense.measurement.sensors import SensorModel
 from voltsense.networks import cigre_lv_residential, desl_microgrid
 from voltsense.scenario import Scenario, build_day, load_scenario
 from voltsense.scenario.day import DayInputs, DaySeries, with_pv
+from voltsense.scenario.profiles import stream
 from voltsense.simulation.outcome import curtailment_metrics, timing_metrics, voltage_metrics
 from voltsense.simulation.result import PAPER_COEFFICIENTS, SimulationResult, coefficient_name
 from voltsense.simulation.twin_sensors import mpp_forecaster
@@ -103,12 +104,33 @@ def _deliver(
     return out.p_kw, out.q_kvar
 
 
-def _open_loop(network: Network, series: DaySeries, bus_index: NDArray[np.int64]) -> Any:
-    """The day with every controllable plant at its maximum power (no control)."""
+def probe_caps(n_t: int, n_pv: int, *, share: float, period_s: int, seed: int) -> FloatArray:
+    """Seed-day probing: per period and plant, the cap is ``1 - share`` of the MPP with
+    probability 1/2 and the MPP otherwise (a seeded pseudo-random binary sequence).
+
+    A clear sky moves a PV plant too smoothly for its coefficients to be told apart from
+    sensor noise; these steps give the LS seed something to learn from at a small cost.
+    """
+    if share <= 0 or n_pv == 0:
+        return np.ones((n_t, n_pv))
+    rng = stream(seed, "seed-probe")
+    n_periods = -(-n_t // period_s)
+    steps = 1.0 - share * rng.integers(0, 2, (n_periods, n_pv))
+    return np.repeat(steps, period_s, axis=0)[:n_t]
+
+
+def _open_loop(
+    network: Network,
+    series: DaySeries,
+    bus_index: NDArray[np.int64],
+    caps: FloatArray | None = None,
+) -> Any:
+    """The day with every controllable plant at its maximum power (times ``caps``)."""
+    p_pv = series.p_mpp_kw if caps is None else series.p_mpp_kw * caps
     p, q = with_pv(
         series.p_kw,
         series.q_kvar,
-        p_pv_kw=series.p_mpp_kw,
+        p_pv_kw=p_pv,
         q_pv_kvar=np.zeros_like(series.p_mpp_kw),
         bus_index=bus_index,
     )
@@ -159,7 +181,15 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
     q_buses = tuple(b for b in injection_buses if b not in p_only)
 
     no_control, _, _ = _open_loop(network, inputs.day, inputs.plant_bus_index)
-    previous, p_prev, q_prev = _open_loop(network, inputs.previous, inputs.plant_bus_index)
+    est = scenario.estimation
+    caps = probe_caps(
+        inputs.previous.n_steps,
+        len(plants),
+        share=est.seed_probe_share,
+        period_s=scenario.control.period_s,
+        seed=scenario.seed,
+    )
+    previous, p_prev, q_prev = _open_loop(network, inputs.previous, inputs.plant_bus_index, caps)
 
     sensors = _sensors(scenario, network, pmu_buses, injection_buses, inputs.previous)
     seen = sensors.measure(previous.vm_pu, previous.va_degree, p_prev, q_prev)
@@ -176,8 +206,9 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         injection_buses=injection_buses,
         q_buses=q_buses,
         slack_bus=pmu_buses[0],
+        deadband_rel=est.deadband_rel,
+        deadband_kw=est.deadband_kw,
     )
-    est = scenario.estimation
     options: dict[str, Any] = {"method": est.method, "noise_window": scenario.control.window_s}
     if est.method == "sf":
         options.update(tau_min=est.tau_min, tau_max=est.tau_max)
@@ -280,6 +311,8 @@ def _closed_loop(
         v_min_pu=sc.control.v_min_pu,
         v_max_pu=sc.control.v_max_pu,
         confidence=sc.control.confidence,
+        deadband_rel=sc.estimation.deadband_rel,
+        deadband_kw=sc.estimation.deadband_kw,
     )
     n_meas = len(prep.pmu_buses) - 1
     margin = None
@@ -347,7 +380,7 @@ def _closed_loop(
                     q_pv_kvar=q_pv[t],
                     bus_index=bus_idx,
                 )
-                res_t = network.power_flow(p_t, q_t, vm_slack_pu=day.vm_slack_pu[t])
+                res_t = last = network.power_flow(p_t, q_t, vm_slack_pu=day.vm_slack_pu[t])
                 vm[t] = res_t.vm_pu
                 seen = sensors.measure(
                     res_t.vm_pu[None], res_t.va_degree[None], p_t[None], q_t[None]
@@ -369,6 +402,7 @@ def _closed_loop(
                 bus_index=bus_idx,
             )
             res = network.power_flow(p_tot, q_tot, vm_slack_pu=day.vm_slack_pu[sl])
+            last = res.snapshot(-1)
             vm[sl] = res.vm_pu
             seen = sensors.measure(res.vm_pu, res.va_degree, p_tot, q_tot)
             vm_meas[sl], p_meas[sl], q_meas[sl] = seen.vm_pu, seen.p_kw, seen.q_kvar
@@ -377,17 +411,7 @@ def _closed_loop(
         )
         if stop < n_t:
             # The twin's operating point at the cycle: the truth the estimates are judged by.
-            t_last = stop - 1
-            p_l, q_l = with_pv(
-                day.p_kw[t_last],
-                day.q_kvar[t_last],
-                p_pv_kw=p_pv[t_last],
-                q_pv_kvar=q_pv[t_last],
-                bus_index=bus_idx,
-            )
-            sens = network.sensitivities(
-                network.power_flow(p_l, q_l, vm_slack_pu=day.vm_slack_pu[t_last])
-            )
+            sens = network.sensitivities(last)
             truth.append((stop, sens))
             kp_true = sens.kp_pu_per_kw[np.ix_(out_idx, bus_idx)]
             kq_true = sens.kq_pu_per_kvar[np.ix_(out_idx, bus_idx)]

@@ -26,8 +26,10 @@ def mpp_forecaster(inputs: DayInputs, *, period_s: int) -> MppForecaster:
 
     def forecast(ghi: FloatArray, temp_air: FloatArray, second: int) -> FloatArray:
         n_hist = len(ghi)
-        past = geometry.take(slice(max(second - n_hist, 0), max(second, 1)))
         future = geometry.take(slice(min(second, n_t - 1), min(second + period_s, n_t)))
+        if not np.any(np.asarray(future.ghi_clear) > 0):
+            return np.zeros(len(plants))  # the sun is down over the whole period
+        past = geometry.take(slice(max(second - n_hist, 0), max(second, 1)))
         if len(past) != n_hist:
             ghi, temp_air = ghi[-len(past) :], temp_air[-len(past) :]
         result = persistence_mpp(
