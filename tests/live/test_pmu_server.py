@@ -347,7 +347,7 @@ def test_pyc37_pdc_reads_our_pmu(fmt: DataFormat) -> None:
         want = source(pd.Timestamp(t_ns, unit="ns", tz="UTC"))
         got = f.get_phasors()  # (magnitude, angle) pairs
         for (mag, ang), z in zip(got, want.phasors, strict=True):
-            tol = 0.006 if not fmt.phasor_float else 1e-4  # integer: 0.01 V per bit
+            tol = 0.0075 if not fmt.phasor_float else 1e-4  # integer: 0.01 V per bit, re and im
             assert mag == pytest.approx(abs(z), abs=tol)
             tol_ang = 1e-4 if fmt.phasor_float else 0.0075 / abs(z)  # half a step, re and im
             assert ang == pytest.approx(cmath.phase(z), abs=tol_ang)
