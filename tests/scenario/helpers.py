@@ -6,6 +6,7 @@ voltsense's own network code), so the checks do not depend on the code they help
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 from typing import Any
@@ -65,7 +66,7 @@ def snapshot_vm(
     vm_slack_pu: float,
 ) -> np.ndarray:
     """Voltage magnitudes [pu] at ``names`` by pandapower's runpp for one snapshot."""
-    net = pp.pandapowerNet(net.copy()) if hasattr(net, "copy") else net
+    net = copy.deepcopy(net)
     if len(net.sgen):
         net.sgen.drop(net.sgen.index, inplace=True)
     for k, name in enumerate(names[1:], start=1):

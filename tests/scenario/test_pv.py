@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pvlib
 import pytest
 from pvlib.location import Location
 from pvlib.modelchain import ModelChain
@@ -102,8 +103,6 @@ def test_daily_energy_within_2_percent_of_modelchain(day: Day) -> None:
 
 def test_same_chain_as_modelchain_sample_by_sample(day: Day) -> None:
     _idx, geo = day
-    import pvlib
-
     sub = slice(0, None, 30)
     g = geo.take(sub)
     erbs = pvlib.irradiance.erbs(g.ghi_clear, g.zenith, g.index)
