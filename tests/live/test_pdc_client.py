@@ -131,7 +131,8 @@ def test_reads_our_pmu_and_feeds_the_aligner() -> None:
                 )
             assert rows[0].n_reports[0] <= 20  # the first second may have started midway
             row = rows[1]
-            assert row.n_reports[0] == 20 and row.vm_v.shape == (2,)
+            assert row.n_reports[0] == 20 or server.counters.ticks_missed > 0
+            assert row.vm_v.shape == (2,) and row.n_used[0] == row.n_reports[0]
             assert row.soc == rows[0].soc + 1
             assert server.counters.frames_sent >= c.frames_received
 

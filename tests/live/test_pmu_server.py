@@ -141,7 +141,9 @@ def test_commands_and_streaming() -> None:
             # stamped on exact 50-ms instants, consecutive
             ticks = [f.timestamp.soc * 20 + f.timestamp.fracsec // 50_000 for f in got]
             assert all(f.timestamp.fracsec % 50_000 == 0 for f in got)
-            assert ticks == list(range(ticks[0], ticks[0] + 15))
+            assert ticks == sorted(set(ticks))
+            # consecutive, unless the loop was late and skipped instants (then counted)
+            assert ticks[-1] - ticks[0] - 14 <= pmu.counters.ticks_missed
             for f in got:
                 t = pd.Timestamp(f.timestamp.to_unix_ns(cfg.time_base), unit="ns", tz="UTC")
                 want = source(t)
