@@ -129,7 +129,8 @@ class PdcClient:
         other IDCODE are rejected (``unknown_idcode``).
     on_frame : callable, optional
         ``on_frame(frame, config)`` for every decoded data frame, with the CFG-2 that
-        decoded it. Exceptions it raises are counted and logged, not propagated.
+        decoded it. Exceptions it raises are counted and logged, not propagated. To feed
+        an :class:`asyncio.Queue`, pass ``lambda f, c: queue.put_nowait((f, c))``.
     on_event : callable, optional
         ``on_event(event)`` for every :class:`PdcEvent`.
     stale_after_s : float
