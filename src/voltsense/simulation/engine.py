@@ -32,7 +32,7 @@ from voltsense.control import (
 from voltsense.errors import ConfigError
 from voltsense.estimation import FeatureLayout, build_regressors, seed_from_previous_period
 from voltsense.grid.network import Network
-from voltsense.loop import ControlLoop, CycleRecord, LoopSettings
+from voltsense.loop import ControlLoop, CycleRecord, LoopSettings, MppForecaster
 from voltsense.measurement.sensors import SensorModel
 from voltsense.networks import cigre_lv_residential, desl_microgrid
 from voltsense.scenario import Scenario, build_day, load_scenario
@@ -291,19 +291,24 @@ def simulate(
     return _closed_loop(prep, controller, progress=progress, wall_start=wall_start)
 
 
-def _closed_loop(
-    prep: Prepared, name: str, *, progress: ProgressFactory | None, wall_start: float
-) -> SimulationResult:
+def build_loop(
+    prep: Prepared,
+    name: str,
+    *,
+    forecaster: MppForecaster | None = None,
+    stale_after_s: float = 10.0,
+) -> ControlLoop:
+    """The control loop of controller ``name`` on a prepared scenario.
+
+    ``simulate`` and the live ``run`` both build their loop here, so that the two worlds
+    run the same loop with the same settings. ``forecaster`` replaces the twin's MPP
+    forecaster (live operation maps its clock to the scenario's solar geometry);
+    ``stale_after_s`` is the loop's stale-data limit [s].
+    """
     from voltsense.estimation import RecursiveLeastSquares
 
     sc = prep.scenario
-    day = prep.inputs.day
-    network = prep.network
-    plants = prep.plants
-    n_t = day.n_steps
     period = sc.control.period_s
-    n_pv = len(plants)
-    bus_idx = prep.inputs.plant_bus_index
     settings = LoopSettings(
         period_s=period,
         window_s=max(sc.control.window_s, period),
@@ -311,6 +316,7 @@ def _closed_loop(
         v_min_pu=sc.control.v_min_pu,
         v_max_pu=sc.control.v_max_pu,
         confidence=sc.control.confidence,
+        stale_after_s=stale_after_s,
         deadband_rel=sc.estimation.deadband_rel,
         deadband_kw=sc.estimation.deadband_kw,
     )
@@ -319,24 +325,40 @@ def _closed_loop(
     if sc.control.margin == "learned" and name != "none":
         margin = DisturbanceMargin(
             n_meas,
-            n_pv,
+            len(prep.plants),
             method="unexplained",
             horizon_s=float(sc.control.margin_window_s),
             period_s=float(period),
             quantile=sc.control.margin_quantile,
             max_margin_pu=sc.control.margin_max_pu,
         )
-    loop = ControlLoop(
-        plants=plants,
+    return ControlLoop(
+        plants=prep.plants,
         pmu_buses=prep.pmu_buses,
         injection_buses=prep.injection_buses,
         controller=_controller(prep, name),
         estimator=RecursiveLeastSquares.from_state(prep.seed_state),
         layout=prep.layout,
-        mpp_forecaster=mpp_forecaster(prep.inputs, period_s=period),
+        mpp_forecaster=(
+            forecaster if forecaster is not None else mpp_forecaster(prep.inputs, period_s=period)
+        ),
         settings=settings,
         margin=margin,
     )
+
+
+def _closed_loop(
+    prep: Prepared, name: str, *, progress: ProgressFactory | None, wall_start: float
+) -> SimulationResult:
+    sc = prep.scenario
+    day = prep.inputs.day
+    network = prep.network
+    plants = prep.plants
+    n_t = day.n_steps
+    period = sc.control.period_s
+    n_pv = len(plants)
+    bus_idx = prep.inputs.plant_bus_index
+    loop = build_loop(prep, name)
     local = LocalInverterControl(plants, _local_settings(sc)) if name == "local" else None
     sensors = _sensors(sc, network, prep.pmu_buses, prep.injection_buses, day)
     weather = sensors.measure_weather(day.ghi, day.temp_air)
