@@ -326,49 +326,42 @@ class SensorModel:
         Measurements
             Shaped like the inputs' time axis; the inputs are not modified.
         """
-        arrays = [
-            self._check(n, a)
-            for n, a in (
-                ("vm_pu", vm_pu),
-                ("va_degree", va_degree),
-                ("p_kw", p_kw),
-                ("q_kvar", q_kvar),
-            )
+        vm, va, p, q = arrays = [
+            np.asarray(a, dtype=float) for a in (vm_pu, va_degree, p_kw, q_kvar)
         ]
-        shapes = {a.shape for a in arrays}
-        if len(shapes) != 1:
+        shape = vm.shape
+        n_bus = len(self.bus_names)
+        if len(shape) not in (1, 2) or shape[-1] != n_bus or any(a.shape != shape for a in arrays):
+            for name, a in zip(("vm_pu", "va_degree", "p_kw", "q_kvar"), arrays, strict=True):
+                self._check(name, a)
             raise InputDataError(
                 "vm_pu, va_degree, p_kw and q_kvar must have the same shape, got "
                 + ", ".join(str(a.shape) for a in arrays)
             )
-        single = arrays[0].ndim == 1
-        vm, va, p, q = (a[None, :] if single else a for a in arrays)
-        t_count = vm.shape[0]
+        single = len(shape) == 1
+        t_count = 1 if single else shape[0]
         fv, fi = self._factors(t_count)
-        v_true = vm[:, self._v_bus] * np.exp(1j * np.radians(va[:, self._v_bus]))
-        v_meas = v_true * fv
-        s_true = p[:, self._inj_bus] + 1j * q[:, self._inj_bus]
-        # conj(I) = S / V (a solved grid has no zero voltage; NaN stays NaN)
-        s_meas = v_meas[:, self._inj_v] * (s_true / v_true[:, self._inj_v] * fi)
-        v_pmu = v_meas[:, : len(self.pmu_buses)]
-        out = (
-            np.abs(v_pmu),
-            np.degrees(np.arctan2(v_pmu.imag, v_pmu.real)),
-            np.ascontiguousarray(s_meas.real),
-            np.ascontiguousarray(s_meas.imag),
-        )
         if single:
-            out = tuple(a[0] for a in out)
+            fv, fi = fv[0], fi[0]
+        # the same elementwise formulas for one row (n_bus,) and a block (T, n_bus)
+        v_bus, inj_v = self._v_bus, self._inj_v
+        inj_bus = self._inj_bus
+        v_true = vm.take(v_bus, axis=-1) * np.exp(1j * np.radians(va.take(v_bus, axis=-1)))
+        v_meas = v_true * fv
+        s_true = p.take(inj_bus, axis=-1) + 1j * q.take(inj_bus, axis=-1)
+        # conj(I) = S / V (a solved grid has no zero voltage; NaN stays NaN)
+        s_meas = v_meas.take(inj_v, axis=-1) * (s_true / v_true.take(inj_v, axis=-1) * fi)
+        v_pmu = v_meas[..., : len(self.pmu_buses)]
         start = self._position
         self._position += t_count
         return Measurements(
             start=start,
             pmu_buses=self.pmu_buses,
             injection_buses=self.injection_buses,
-            vm_pu=_ro(out[0]),
-            va_degree=_ro(out[1]),
-            p_kw=_ro(out[2]),
-            q_kvar=_ro(out[3]),
+            vm_pu=_ro(np.abs(v_pmu)),
+            va_degree=_ro(np.degrees(np.arctan2(v_pmu.imag, v_pmu.real))),
+            p_kw=_ro(np.ascontiguousarray(s_meas.real)),
+            q_kvar=_ro(np.ascontiguousarray(s_meas.imag)),
         )
 
     _CHUNK = 3600
