@@ -271,3 +271,19 @@ def test_plant_spec_validation() -> None:
     assert len(info.value.problems) == 3
     assert PlantSpec("a", "b", 10.0, 1.0).zeta == 0.0
     assert PlantSpec("a", "b", 10.0, 0.8).zeta == pytest.approx(0.75)
+
+
+def test_box_shortcut_equals_the_dual_form_at_the_threshold() -> None:
+    """ξ ≥ J nodes skip z, g (protection Σ ΔK y); just below J the dual form is used:
+    the two must meet (the protection is continuous in ξ)."""
+    rng = np.random.default_rng(11)
+    plants = [PV1, PV2]  # J = n_pv + n_q = 3
+    for _ in range(10):
+        inputs = random_inputs(rng, plants, 3)
+        box = RobustController(plants, 3, xi=3.0)
+        dual = RobustController(plants, 3, xi=3.0 - 1e-9)
+        assert box._backend.form.n_prot == 0 and dual._backend.form.n_box == 0  # type: ignore[attr-defined]
+        a, b = box.solve(inputs), dual.solve(inputs)
+        np.testing.assert_allclose(a.p_kw, b.p_kw, atol=5e-4)
+        np.testing.assert_allclose(a.q_kvar, b.q_kvar, atol=5e-4)
+        np.testing.assert_allclose(a.protection_pu, b.protection_pu, atol=1e-6)
