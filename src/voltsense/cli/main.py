@@ -16,7 +16,15 @@ from voltsense import __version__
 from voltsense.errors import VoltsenseError
 
 # Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS: tuple[str, ...] = ("demo", "simulate", "scenario", "estimate", "powerflow")
+SUBCOMMANDS: tuple[str, ...] = (
+    "demo",
+    "simulate",
+    "scenario",
+    "estimate",
+    "powerflow",
+    "emulate",
+    "run",
+)
 
 DESCRIPTION = """\
 voltsense keeps the voltages of a low-voltage grid within limits without a grid model:

@@ -1,0 +1,115 @@
+"""``voltsense run``: the control loop live, against the site's PMUs and inverters."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from typing import Any
+
+from voltsense.errors import ConfigError
+
+EPILOG = """\
+One PDC client per [[pmu]] (CFG-2, turn on, reconnect with backoff), frames aligned into
+1-s rows by their time stamps, the control loop of 'simulate' every control.period_s (at
+UTC multiples of it), setpoints out over authenticated UDP or SunSpec Modbus, and
+everything in the SQLite log of the site file ([log] path): measurements, estimates,
+setpoints with their delivery status, cycles, events, and the loop's state after every
+cycle. Started again on the same log, it resumes from that state and appends.
+
+Prints "voltsense run: ready ..." on stderr once connecting, and at the end (after
+--duration, or on SIGTERM/SIGINT) one JSON line of counters on stdout: frames_received,
+frames_rejected, cycles, fallbacks, setpoints_sent, and more.
+
+examples:
+  voltsense run --site examples/site-loopback.toml --duration 300
+  voltsense run --site examples/site-loopback.toml --set control.period_s=10 \\
+      --set control.deadline_s=5
+  voltsense run --site site.toml --controller nonrobust
+"""
+
+
+def register(subparsers: Any) -> None:
+    from voltsense.live.runner import LIVE_CONTROLLERS
+
+    parser = subparsers.add_parser(
+        "run",
+        help="run the controller live against PMU streams and inverters (see a site file)",
+        description="Run the control loop live: read the site's PMUs (C37.118.2), control "
+        "the site's inverters, log everything to the site's run log.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--site", required=True, metavar="FILE", help="site file (TOML)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="stop after this many seconds (default: run until SIGTERM/SIGINT)",
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, after the site file's [set] (repeatable)",
+    )
+    parser.add_argument(
+        "--controller",
+        default="robust",
+        choices=LIVE_CONTROLLERS,
+        help="controller of the loop (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--stale-after",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="a cycle whose newest complete measurement is older falls back (default: %(default)s)",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log connections too")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run live until --duration or a signal; exit code 0 after a clean stop."""
+    from voltsense.cli.emulate import configure_logging
+    from voltsense.live.runner import Runner
+    from voltsense.live.site import load_site
+    from voltsense.simulation.engine import prepare
+
+    configure_logging(args.verbose)
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"--duration={args.duration}; allowed: a number of seconds > 0")
+    site = load_site(args.site)
+    prep = prepare(site.scenario, overrides=[*site.override_items, *args.overrides])
+    runner = Runner(prep, site, controller=args.controller, stale_after_s=args.stale_after)
+    counters = asyncio.run(_run(runner, args.duration))
+    print(json.dumps(counters), flush=True)
+    return 0
+
+
+async def _run(runner: Any, duration: float | None) -> dict[str, Any]:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+
+    def ready(r: Any) -> None:
+        print(
+            f"voltsense run: ready: {len(r.site.pmus)} PMUs, {len(r.site.inverters)} "
+            f"inverters, period {r.period_s} s, log {r.site.log_path}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    try:
+        result: dict[str, Any] = await runner.run(duration_s=duration, stop=stop, on_ready=ready)
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(sig)
+    return result

@@ -1,0 +1,726 @@
+"""The live controller: PMU streams in, the shared control loop, setpoints out, all logged.
+
+:class:`Runner` wires the live pieces around the *same* :class:`~voltsense.loop.ControlLoop`
+that ``simulate`` uses (built by :func:`voltsense.simulation.engine.build_loop`):
+
+* one :class:`~voltsense.live.pdc_client.PdcClient` per ``[[pmu]]`` of the site (reconnect
+  with backoff, stale detection); every data frame goes to an
+  :class:`~voltsense.live.aligner.Aligner` that turns the reports of all PMUs into 1-s rows
+  by their time stamps;
+* each row becomes the loop's measurement: ``|V|`` [pu] at the PMU buses from the voltage
+  phasors, ``P + jQ = 3 V conj(I)`` [kW, kvar] at the injection buses from the voltage and
+  current phasors (channel convention of :mod:`voltsense.live.channels`), the weather from
+  the ``GHI``/``TEMP_AIR`` analog channels (else the scenario's series at the mapped second);
+* the loop cycles at every UTC multiple of ``control.period_s``, as soon as the row of the
+  second before is complete (or, if data are missing, once its waiting time has passed);
+  the setpoints go out at once through a :class:`~voltsense.actuation.base.RoutingActuator`
+  (authenticated UDP, SunSpec Modbus); a fallback cycle re-sends the setpoints in force;
+* everything goes to the :class:`~voltsense.live.log.RunLog`: measurements (committed
+  every second), estimates, setpoints and their delivery status, cycles, events, and the
+  loop's state as a checkpoint after every cycle. A restart on the same log resumes from
+  that checkpoint (:meth:`~voltsense.loop.ControlLoop.restore`) and appends.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict
+from functools import partial
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from voltsense._options import check_choice
+from voltsense.actuation.base import (
+    Actuator,
+    Delivery,
+    RoutingActuator,
+    Setpoint,
+    is_loopback_host,
+)
+from voltsense.actuation.sunspec import SunSpecInverterClient
+from voltsense.actuation.udp import SequenceCounter, UdpSetpointSender
+from voltsense.errors import ConfigError, VoltsenseError
+from voltsense.live.aligner import Aligner, MeasurementRow, PmuLayout
+from voltsense.live.c37118 import ConfigFrame, DataFrame
+from voltsense.live.channels import (
+    ANALOG_GHI,
+    ANALOG_TEMP_AIR,
+    ANALOG_TWIN_S,
+    StreamLayout,
+    current_channel,
+    phase_voltage_base_v,
+    stream_layouts,
+    voltage_channel,
+)
+from voltsense.live.log import RunLog, Severity
+from voltsense.live.pdc_client import PdcClient, PdcEvent
+from voltsense.live.site import SiteConfig, check_site_against
+from voltsense.loop import ControlLoop, CycleRecord
+from voltsense.simulation.engine import Prepared, build_loop
+from voltsense.simulation.twin_sensors import mpp_forecaster
+
+__all__ = ["LIVE_CONTROLLERS", "Runner"]
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+LiveController = Literal["robust", "nonrobust", "none"]
+#: Controllers that make sense live (``oracle`` needs the true model, ``local`` runs in
+#: the inverters themselves).
+LIVE_CONTROLLERS: tuple[str, ...] = ("robust", "nonrobust", "none")
+CHECKPOINT = "loop"
+_NS = 1_000_000_000
+
+
+def _percentile(values: Sequence[float], q: float) -> float | None:
+    finite = [v for v in values if math.isfinite(v)]
+    return round(float(np.percentile(finite, q)), 3) if finite else None
+
+
+class Runner:
+    """Run the control loop against the site's PMUs and inverters.
+
+    Parameters
+    ----------
+    prep : Prepared
+        The prepared scenario (network, plants, seed of the estimator, layout).
+    site : SiteConfig
+        The PMUs, inverters, log and keys.
+    controller : {"robust", "nonrobust", "none"}
+        Which controller the loop runs.
+    stale_after_s : float
+        Data older than this at cycle time make the cycle a ``stale`` fallback [s].
+    wait_s : float
+        How long after the end of a second the aligner waits for late reports [s].
+    pmu_stale_after_s : float
+        Silence after which a PMU stream is flagged stale (an event) [s].
+    backoff_max_s : float
+        Longest wait between reconnection attempts to a PMU [s].
+    clock : callable
+        Wall clock, integer ns since the Unix epoch.
+    """
+
+    def __init__(
+        self,
+        prep: Prepared,
+        site: SiteConfig,
+        *,
+        controller: LiveController = "robust",
+        stale_after_s: float = 10.0,
+        wait_s: float = 0.5,
+        pmu_stale_after_s: float = 3.0,
+        backoff_max_s: float = 5.0,
+        clock: Callable[[], int] = time.time_ns,
+    ) -> None:
+        check_choice("run", "controller", controller, LIVE_CONTROLLERS)
+        problems = []
+        for name, value in (
+            ("stale_after_s", stale_after_s),
+            ("wait_s", wait_s),
+            ("pmu_stale_after_s", pmu_stale_after_s),
+            ("backoff_max_s", backoff_max_s),
+        ):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                problems.append(f"{name}={value!r}; allowed: a number > 0 [s]")
+        if problems:
+            raise ConfigError(problems, source="run")
+        self.prep = prep
+        self.site = site
+        self.controller = controller
+        self.clock = clock
+        self.wait_s = float(wait_s)
+        self.pmu_stale_after_s = float(pmu_stale_after_s)
+        self.backoff_max_s = float(max(backoff_max_s, 0.5))
+        network = prep.network
+        check_site_against(
+            site,
+            bus_names=network.bus_names,
+            controllable_plants=[p.name for p in prep.plants],
+            pmu_buses=prep.pmu_buses,
+        )
+        self.layouts: tuple[StreamLayout, ...] = stream_layouts(
+            site, network=network, injection_buses=prep.injection_buses
+        )
+        sc = prep.scenario
+        self.period_s = int(sc.control.period_s)
+        self._window_start_s = int(sc.time.start_s)
+        self._n_steps = int(prep.inputs.day.n_steps)
+        self._forecast = mpp_forecaster(prep.inputs, period_s=self.period_s)
+        self.loop: ControlLoop = build_loop(
+            prep, controller, forecaster=self._forecaster, stale_after_s=float(stale_after_s)
+        )
+        self.aligner = Aligner(
+            [
+                PmuLayout(lay.idcode, lay.name, lay.voltage_channels, lay.current_channels)
+                for lay in self.layouts
+            ],
+            reduction="decimate" if sc.measurement.reporting == "decimate" else "average",
+            wait_s=wait_s,
+            clock=clock,
+        )
+        self._columns()
+        self._plant_names = [p.name for p in prep.plants]
+        self._log: RunLog | None = None
+        self._clients: list[PdcClient] = []
+        self._udp: UdpSetpointSender | None = None
+        self._sunspec: list[SunSpecInverterClient] = []
+        self._actuator: RoutingActuator | None = None
+        self._analogs: dict[int, list[dict[str, float]]] = {}
+        self._checked_configs: dict[int, bool] = {}
+        self._bad_config_frames = 0
+        self._last_twin: tuple[int, int] | None = None  # (soc, position)
+        self._next_cycle: int | None = None
+        self._last_row_soc: int | None = None
+        self._sent_at: dict[int, pd.Timestamp] = {}
+        self._latency_ms: list[float] = []
+        self._cycle_ms: list[float] = []
+        self._rows = 0
+        self._rows_complete = 0
+        self._cycles_at_start = 0
+        self._fallbacks_at_start = 0
+        self._resumed_from: pd.Timestamp | None = None
+        self._window_warned = False
+        self._started = 0.0
+
+    # -- measurement mapping -----------------------------------------------------------
+
+    def _columns(self) -> None:
+        prep, net = self.prep, self.prep.network
+        vcols = {c: k for k, c in enumerate(self.aligner.voltage_columns)}
+        icols = {c: k for k, c in enumerate(self.aligner.current_columns)}
+        own = {lay.bus: lay for lay in self.layouts}
+        self._vm_col = np.array(
+            [vcols[f"{own[b].name}.{voltage_channel(b)}"] for b in prep.pmu_buses], dtype=np.int64
+        )
+        self._vm_base = np.array([phase_voltage_base_v(net, b) for b in prep.pmu_buses])
+        carrier = {b: lay for lay in self.layouts for b in lay.current_buses}
+        missing = [b for b in prep.injection_buses if b not in carrier]
+        if missing:  # stream_layouts assigns every injection bus; this guards the invariant
+            raise ConfigError(f"no PMU stream carries the injection at {missing}", source="run")
+        self._sv_col = np.array(
+            [vcols[f"{carrier[b].name}.{voltage_channel(b)}"] for b in prep.injection_buses],
+            dtype=np.int64,
+        )
+        self._si_col = np.array(
+            [icols[f"{carrier[b].name}.{current_channel(b)}"] for b in prep.injection_buses],
+            dtype=np.int64,
+        )
+
+    def measurement(self, row: MeasurementRow) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(vm_pu at pmu_buses, p_kw, q_kvar at injection_buses)`` of an aligned row."""
+        vm_pu = row.vm_v[self._vm_col] / self._vm_base
+        v = row.vm_v[self._sv_col] * np.exp(1j * row.va_rad[self._sv_col])
+        i = row.im_a[self._si_col] * np.exp(1j * row.ia_rad[self._si_col])
+        s_kva = 3.0 * v * np.conj(i) / 1000.0
+        return vm_pu, np.ascontiguousarray(s_kva.real), np.ascontiguousarray(s_kva.imag)
+
+    def _wall_position(self, soc: int) -> int:
+        """Scenario position of UTC second ``soc`` by its time of day (no twin clock)."""
+        pos = soc % 86400 - self._window_start_s
+        if not 0 <= pos < self._n_steps and not self._window_warned:
+            self._window_warned = True
+            self._event(
+                soc,
+                "warning",
+                f"the time of day is outside the scenario window (position {pos}); the PV "
+                "forecast uses the nearest second of the window",
+                source="run",
+            )
+        return min(max(pos, 0), self._n_steps - 1)
+
+    def _forecaster(self, ghi: FloatArray, temp_air: FloatArray, second: int) -> FloatArray:
+        """The twin's MPP forecaster on the scenario position of loop second ``second``."""
+        if self._last_twin is not None:
+            soc, pos = self._last_twin
+            position = pos + (second - soc)
+        else:
+            position = self._wall_position(second)
+        position = min(max(position, 0), self._n_steps - 1)
+        return self._forecast(ghi, temp_air, position)
+
+    def _weather(self, soc: int) -> tuple[float, float, float | None]:
+        """``(ghi, temp_air, twin second of day or None)`` of UTC second ``soc``."""
+        reports = self._analogs.pop(soc, [])
+        for old in [s for s in self._analogs if s < soc]:
+            del self._analogs[old]
+
+        def mean(name: str) -> float:
+            values = [r[name] for r in reports if name in r and math.isfinite(r[name])]
+            return float(np.mean(values)) if values else math.nan
+
+        ghi, temp, twin = mean(ANALOG_GHI), mean(ANALOG_TEMP_AIR), mean(ANALOG_TWIN_S)
+        if math.isfinite(twin):
+            pos = round(twin) - self._window_start_s
+            self._last_twin = (soc, pos)
+        elif self._last_twin is not None:
+            pos = self._last_twin[1] + (soc - self._last_twin[0])
+        else:
+            pos = self._wall_position(soc)
+        pos = min(max(pos, 0), self._n_steps - 1)
+        day = self.prep.inputs.day
+        if not reports or ANALOG_GHI not in reports[0]:
+            ghi, temp = float(day.ghi[pos]), float(day.temp_air[pos])
+        return ghi, temp, (round(twin) if math.isfinite(twin) else None)
+
+    # -- callbacks -----------------------------------------------------------------------
+
+    def _event(
+        self,
+        t: float | int,
+        severity: Severity,
+        message: str,
+        *,
+        source: str,
+        data: dict[str, Any] | None = None,
+    ) -> None:
+        if self._log is not None:
+            self._log.add_event(float(t), severity, message, source=source, data=data)
+
+    def _on_pdc_event(self, name: str, event: PdcEvent) -> None:
+        severity: Severity = (
+            "warning" if event.kind in ("stale", "disconnected", "connect_failed") else "info"
+        )
+        self._event(
+            event.time_ns / 1e9,
+            severity,
+            f"PMU {name} (IDCODE {event.idcode}): {event.kind} {event.detail}".strip(),
+            source=f"pdc.{name}",
+            data={"kind": event.kind, "idcode": event.idcode},
+        )
+
+    def _config_ok(self, index: int, config: ConfigFrame) -> bool:
+        key = id(config)
+        ok = self._checked_configs.get(key)
+        if ok is None:
+            lay = self.layouts[index]
+            block = config.pmus[0] if config.pmus else None
+            got_v = tuple(p.name for p in block.phasors if p.kind == "voltage") if block else ()
+            got_i = tuple(p.name for p in block.phasors if p.kind == "current") if block else ()
+            ok = got_v == lay.voltage_channels and got_i == lay.current_channels
+            if not ok:
+                self._event(
+                    time.time(),
+                    "error",
+                    f"PMU {lay.name}: its CFG-2 lists voltage phasors {got_v} and current "
+                    f"phasors {got_i}; expected {lay.voltage_channels} and "
+                    f"{lay.current_channels}; its frames are dropped",
+                    source=f"pdc.{lay.name}",
+                )
+            if len(self._checked_configs) > 64:
+                self._checked_configs.clear()
+            self._checked_configs[key] = ok
+        return ok
+
+    def _on_frame(self, index: int, frame: DataFrame, config: ConfigFrame) -> None:
+        t_frame = time.perf_counter()
+        if not self._config_ok(index, config):
+            self._bad_config_frames += 1
+            return
+        soc = frame.timestamp.soc
+        for block, sample in zip(config.pmus, frame.pmus, strict=False):
+            if block.analogs and sample.stat.usable:
+                names = [a.name for a in block.analogs]
+                self._analogs.setdefault(soc, []).append(
+                    dict(zip(names, (float(x) for x in sample.analogs), strict=False))
+                )
+        for row in self.aligner.add(frame, config):
+            self._process_row(row, t_frame)
+
+    # -- rows and cycles -----------------------------------------------------------------
+
+    def _process_row(
+        self, row: MeasurementRow, t_frame: float | None, *, cycles: bool = True
+    ) -> None:
+        """Ingest, log and commit one row; run the cycle it completes (if ``cycles``)."""
+        vm_pu, p_kw, q_kvar = self.measurement(row)
+        ghi, temp_air, twin_s = self._weather(row.soc)
+        self.loop.ingest(row.soc, vm_pu, p_kw, q_kvar, ghi, temp_air)
+        self._rows += 1
+        if np.isfinite(vm_pu).all() and np.isfinite(p_kw).all():
+            self._rows_complete += 1
+        values = {f"vm_pu.{b}": float(v) for b, v in zip(self.prep.pmu_buses, vm_pu, strict=True)}
+        for b, p, q in zip(self.prep.injection_buses, p_kw, q_kvar, strict=True):
+            values[f"p_kw.{b}"] = float(p)
+            values[f"q_kvar.{b}"] = float(q)
+        values["ghi"] = ghi
+        values["temp_air"] = temp_air
+        if twin_s is not None:
+            values["twin_s"] = float(twin_s)
+        assert self._log is not None
+        self._log.add_measurement_row(float(row.soc), values)
+        self._last_row_soc = row.soc
+        if not cycles:
+            return
+        if self._next_cycle is None or self._next_cycle <= row.soc:
+            self._next_cycle = (row.soc // self.period_s + 1) * self.period_s
+        if row.soc + 1 == self._next_cycle:
+            self._cycle(row.soc + 1, t_frame)
+        else:
+            self._log.commit()
+
+    def _cycle(self, second: int, t_frame: float | None) -> None:
+        """Run the loop's cycle at ``second``, send, log, checkpoint, commit."""
+        self._next_cycle = second + self.period_s
+        rec = self.loop.cycle(second)
+        now = self.clock() / 1e9
+        valid_until = now + self.site.actuation.validity_s
+        setpoints = self._setpoints(rec, valid_until)
+        ts = pd.Timestamp(second, unit="s", tz="UTC")
+        assert self._actuator is not None and self._log is not None
+        try:
+            self._actuator.send(setpoints)
+        except Exception as exc:  # an actuator must never take the loop down
+            log.exception("sending setpoints failed")
+            self._event(now, "error", f"sending setpoints failed: {exc}", source="actuation")
+        latency = (time.perf_counter() - t_frame) * 1000.0 if t_frame is not None else math.nan
+        self._latency_ms.append(latency)
+        self._cycle_ms.append(rec.cycle_ms)
+        for sp in setpoints:
+            self._sent_at[id(sp)] = ts
+        self._log_cycle(rec, ts, setpoints, latency)
+
+    def _setpoints(self, rec: CycleRecord, valid_until: float) -> list[Setpoint]:
+        out = []
+        for name, p, q in zip(self._plant_names, rec.p_kw, rec.q_kvar, strict=True):
+            p_f, q_f = float(p), float(q)
+            if math.isnan(p_f) or not math.isfinite(q_f):
+                log.warning("cycle %s: no usable setpoint for %s (%s, %s)", rec.second, name, p, q)
+                continue
+            out.append(Setpoint(name, max(p_f, 0.0), q_f, valid_until=valid_until))
+        return out
+
+    def _log_cycle(
+        self, rec: CycleRecord, ts: pd.Timestamp, setpoints: Sequence[Setpoint], latency: float
+    ) -> None:
+        lg = self._log
+        assert lg is not None
+        layout = self.loop.layout
+        detail = {
+            "fallback": rec.fallback,
+            "reason": rec.reason,
+            "solve_ms": rec.solve_ms,
+            "rls_updates": rec.rls_updates,
+            "frame_to_wire_ms": latency,
+            "p_kw": rec.p_kw,
+            "q_kvar": rec.q_kvar,
+            "p_mpp_kw": rec.p_mpp_kw,
+            "margin_upper_pu": rec.margin_upper_pu,
+            "slack_pu": rec.slack_pu,
+            "twin_position": None if self._last_twin is None else self._last_twin[1],
+        }
+        lg.add_cycle(
+            ts,
+            cycle=self.loop.counters.cycles,
+            duration_ms=rec.cycle_ms,
+            status=rec.status,
+            detail=detail,
+        )
+        outs = layout.output_buses
+        bus, wrt, kind, coef, hw = [], [], [], [], []
+        for k, est, half, wrt_buses in (
+            ("p", rec.kp_pu_per_kw, rec.dkp_pu_per_kw, layout.p_buses),
+            ("q", rec.kq_pu_per_kvar, rec.dkq_pu_per_kvar, layout.q_buses),
+        ):
+            for i, b in enumerate(outs):
+                for j, w in enumerate(wrt_buses):
+                    bus.append(b)
+                    wrt.append(w)
+                    kind.append(k)
+                    coef.append(est[i, j])
+                    hw.append(half[i, j])
+        lg.add_estimates(ts, bus=bus, wrt_bus=wrt, kind=kind, coef=coef, half_width=hw)
+        lg.add_setpoints(ts, setpoints, source="fallback" if rec.fallback else "controller")
+        if rec.fallback:
+            self._event(
+                ts,
+                "warning",
+                f"cycle {self.loop.counters.cycles} fell back ({rec.reason}): the setpoints in "
+                "force are kept and sent again",
+                source="loop",
+                data={"reason": rec.reason},
+            )
+        lg.set_checkpoint(
+            CHECKPOINT,
+            {
+                "loop": self.loop.state(),
+                "second": rec.second,
+                "features": layout.feature_names,
+                "outputs": layout.output_names,
+                "plants": self._plant_names,
+                "scenario": self.prep.scenario.name,
+                "controller": self.controller,
+            },
+            timestamp=ts,
+        )
+        lg.commit()
+
+    def _on_delivery(self, delivery: Delivery) -> None:
+        ts = self._sent_at.pop(id(delivery.setpoint), None)
+        if ts is None or self._log is None:
+            return
+        self._log.set_setpoint_status(ts, delivery.setpoint.plant, delivery.status)
+        if delivery.status == "failed":
+            self._event(
+                time.time(),
+                "warning",
+                f"setpoint for {delivery.setpoint.plant} not delivered after "
+                f"{delivery.attempts} attempts: {delivery.error}",
+                source="actuation",
+            )
+
+    # -- lifecycle -----------------------------------------------------------------------
+
+    def _resume(self, lg: RunLog) -> None:
+        cp = lg.checkpoint(CHECKPOINT)
+        if cp is None:
+            self._event(time.time(), "info", "new run: estimator seeded by LS", source="run")
+            return
+        layout = self.loop.layout
+        want = {
+            "features": layout.feature_names,
+            "outputs": layout.output_names,
+            "plants": self._plant_names,
+        }
+        problems = [
+            f"checkpoint {key} {cp.state.get(key)} differ from this run's {value}"
+            for key, value in want.items()
+            if list(cp.state.get(key, [])) != list(value)
+        ]
+        if problems:
+            raise ConfigError(
+                [
+                    *problems,
+                    "resume on a log of the same site and scenario, or set another [log] "
+                    f"path than {lg.path}",
+                ],
+                source=str(lg.path),
+            )
+        self.loop.restore(cp.state["loop"])
+        self._resumed_from = cp.timestamp
+        self._event(
+            time.time(),
+            "info",
+            f"resumed from the checkpoint of {cp.timestamp.isoformat()} "
+            f"(cycle {self.loop.counters.cycles})",
+            source="run",
+            data={"checkpoint": cp.timestamp, "cycles": self.loop.counters.cycles},
+        )
+
+    async def _start_actuation(self) -> None:
+        site = self.site
+        act = site.actuation
+        routes: dict[str, Actuator] = {}
+        udp = [inv for inv in site.inverters if inv.protocol == "udp"]
+        if udp:
+            assert site.key is not None  # load_site requires one for UDP
+            self._udp = UdpSetpointSender(
+                {inv.plant: (inv.host, inv.port) for inv in udp},
+                key=site.key,
+                sender_id=act.sender_id,
+                ack=act.ack,
+                timeout_s=act.timeout_s,
+                retries=act.retries,
+                validity_s=act.validity_s,
+                sequence=SequenceCounter(site.sequence_path),
+                on_delivery=self._on_delivery,
+                clock=self.clock,
+            )
+            local = "127.0.0.1" if all(is_loopback_host(i.host) for i in udp) else "0.0.0.0"
+            await self._udp.start(local)
+            for inv in udp:
+                routes[inv.plant] = self._udp
+        plants = {p.name: p for p in self.prep.plants}
+        for inv in site.inverters:
+            if inv.protocol != "sunspec":
+                continue
+            client = SunSpecInverterClient(
+                inv.host,
+                inv.port,
+                plant=inv.plant,
+                unit_id=inv.unit_id or 1,
+                timeout_s=act.timeout_s,
+                retries=act.retries,
+                reactive=plants[inv.plant].q_control,
+                on_delivery=self._on_delivery,
+                clock=lambda: self.clock() / 1e9,
+            )
+            self._sunspec.append(client)
+            routes[inv.plant] = client
+        self._actuator = RoutingActuator(routes)
+
+    async def _connect_sunspec(self) -> None:
+        """Discover each SunSpec inverter once at start (a failure is retried at the first
+        write)."""
+        for client in self._sunspec:
+            try:
+                info = await client.connect()
+            except VoltsenseError as exc:
+                self._event(time.time(), "warning", str(exc), source=f"sunspec.{client.plant}")
+            else:
+                self._event(
+                    time.time(),
+                    "info",
+                    f"SunSpec inverter {client.plant}: {info.manufacturer} {info.model} "
+                    f"SN {info.serial}, WMax {info.w_max_w:.0f} W",
+                    source=f"sunspec.{client.plant}",
+                )
+
+    async def _housekeeping(self) -> None:
+        """Emit rows whose waiting time passed, run cycles data never triggered, commit."""
+        last_commit = time.monotonic()
+        while True:
+            await asyncio.sleep(0.1)
+            try:
+                for row in self.aligner.poll():
+                    self._process_row(row, None)
+                now_s = self.clock() / 1e9
+                if self._next_cycle is None:
+                    self._next_cycle = (int(now_s) // self.period_s + 1) * self.period_s
+                late = self._next_cycle + self.wait_s + 1.0
+                behind = self._last_row_soc is None or self._last_row_soc < self._next_cycle - 1
+                if now_s >= late and behind:
+                    self._cycle(self._next_cycle, None)  # no data for it: the loop says stale
+                if self._log is not None and time.monotonic() - last_commit >= 1.0:
+                    self._log.commit()
+                    last_commit = time.monotonic()
+            except Exception:  # keep the loop alive; the error is in the log file
+                log.exception("housekeeping failed")
+
+    async def run(
+        self,
+        *,
+        duration_s: float | None = None,
+        stop: asyncio.Event | None = None,
+        on_ready: Callable[[Runner], None] | None = None,
+    ) -> dict[str, Any]:
+        """Run until ``duration_s`` has passed or ``stop`` is set; return the counters.
+
+        Raises
+        ------
+        voltsense.live.log.LogBusyError
+            If another process writes the same log.
+        ConfigError
+            If the log's checkpoint belongs to another scenario layout.
+        """
+        stop = stop if stop is not None else asyncio.Event()
+        site = self.site
+        lg = RunLog(site.log_path, synchronous=site.log_synchronous)
+        self._log = lg
+        tasks: list[asyncio.Task[None]] = []
+        try:
+            self._resume(lg)
+            self._cycles_at_start = self.loop.counters.cycles
+            self._fallbacks_at_start = self.loop.counters.fallbacks
+            self._event(
+                time.time(),
+                "info",
+                f"run started: controller {self.controller}, period {self.period_s} s, "
+                f"{len(site.pmus)} PMUs, {len(site.inverters)} inverters",
+                source="run",
+                data={"session": lg.session_id, "scenario": self.prep.scenario.name},
+            )
+            lg.commit()
+            await self._start_actuation()
+            for k, (entry, lay) in enumerate(zip(site.pmus, self.layouts, strict=True)):
+                client = PdcClient(
+                    host=entry.host,
+                    port=entry.port,
+                    idcode=entry.idcode,
+                    on_frame=partial(self._on_frame, k),
+                    on_event=partial(self._on_pdc_event, lay.name),
+                    stale_after_s=self.pmu_stale_after_s,
+                    backoff_max_s=self.backoff_max_s,
+                    clock=self.clock,
+                )
+                await client.start()
+                self._clients.append(client)
+            self._started = time.monotonic()
+            tasks.append(asyncio.create_task(self._housekeeping(), name="run-housekeeping"))
+            tasks.append(asyncio.create_task(self._connect_sunspec(), name="run-sunspec"))
+            if on_ready is not None:
+                on_ready(self)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), duration_s)
+        finally:
+            await self._shutdown(tasks)
+        return self.counters
+
+    async def _shutdown(self, tasks: Sequence[asyncio.Task[None]]) -> None:
+        for task in tasks:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        for client in self._clients:
+            with contextlib.suppress(Exception):
+                await client.stop()
+        lg = self._log
+        try:
+            if lg is not None:
+                for row in self.aligner.flush():  # the last seconds: logged, no cycle
+                    self._process_row(row, None, cycles=False)
+            waits = [a.drain() for a in (self._udp, *self._sunspec) if a is not None]
+            if waits:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(asyncio.gather(*waits), 2.0)
+            if self._udp is not None:
+                await self._udp.close()
+            for ss in self._sunspec:
+                with contextlib.suppress(Exception):
+                    await ss.close()
+        finally:
+            if lg is not None:
+                self._event(time.time(), "info", "run stopped", source="run", data=self.counters)
+                lg.close()
+
+    # -- counters ------------------------------------------------------------------------
+
+    @property
+    def counters(self) -> dict[str, Any]:
+        """JSON-ready counters of this session (``cycles_total`` spans restarts)."""
+        pdc = [c.counters for c in self._clients]
+        rejected: dict[str, int] = {}
+        for c in pdc:
+            for reason, n in c.rejected.items():
+                rejected[reason] = rejected.get(reason, 0) + n
+        if self._bad_config_frames:
+            rejected["channel_mismatch"] = self._bad_config_frames
+        act = self._actuator.counters if self._actuator is not None else {}
+        al = asdict(self.aligner.counters)
+        lc = self.loop.counters
+        return {
+            "frames_received": sum(c.frames_received for c in pdc),
+            "frames_rejected": sum(c.frames_rejected for c in pdc) + self._bad_config_frames,
+            "rejected": rejected,
+            "reconnects": sum(c.reconnects for c in pdc),
+            "connect_failures": sum(c.connect_failures for c in pdc),
+            "stale_events": sum(c.stale_events for c in pdc),
+            "rows": self._rows,
+            "rows_complete": self._rows_complete,
+            "reports_late": al["late_dropped"],
+            "reports_duplicate": al["duplicates"],
+            "reports_pending": al["pending"],
+            "cycles": lc.cycles - self._cycles_at_start,
+            "fallbacks": lc.fallbacks - self._fallbacks_at_start,
+            "fallback_reasons": dict(lc.fallback_reasons),
+            "cycles_total": lc.cycles,
+            "rls_updates": lc.rls_updates,
+            "setpoints_sent": int(act.get("setpoints_sent", 0)),
+            "setpoints_acked": int(act.get("setpoints_acked", 0)),
+            "setpoints_failed": int(act.get("setpoints_failed", 0)),
+            "setpoints_superseded": int(act.get("setpoints_superseded", 0)),
+            "retries": int(act.get("retries", 0)),
+            "timeouts": int(act.get("timeouts", 0)),
+            "cycle_ms_p50": _percentile(self._cycle_ms, 50),
+            "frame_to_wire_ms_p50": _percentile(self._latency_ms, 50),
+            "frame_to_wire_ms_p99": _percentile(self._latency_ms, 99),
+            "resumed_from": None if self._resumed_from is None else self._resumed_from.isoformat(),
+            "log": str(self.site.log_path),
+        }
