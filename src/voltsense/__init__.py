@@ -6,7 +6,8 @@ The public API is what this module exports; see ``docs/`` for conventions
 
 from __future__ import annotations
 
-from voltsense import networks
+from typing import TYPE_CHECKING, Any
+
 from voltsense._version import __version__
 from voltsense.errors import (
     ConfigError,
@@ -17,6 +18,18 @@ from voltsense.errors import (
     VoltsenseError,
 )
 from voltsense.grid import Network, PowerFlowResult, Sensitivities
+
+if TYPE_CHECKING:
+    from voltsense import networks
+
+
+def __getattr__(name: str) -> Any:
+    # ``voltsense.networks`` imports pandapower (seconds): load it on first use only.
+    if name == "networks":
+        import importlib
+
+        return importlib.import_module("voltsense.networks")
+    raise AttributeError(f"module 'voltsense' has no attribute {name!r}")
 
 __all__ = [
     "ConfigError",

@@ -10,9 +10,8 @@ import pandas as pd
 
 from voltsense.errors import ConfigError
 from voltsense.grid.network import Network
-from voltsense.networks import cigre_lv_residential, desl_microgrid
 
-NETWORKS = {"desl-microgrid": desl_microgrid, "cigre-lv-residential": cigre_lv_residential}
+NETWORKS = ("desl-microgrid", "cigre-lv-residential")
 
 EPILOG = """\
 injections use the generator sign (positive = into the grid), in kW and kvar.
@@ -33,7 +32,7 @@ def register(subparsers: Any) -> None:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--network", choices=sorted(NETWORKS), default="desl-microgrid")
+    parser.add_argument("--network", choices=NETWORKS, default="desl-microgrid")
     parser.add_argument(
         "--p",
         action="append",
@@ -103,7 +102,10 @@ def coefficient_tables(
 
 
 def run(args: argparse.Namespace) -> int:
-    network = NETWORKS[args.network]()
+    from voltsense.networks import cigre_lv_residential, desl_microgrid
+
+    builders = {"desl-microgrid": desl_microgrid, "cigre-lv-residential": cigre_lv_residential}
+    network = builders[args.network]()
     p = network.p_kw + parse_injections(network, args.p, "p")
     q = network.q_kvar + parse_injections(network, args.q, "q")
     voltages, kp, kq = coefficient_tables(network, p, q, args.vm_slack)

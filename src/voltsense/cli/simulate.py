@@ -11,8 +11,6 @@ from typing import Any
 from tqdm import tqdm
 
 from voltsense.control import CONTROLLER_NAMES
-from voltsense.simulation.engine import prepare, simulate
-from voltsense.simulation.outputs import comparison_table, write_all, write_run
 
 EPILOG = """\
 outputs in --out: metrics.json (DESIGN section 5 keys), timeseries.parquet (1 s: true and
@@ -88,6 +86,9 @@ def _progress(quiet: bool) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from voltsense.simulation.engine import prepare, simulate
+    from voltsense.simulation.outputs import comparison_table, write_all, write_run
+
     prep = prepare(args.scenario, overrides=args.overrides)
     names = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
     results = {name: simulate(prep, name, progress=_progress(args.quiet)) for name in names}

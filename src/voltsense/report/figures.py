@@ -21,6 +21,24 @@ from voltsense.simulation.result import (
 )
 
 DPI = 110
+MAX_POINTS = 20_000  # per line: a day at 1 s is drawn at about 5 s, peaks kept (see _thin)
+
+
+def _thin(t: pd.DatetimeIndex, *ys: np.ndarray) -> tuple[pd.DatetimeIndex, list[np.ndarray]]:
+    """Every k-th sample of long series, k chosen so that at most MAX_POINTS remain.
+
+    Drawing 86 400 points per line costs seconds and shows nothing more at figure size;
+    voltages use :func:`_block_max` instead, so that no excursion disappears.
+    """
+    k = max(1, len(t) // MAX_POINTS)
+    return t[::k], [np.asarray(y)[::k] for y in ys]
+
+
+def _block_max(y: np.ndarray, k: int) -> np.ndarray:
+    n = (len(y) // k) * k
+    head = np.asarray(y[:n]).reshape(-1, k, *np.shape(y)[1:])
+    out = np.nanmax(head, axis=1)
+    return out if n == len(y) else np.concatenate([out, np.nanmax(y[n:], axis=0, keepdims=True)])
 
 
 def _time_axis(ax: plt.Axes) -> None:
@@ -64,13 +82,14 @@ def coefficient_figure(result: SimulationResult, path: Path) -> Path | None:
 def voltage_figure(result: SimulationResult, path: Path) -> Path:
     """The paper's Fig. 6a: voltages with control against the no-control envelope."""
     fig, ax = plt.subplots(figsize=(9, 3.6))
-    t = result.index
-    lo = np.nanmin(result.vm_no_control_pu, axis=1)
-    hi = np.nanmax(result.vm_no_control_pu, axis=1)
+    k = max(1, len(result.index) // MAX_POINTS)
+    t = result.index[::k]
+    lo = -_block_max(-np.nanmin(result.vm_no_control_pu, axis=1), k)
+    hi = _block_max(np.nanmax(result.vm_no_control_pu, axis=1), k)
     ax.fill_between(t, lo, hi, color="0.8", label="no control (all buses)")
     for bus in result.pmu_buses[1:]:
-        k = result.bus_names.index(bus)
-        ax.plot(t, result.vm_pu[:, k], lw=0.8, label=bus)
+        col = result.bus_names.index(bus)
+        ax.plot(t, _block_max(result.vm_pu[:, col], k), lw=0.8, label=bus)
     ax.axhline(result.v_max_pu, color="tab:red", ls="--", lw=0.8)
     ax.axhline(result.v_min_pu, color="tab:red", ls="--", lw=0.8)
     ax.set_ylabel("|v| [pu]")
@@ -87,10 +106,13 @@ def pv_figure(result: SimulationResult, path: Path) -> Path:
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.4 * max(n, 1)), sharex=True)
     axes = np.atleast_1d(axes)
     for k, ax in enumerate(axes):
-        ax.fill_between(result.index, 0, result.p_mpp_kw[:, k], color="0.8", label="MPP")
-        ax.plot(result.index, result.p_pv_kw[:, k], color="tab:blue", lw=0.9, label="P delivered")
-        if np.any(np.abs(result.q_pv_kvar[:, k]) > 1e-6):
-            ax.plot(result.index, result.q_pv_kvar[:, k], color="tab:green", lw=0.8, label="Q")
+        t, (mpp, p, q) = _thin(
+            result.index, result.p_mpp_kw[:, k], result.p_pv_kw[:, k], result.q_pv_kvar[:, k]
+        )
+        ax.fill_between(t, 0, mpp, color="0.8", label="MPP")
+        ax.plot(t, p, color="tab:blue", lw=0.9, label="P delivered")
+        if np.any(np.abs(q) > 1e-6):
+            ax.plot(t, q, color="tab:green", lw=0.8, label="Q")
         ax.set_ylabel(f"{result.plant_names[k]} at {result.plant_buses[k]}\n[kW, kvar]")
         ax.legend(loc="upper right", fontsize=8)
         _time_axis(ax)
@@ -105,8 +127,11 @@ def uncontrollable_figure(result: SimulationResult, path: Path) -> Path:
     for k, bus in enumerate(result.injection_buses):
         if bus in plant_buses and not np.any(result.p_uncontrolled_kw[:, k]):
             continue
-        ax_p.plot(result.index, result.p_uncontrolled_kw[:, k], lw=0.7, label=bus)
-        ax_q.plot(result.index, result.q_uncontrolled_kvar[:, k], lw=0.7, label=bus)
+        t, (p, q) = _thin(
+            result.index, result.p_uncontrolled_kw[:, k], result.q_uncontrolled_kvar[:, k]
+        )
+        ax_p.plot(t, p, lw=0.7, label=bus)
+        ax_q.plot(t, q, lw=0.7, label=bus)
     ax_p.set_ylabel("P [kW]")
     ax_q.set_ylabel("Q [kvar]")
     ax_p.set_title("Uncontrollable injections (generator sign)")
