@@ -11,6 +11,7 @@ import functools
 
 import cvxpy as cp
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -96,30 +97,35 @@ def test_direct_osqp_equals_cvxpy_polygon(seed: int, shape: tuple, xi_frac: floa
     np.testing.assert_allclose(a.slack_pu, b.slack_pu, atol=1e-5)
 
 
-@SETTINGS
+@settings(SETTINGS, max_examples=50)
 @given(
     seed=seeds,
     plant_seed=st.integers(0, 3),
     n_pv=st.integers(1, 2),
     m=st.integers(1, 2),
-    xi=budgets,
+    xi_frac=st.sampled_from([0.0, 0.25, 0.5, 0.85, 1.0, 1.5]),
 )
 def test_equals_vertex_enumerated_robust_qp(
-    seed: int, plant_seed: int, n_pv: int, m: int, xi: float
+    seed: int, plant_seed: int, n_pv: int, m: int, xi_frac: float
 ) -> None:
-    """Bertsimas–Sim's dual reformulation solves the same problem as enumerating the set."""
-    xi = min(xi, 2 * n_pv)
-    plants, inputs = _instance(seed, plant_seed, n_pv, m)
+    """Bertsimas–Sim's dual reformulation (budget nodes) and the box shortcut solve the
+    same problem as enumerating the vertices of the uncertainty set."""
+    plants = list(_plants(plant_seed, n_pv))
+    n_uncertain = n_pv + sum(p.q_control for p in plants)  # ξ >= this: box nodes
+    xi = min(xi_frac * n_uncertain, 2 * n_pv)
+    # voltages near the upper limit, so that the robust constraints bind
+    inputs = random_inputs(np.random.default_rng(seed), plants, m, v_range=(1.03, 1.06))
     res = _controller(plant_seed, n_pv, m, xi, "direct", "clarabel", "soc").solve(inputs)
     p, q, s = vertex_robust_qp(plants, inputs, xi, DEFAULT_PENALTY)
     # both are interior-point solutions: where p = p̂ with a zero multiplier they are only
-    # ~1e-3 kW accurate; ours is snapped onto p̂ there, so compare the objective first
+    # ~1e-3 kW accurate (ours is snapped onto p̂ there), so the objectives agree to ~1e-6
     f_ours = objective(inputs, res.p_kw, res.q_kvar, res.slack_pu, DEFAULT_PENALTY)
     f_ref = objective(inputs, p, q, s, DEFAULT_PENALTY)
-    assert f_ours <= f_ref + 1e-6 * max(1.0, abs(f_ref))
+    assert f_ours == pytest.approx(f_ref, rel=1e-6, abs=1e-5)
     np.testing.assert_allclose(res.p_kw, p, atol=5e-3)
     np.testing.assert_allclose(res.q_kvar, q, atol=5e-3)
     np.testing.assert_allclose(res.slack_pu, s, atol=1e-7)
+    assert res.status == ("optimal_with_slack" if s.max() > 1e-6 else "optimal")
 
 
 @SETTINGS
@@ -222,3 +228,23 @@ def _phase1(plants: list[PlantSpec], inputs, xi: float) -> float:
     prob.solve(solver=cp.CLARABEL)
     assert prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
     return float(prob.value)
+
+
+@pytest.mark.parametrize("xi", [0.5, 1.0, 1.5, 2.0])
+def test_four_quadrant_plant_vs_vertex_enumeration(xi: float) -> None:
+    """Deterministic companion of the test above, aimed at the Q terms: one four-quadrant
+    plant and one P-only plant (J = 3), budget (ξ < 3) nodes, voltages near the limit."""
+    plants = [
+        PlantSpec("PV1", "B11", 15.0, 0.9, q_control=False),
+        PlantSpec("PV2", "B09", 25.0, 0.85, q_control=True),
+    ]
+    ctrl = RobustController(plants, 2, xi=xi)
+    for seed in range(8):
+        inputs = random_inputs(np.random.default_rng(seed), plants, 2, v_range=(1.03, 1.06))
+        res = ctrl.solve(inputs)
+        p, q, s = vertex_robust_qp(plants, inputs, xi, DEFAULT_PENALTY)
+        f_ours = objective(inputs, res.p_kw, res.q_kvar, res.slack_pu, DEFAULT_PENALTY)
+        f_ref = objective(inputs, p, q, s, DEFAULT_PENALTY)
+        assert f_ours == pytest.approx(f_ref, rel=1e-6, abs=1e-5)
+        np.testing.assert_allclose(res.q_kvar, q, atol=5e-3)
+        np.testing.assert_allclose(res.slack_pu, s, atol=1e-7)
