@@ -26,7 +26,7 @@ def midday():
 def test_metrics_have_the_design_keys(midday):
     result = simulate(midday, "robust")
     m = result.metrics
-    assert set(m) >= METRIC_KEYS
+    assert set(m) == METRIC_KEYS
     assert set(m["voltage"]) == VOLTAGE_KEYS == set(m["voltage_no_control"])
     assert set(m["curtailment"]) == {
         "available_kwh",
@@ -34,7 +34,7 @@ def test_metrics_have_the_design_keys(midday):
         "curtailed_kwh",
         "curtailed_share",
     }
-    for key in (
+    assert set(m["timing"]) == {
         "cycles",
         "cycle_ms_mean",
         "cycle_ms_p50",
@@ -42,8 +42,7 @@ def test_metrics_have_the_design_keys(midday):
         "cycle_ms_max",
         "fallbacks",
         "wall_s",
-    ):
-        assert key in m["timing"]
+    }
     for name in ("Kp[B09,B03]", "Kp[B09,B09]", "Kp[B11,B03]", "Kp[B11,B11]"):
         assert set(m["estimation"][name]) == {"rmse", "picp", "pinaw", "cwc"}
     assert m["timing"]["cycles"] == 1800 // 30 - 1
@@ -84,7 +83,7 @@ def test_an_unfixable_day_reports_the_violation_not_a_crash():
     prep = prepare("desl-2022-07-18", overrides=[*MIDDAY, "slack.vm_pu=1.05"])
     result = simulate(prep, "robust")
     assert result.metrics["voltage"]["seconds_above_max"] > 0.9 * 1800
-    assert result.metrics["controller_slack_cycles"] > 0
+    assert result.details["controller_slack_cycles"] > 0
     # Everything that helps is curtailed.
     assert result.metrics["curtailment"]["curtailed_share"] > 0.5
 

@@ -381,10 +381,9 @@ class ControlSettings:
         0.99, "confidence of the coefficient intervals", lo=0, hi=1, lo_open=True, hi_open=True
     )
     deadline_s: float = _key(
-        10.0,
-        "cycle deadline; a late cycle keeps the previous setpoints",
+        0.0,
+        "cycle deadline; a late cycle keeps the previous setpoints (0 = the period)",
         lo=0,
-        lo_open=True,
         unit="s",
     )
     xi: float = _key(2.0, "robust budget (Bertsimas-Sim), 0 to 2 x controllable plants", lo=0)

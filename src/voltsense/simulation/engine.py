@@ -312,7 +312,7 @@ def build_loop(
     settings = LoopSettings(
         period_s=period,
         window_s=max(sc.control.window_s, period),
-        deadline_s=sc.control.deadline_s,
+        deadline_s=sc.control.deadline_s or float(period),
         v_min_pu=sc.control.v_min_pu,
         v_max_pu=sc.control.v_max_pu,
         confidence=sc.control.confidence,
@@ -569,7 +569,6 @@ def _result(
     wall = time.perf_counter() - wall_start
     metrics: dict[str, Any] = {
         "controller": name,
-        "scenario": sc.name,
         "voltage": voltage_metrics(vm, v_min_pu=c.v_min_pu, v_max_pu=c.v_max_pu),
         "voltage_no_control": voltage_metrics(
             prep.vm_no_control_pu, v_min_pu=c.v_min_pu, v_max_pu=c.v_max_pu
@@ -580,10 +579,15 @@ def _result(
             [r.cycle_ms for r in records], fallbacks=loop.counters.fallbacks, wall_s=wall
         ),
     }
-    metrics["timing"]["fallback_reasons"] = dict(loop.counters.fallback_reasons)
-    metrics["controller_slack_cycles"] = (
-        int(np.sum(cycles["slack_max_pu"] > 1e-9)) if len(cycles) else 0
-    )
+    details = {
+        "scenario": sc.name,
+        "fallback_reasons": dict(loop.counters.fallback_reasons),
+        "controller_slack_cycles": int(np.sum(cycles["slack_max_pu"] > 1e-9)) if len(cycles) else 0,
+        "rls_updates": loop.counters.rls_updates,
+        "rows_ingested": loop.counters.rows_ingested,
+        "pmu_buses": list(prep.pmu_buses),
+        "injection_buses": list(prep.injection_buses),
+    }
     return SimulationResult(
         controller=name,
         scenario_name=sc.name,
@@ -612,4 +616,5 @@ def _result(
         cycles=cycles,
         coefficients=coefficients,
         metrics=metrics,
+        details=details,
     )

@@ -70,6 +70,9 @@ def write_run(
     metrics_path = out / "metrics.json"
     metrics_path.write_text(json.dumps(_json_safe(result.metrics), indent=2) + "\n")
     written.append(metrics_path)
+    details_path = out / "details.json"
+    details_path.write_text(json.dumps(_json_safe(result.details), indent=2) + "\n")
+    written.append(details_path)
     ts_path = out / "timeseries.parquet"
     result.timeseries().to_parquet(ts_path)
     written.append(ts_path)

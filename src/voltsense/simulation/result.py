@@ -58,7 +58,10 @@ class SimulationResult:
         Long form, one row per cycle and reported coefficient: ``timestamp, name, kind, bus,
         wrt_bus, coef, half_width, true``.
     metrics : dict
-        The content of ``metrics.json`` (DESIGN section 5).
+        The content of ``metrics.json``: exactly the keys of DESIGN section 5.
+    details : dict
+        Everything else worth keeping (``details.json``): fallback reasons, cycles in which
+        the controller's voltage slack was needed, counters, the measured buses.
     """
 
     controller: str
@@ -88,6 +91,7 @@ class SimulationResult:
     cycles: pd.DataFrame
     coefficients: pd.DataFrame
     metrics: dict[str, Any]
+    details: dict[str, Any]
 
     def timeseries(self) -> pd.DataFrame:
         """The 1-s time series as one wide frame (the content of ``timeseries.parquet``).
