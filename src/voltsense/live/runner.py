@@ -188,6 +188,7 @@ class Runner:
         self._fallbacks_at_start = 0
         self._resumed_from: pd.Timestamp | None = None
         self._window_warned = False
+        self._log_errors = 0
         self._started = 0.0
 
     # -- measurement mapping -----------------------------------------------------------
@@ -274,7 +275,7 @@ class Runner:
 
     def _event(
         self,
-        t: float | int,
+        t: float | pd.Timestamp,
         severity: Severity,
         message: str,
         *,
@@ -282,7 +283,7 @@ class Runner:
         data: dict[str, Any] | None = None,
     ) -> None:
         if self._log is not None:
-            self._log.add_event(float(t), severity, message, source=source, data=data)
+            self._log.add_event(t, severity, message, source=source, data=data)
 
     def _on_pdc_event(self, name: str, event: PdcEvent) -> None:
         severity: Severity = (
@@ -364,7 +365,17 @@ class Runner:
         if row.soc + 1 == self._next_cycle:
             self._cycle(row.soc + 1, t_frame)
         else:
+            self._commit()
+
+    def _commit(self) -> None:
+        """Commit what is buffered; a failure is counted and retried at the next commit."""
+        if self._log is None:
+            return
+        try:
             self._log.commit()
+        except Exception:
+            self._log_errors += 1
+            log.exception("committing to the run log failed; retried at the next commit")
 
     def _cycle(self, second: int, t_frame: float | None) -> None:
         """Run the loop's cycle at ``second``, send, log, checkpoint, commit."""
@@ -385,7 +396,11 @@ class Runner:
         self._cycle_ms.append(rec.cycle_ms)
         for sp in setpoints:
             self._sent_at[id(sp)] = ts
-        self._log_cycle(rec, ts, setpoints, latency)
+        try:
+            self._log_cycle(rec, ts, setpoints, latency)
+        except Exception:  # a logging failure must not stop control; counted, retried
+            self._log_errors += 1
+            log.exception("logging cycle %s failed", second)
 
     def _setpoints(self, rec: CycleRecord, valid_until: float) -> list[Setpoint]:
         out = []
@@ -588,8 +603,8 @@ class Runner:
                 behind = self._last_row_soc is None or self._last_row_soc < self._next_cycle - 1
                 if now_s >= late and behind:
                     self._cycle(self._next_cycle, None)  # no data for it: the loop says stale
-                if self._log is not None and time.monotonic() - last_commit >= 1.0:
-                    self._log.commit()
+                if time.monotonic() - last_commit >= 1.0:
+                    self._commit()
                     last_commit = time.monotonic()
             except Exception:  # keep the loop alive; the error is in the log file
                 log.exception("housekeeping failed")
@@ -702,6 +717,7 @@ class Runner:
             "reconnects": sum(c.reconnects for c in pdc),
             "connect_failures": sum(c.connect_failures for c in pdc),
             "stale_events": sum(c.stale_events for c in pdc),
+            "callback_errors": sum(c.callback_errors for c in pdc),
             "rows": self._rows,
             "rows_complete": self._rows_complete,
             "reports_late": al["late_dropped"],
@@ -721,6 +737,7 @@ class Runner:
             "cycle_ms_p50": _percentile(self._cycle_ms, 50),
             "frame_to_wire_ms_p50": _percentile(self._latency_ms, 50),
             "frame_to_wire_ms_p99": _percentile(self._latency_ms, 99),
+            "log_errors": self._log_errors,
             "resumed_from": None if self._resumed_from is None else self._resumed_from.isoformat(),
             "log": str(self.site.log_path),
         }
