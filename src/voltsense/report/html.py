@@ -25,7 +25,8 @@ PAPER_TABLE_II = {
 STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 1050px; margin: 2em auto; color: #222; }
 h1 { font-size: 1.6em; } h2 { margin-top: 1.6em; border-bottom: 1px solid #ddd; }
-table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.85em; display: block;
+        overflow-x: auto; }
 th, td { border: 1px solid #ccc; padding: 3px 8px; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
 img { max-width: 100%; border: 1px solid #eee; margin: 0.4em 0; }
@@ -39,7 +40,7 @@ def _img(path: Path) -> str:
     return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
 
 
-def _table(frame: pd.DataFrame, *, floatfmt: str = "{:.4g}") -> str:
+def _table(frame: pd.DataFrame, *, floatfmt: str = "{:.5g}") -> str:
     return frame.to_html(border=0, float_format=floatfmt.format, na_rep="–")
 
 

@@ -47,16 +47,27 @@ def main() -> None:
             plant["temperature_model"]
         ],
         losses_parameters={
-            "soiling": plant["losses_pct"], "shading": 0, "snow": 0, "mismatch": 0,
-            "wiring": 0, "connections": 0, "lid": 0, "nameplate_rating": 0, "age": 0,
+            "soiling": plant["losses_pct"],
+            "shading": 0,
+            "snow": 0,
+            "mismatch": 0,
+            "wiring": 0,
+            "connections": 0,
+            "lid": 0,
+            "nameplate_rating": 0,
+            "age": 0,
             "availability": 0,
         },
     )
 
     def run(weather: pd.DataFrame) -> pd.Series:
         mc = ModelChain(
-            system, loc, aoi_model="physical", spectral_model="no_loss",
-            transposition_model="haydavies", losses_model="pvwatts",
+            system,
+            loc,
+            aoi_model="physical",
+            spectral_model="no_loss",
+            transposition_model="haydavies",
+            losses_model="pvwatts",
         )
         mc.run_model(weather)
         return mc.results.ac.fillna(0.0).clip(lower=0.0) / 1000.0
