@@ -31,6 +31,7 @@ def __getattr__(name: str) -> Any:
         return importlib.import_module("voltsense.networks")
     raise AttributeError(f"module 'voltsense' has no attribute {name!r}")
 
+
 __all__ = [
     "ConfigError",
     "InputDataError",
