@@ -169,3 +169,19 @@ def test_default_day_acceptance():
     est = m["estimation"]
     assert est["Kp[B11,B11]"]["picp"] > 0.9
     assert est["Kp[B11,B11]"]["rmse"] < 0.5
+
+
+def test_local_control_acts_at_the_inverter_with_tight_curves():
+    # The standard's default volt-watt starts at 1.06 pu, above this day's peak; a tighter
+    # curve set in the scenario must curtail at the inverters and lower the peak.
+    prep = prepare(
+        "desl-2022-07-18",
+        overrides=[*MIDDAY, "control.local.volt_watt_v_pu=[1.03, 1.05]"],
+    )
+    none = simulate(prep, "none")
+    local = simulate(prep, "local")
+    assert local.metrics["curtailment"]["curtailed_kwh"] > 0
+    assert local.metrics["voltage"]["violation_pu_s"] < none.metrics["voltage"]["violation_pu_s"]
+    # The four-quadrant plant absorbs reactive power (volt-var) at high voltage.
+    pv2 = local.plant_names.index("PV2")
+    assert np.min(local.q_pv_kvar[:, pv2]) < 0

@@ -375,10 +375,6 @@ def _closed_loop(
     truth: list[tuple[int, Any]] = []
     cap_p = np.full(n_pv, np.inf)
     cap_q = np.zeros(n_pv)
-    plant_pmu = np.array(
-        [prep.pmu_buses.index(p.bus) if p.bus in prep.pmu_buses else -1 for p in plants],
-        dtype=np.int64,
-    )
     out_idx = prep.pmu_idx[1:]
     bar = progress(n_t, f"{sc.name} / {name}") if progress else None
     seconds = np.arange(n_t, dtype=np.int64)
@@ -388,9 +384,10 @@ def _closed_loop(
         stop = min(start + period, n_t)
         sl = slice(start, stop)
         if local is not None:
-            # IEEE 1547 curves act at the inverter every second on its own voltage.
+            # IEEE 1547 curves act at the inverter every second on the voltage it senses at
+            # its own terminals (the twin's voltage at its bus, one second old): no PMU needed.
             for t in range(start, stop):
-                v_local = vm_meas[t - 1, plant_pmu] if t > 0 else np.ones(n_pv)
+                v_local = vm[t - 1, bus_idx] if t > 0 else np.ones(n_pv)
                 v_local = np.where(np.isfinite(v_local), v_local, 1.0)
                 out = local.step(v_local, day.p_mpp_kw[t], 1.0)
                 p_pv[t], q_pv[t] = out.p_kw, out.q_kvar
