@@ -9,8 +9,10 @@ clock and the option checks.
 from __future__ import annotations
 
 import asyncio
+import logging
 import socket
 import sqlite3
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -269,3 +271,65 @@ def test_resume_refuses_a_checkpoint_of_another_layout(tmp_path: Path) -> None:
     con = sqlite3.connect(site.log_path)
     assert con.execute("pragma integrity_check").fetchone()[0] == "ok"
     con.close()
+
+
+def _pyc37_frames(port: int, n_frames: int) -> tuple[Any, list[Any]]:
+    pdc_mod = pytest.importorskip("pyc37.pdc")
+    pdc = pdc_mod.Pdc(pdc_id=42, pmu_ip="127.0.0.1", pmu_port=port)
+    pdc.logger.setLevel(logging.WARNING)
+    pdc.run()
+    assert pdc.pmu_socket is not None
+    pdc.pmu_socket.settimeout(5.0)
+    try:
+        cfg = pdc.get_config("cfg2")
+        pdc.start()
+        frames: list[Any] = []
+        for _ in range(n_frames * 3):
+            frame = pdc.get()  # pyc37 drops reads that hold more than one frame
+            if frame is not None:
+                frames.append(frame)
+            if len(frames) >= n_frames:
+                break
+        pdc.stop()
+    finally:
+        pdc.quit()
+    return cfg, frames
+
+
+@pytest.mark.live
+@pytest.mark.timeout(60)
+def test_pyc37_reads_the_emulators_pmus(tmp_path: Path) -> None:
+    """An independent PDC (pyc37) reads the weather PMU (analogs) and PMU-B07 (three
+    phasors, two measurement points) of the emulator."""
+    pytest.importorskip("pyc37")
+    site = make_site(tmp_path, {**WINDOW, "measurement.errors": False})
+    prep = prepared(site)
+    ports = {m.bus: m.port for m in site.pmus}
+
+    async def scenario() -> dict[str, tuple[Any, list[Any]]]:
+        async with Emulator(prep, site, start_s=43200 + 30) as emulator:
+            out = {}
+            for bus in ("B01", "B07"):
+                out[bus] = await asyncio.to_thread(_pyc37_frames, ports[bus], 5)
+            out["state"] = (emulator.state(time.time_ns() // 10**9), [])
+            return out
+
+    got = asyncio.run(asyncio.wait_for(scenario(), 40))
+    cfg, frames = got["B01"]
+    assert [n.strip() for n in cfg.get_channel_names()] == ["V_B01", "GHI", "TEMP_AIR", "TWIN_S"]
+    assert cfg.get_analog_num() == 3 and cfg.get_fnom() == 50
+    state: TwinState = got["state"][0]
+    day = prep.inputs.day
+    assert len(frames) >= 3
+    for f in frames:
+        ghi, temp, twin_s = f.get_analog()
+        pos = int(twin_s) - 43200
+        assert abs(pos - state.position) <= 5
+        assert ghi == pytest.approx(day.ghi[pos], rel=1e-6)
+        assert temp == pytest.approx(day.temp_air[pos], abs=1e-4)
+        ((mag, _ang),) = f.get_phasors()
+        assert mag / (400 / np.sqrt(3)) == pytest.approx(state.vm_pu[0], abs=1e-3)
+    cfg, frames = got["B07"]
+    assert [n.strip() for n in cfg.get_channel_names()] == ["V_B07", "V_B14", "I_B14"]
+    assert [kind for _, kind in cfg.get_ph_units()] == ["v", "v", "i"]
+    assert len(frames) >= 3 and all(len(f.get_phasors()) == 3 for f in frames)
