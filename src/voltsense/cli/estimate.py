@@ -132,6 +132,16 @@ def register(subparsers: Any) -> None:
         help="skip samples whose |dp| [kW] and |dq| [kvar] are all below this",
     )
     parser.add_argument(
+        "--deadband",
+        type=float,
+        nargs=2,
+        default=(0.0, 0.0),
+        metavar=("REL", "KW"),
+        help="noise deadband: set a 1-s change of P or Q below KW + REL*|P| to 0 before "
+        "regression (against the bias when P, Q and |v| share PMU voltage noise; see "
+        "docs/simulation.md; e.g. 0.002 0.002 for class 0.2/0.5 transducers; default off)",
+    )
+    parser.add_argument(
         "--regularization",
         type=float,
         default=1e-6,
@@ -226,6 +236,8 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         timestamps=table.timestamp,
         max_step_s=1.5 * rep.sampling_period_s,
         excitation_threshold_kw=args.excitation_threshold,
+        deadband_rel=args.deadband[0],
+        deadband_kw=args.deadband[1],
         output_buses=outputs,
         injection_buses=p_buses,
         q_buses=q_buses,
