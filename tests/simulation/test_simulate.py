@@ -185,3 +185,14 @@ def test_local_control_acts_at_the_inverter_with_tight_curves():
     # The four-quadrant plant absorbs reactive power (volt-var) at high voltage.
     pv2 = local.plant_names.index("PV2")
     assert np.min(local.q_pv_kvar[:, pv2]) < 0
+
+
+def test_parallel_runs_equal_serial_runs(midday):
+    from voltsense.simulation.engine import simulate_many
+
+    serial = simulate_many(midday, ["none", "nonrobust"], workers=1)
+    parallel = simulate_many(midday, ["none", "nonrobust"], workers=2)
+    assert list(parallel) == ["none", "nonrobust"]
+    for name in serial:
+        np.testing.assert_array_equal(serial[name].vm_pu, parallel[name].vm_pu)
+        np.testing.assert_array_equal(serial[name].p_pv_kw, parallel[name].p_pv_kw)

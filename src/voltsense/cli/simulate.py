@@ -63,6 +63,13 @@ def register(subparsers: Any) -> None:
         metavar="DIR",
         help="output directory (default: %(default)s)",
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="processes for --controller all (default: the CPU count)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -86,12 +93,15 @@ def _progress(quiet: bool) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from voltsense.simulation.engine import prepare, simulate
+    import os
+
+    from voltsense.simulation.engine import prepare, simulate_many
     from voltsense.simulation.outputs import comparison_table, write_all, write_run
 
     prep = prepare(args.scenario, overrides=args.overrides)
     names = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
-    results = {name: simulate(prep, name, progress=_progress(args.quiet)) for name in names}
+    workers = args.workers if getattr(args, "workers", None) else (os.cpu_count() or 1)
+    results = simulate_many(prep, names, workers=workers, progress=_progress(args.quiet))
     if args.controller == "all":
         write_all(args.out, results)
         print(comparison_table(results).to_string(index=False, float_format="{:.4g}".format))

@@ -347,6 +347,40 @@ def build_loop(
     )
 
 
+def simulate_many(
+    prep: Prepared,
+    controllers: Sequence[str],
+    *,
+    workers: int = 1,
+    progress: ProgressFactory | None = None,
+) -> dict[str, SimulationResult]:
+    """Simulate several controllers on the same prepared scenario, in parallel processes.
+
+    Runs are independent (a pure function of scenario, controller and seed), so they spread
+    over ``workers`` processes; the results are the same as one by one, in the given order.
+    """
+    names = list(controllers)
+    if workers <= 1 or len(names) <= 1:
+        return {name: simulate(prep, name, progress=progress) for name in names}
+    import concurrent.futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    bar = progress(len(names), "controllers") if progress else None
+    results: dict[str, SimulationResult] = {}
+    with concurrent.futures.ProcessPoolExecutor(
+        max_workers=min(workers, len(names)), mp_context=context
+    ) as pool:
+        futures = {pool.submit(simulate, prep, name): name for name in names}
+        for future in concurrent.futures.as_completed(futures):
+            results[futures[future]] = future.result()
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    return {name: results[name] for name in names}
+
+
 def _closed_loop(
     prep: Prepared, name: str, *, progress: ProgressFactory | None, wall_start: float
 ) -> SimulationResult:
