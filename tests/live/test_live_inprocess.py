@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import re
 import socket
 import sqlite3
 import time
@@ -333,3 +334,26 @@ def test_pyc37_reads_the_emulators_pmus(tmp_path: Path) -> None:
     assert [n.strip() for n in cfg.get_channel_names()] == ["V_B07", "V_B14", "I_B14"]
     assert [kind for _, kind in cfg.get_ph_units()] == ["v", "v", "i"]
     assert len(frames) >= 3 and all(len(f.get_phasors()) == 3 for f in frames)
+
+
+@pytest.mark.live
+@pytest.mark.timeout(60)
+def test_busy_addresses_and_a_busy_log_are_named(tmp_path: Path) -> None:
+    from voltsense.errors import VoltsenseError
+    from voltsense.live.log import LogBusyError
+
+    site = make_site(tmp_path, WINDOW)
+    prep = prepared(site)
+    pmu, ss = site.pmus[2], site.inverter("PV2")
+    for port, where in ((pmu.port, f"pmu {pmu.name}"), (ss.port, "inverter PV2 (sunspec)")):
+        with socket.socket() as busy:
+            busy.bind(("127.0.0.1", port))
+            busy.listen()
+
+            async def start() -> None:
+                await Emulator(prep, site).start()
+
+            with pytest.raises(VoltsenseError, match=rf"{re.escape(where)}: cannot listen on"):
+                asyncio.run(start())
+    with RunLog(site.log_path), pytest.raises(LogBusyError, match="one writer at a time"):
+        asyncio.run(Runner(prep, site).run(duration_s=0.5))

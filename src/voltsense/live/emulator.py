@@ -401,7 +401,7 @@ class Emulator:
     async def _bind(start: Any, where: str, host: str, port: int) -> None:
         try:
             await start
-        except OSError as exc:
+        except (OSError, RuntimeError) as exc:  # pymodbus says RuntimeError
             raise VoltsenseError(f"{where}: cannot listen on {host}:{port}: {exc}") from None
 
     async def _tick(self) -> None:
