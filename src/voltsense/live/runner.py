@@ -332,6 +332,8 @@ class Runner:
                 self._analogs.setdefault(soc, []).append(
                     dict(zip(names, (float(x) for x in sample.analogs), strict=False))
                 )
+                if len(self._analogs) > 120:  # seconds no row took (bounded memory)
+                    del self._analogs[min(self._analogs)]
         for row in self.aligner.add(frame, config):
             self._process_row(row, t_frame)
 
