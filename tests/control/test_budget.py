@@ -18,9 +18,12 @@ deviations = arrays(np.float64, st.integers(1, 6), elements=st.floats(0.0, 10.0,
 @given(d=deviations, frac=st.floats(0.0, 1.0))
 def test_closed_form_equals_lp(d: np.ndarray, frac: float) -> None:
     budget = frac * d.size
-    # HiGHS solves to ~1e-7 (primal feasibility tolerance)
-    tol = 1e-7 * max(1.0, float(d.sum()))
-    assert protection(d, budget) == pytest.approx(lp_protection(d, budget), abs=tol)
+    # HiGHS solves to ~1e-7 absolute (primal feasibility tolerance): solve the LP on the
+    # deviations scaled to a largest value of 1, so that its tolerance is relative.
+    scale = max(float(d.max()), 1e-300)
+    tol = 1e-7 * scale * max(1.0, float(d.sum()) / scale)
+    expected = lp_protection(d / scale, budget) * scale
+    assert protection(d, budget) == pytest.approx(expected, abs=tol)
 
 
 @settings(max_examples=100, deadline=None)
