@@ -30,7 +30,12 @@ from voltsense.control import (
     make_controller,
 )
 from voltsense.errors import ConfigError
-from voltsense.estimation import FeatureLayout, build_regressors, seed_from_previous_period
+from voltsense.estimation import (
+    FeatureLayout,
+    RecursiveLeastSquares,
+    build_regressors,
+    seed_from_previous_period,
+)
 from voltsense.grid.network import Network
 from voltsense.loop import ControlLoop, CycleRecord, LoopSettings, MppForecaster
 from voltsense.measurement.sensors import SensorModel
@@ -305,8 +310,6 @@ def build_loop(
     forecaster (live operation maps its clock to the scenario's solar geometry);
     ``stale_after_s`` is the loop's stale-data limit [s].
     """
-    from voltsense.estimation import RecursiveLeastSquares
-
     sc = prep.scenario
     period = sc.control.period_s
     settings = LoopSettings(
@@ -413,6 +416,21 @@ def _closed_loop(
     bar = progress(n_t, f"{sc.name} / {name}") if progress else None
     seconds = np.arange(n_t, dtype=np.int64)
 
+    def twin(rows: slice) -> Any:
+        """Solve the twin for ``rows`` with the plants' delivery in ``p_pv``/``q_pv``; measure."""
+        p_tot, q_tot = with_pv(
+            day.p_kw[rows],
+            day.q_kvar[rows],
+            p_pv_kw=p_pv[rows],
+            q_pv_kvar=q_pv[rows],
+            bus_index=bus_idx,
+        )
+        res = network.power_flow(p_tot, q_tot, vm_slack_pu=day.vm_slack_pu[rows])
+        vm[rows] = res.vm_pu
+        seen = sensors.measure(res.vm_pu, res.va_degree, p_tot, q_tot)
+        vm_meas[rows], p_meas[rows], q_meas[rows] = seen.vm_pu, seen.p_kw, seen.q_kvar
+        return res.snapshot(-1)
+
     start = 0
     while start < n_t:
         stop = min(start + period, n_t)
@@ -426,20 +444,9 @@ def _closed_loop(
                 out = local.step(v_local, day.p_mpp_kw[t], 1.0)
                 p_pv[t], q_pv[t] = out.p_kw, out.q_kvar
                 p_set[t], q_set[t] = out.p_kw, out.q_kvar
-                p_t, q_t = with_pv(
-                    day.p_kw[t],
-                    day.q_kvar[t],
-                    p_pv_kw=p_pv[t],
-                    q_pv_kvar=q_pv[t],
-                    bus_index=bus_idx,
-                )
-                res_t = last = network.power_flow(p_t, q_t, vm_slack_pu=day.vm_slack_pu[t])
-                vm[t] = res_t.vm_pu
-                seen = sensors.measure(
-                    res_t.vm_pu[None], res_t.va_degree[None], p_t[None], q_t[None]
-                )
-                vm_meas[t], p_meas[t], q_meas[t] = seen.vm_pu[0], seen.p_kw[0], seen.q_kvar[0]
+                last = twin(slice(t, t + 1))
         else:
+            # Inverters deliver min(setpoint, available) within their capability all period.
             p_pv[sl], q_pv[sl] = _deliver(
                 plants,
                 np.broadcast_to(cap_p, (stop - start, n_pv)),
@@ -447,18 +454,7 @@ def _closed_loop(
                 day.p_mpp_kw[sl],
             )
             p_set[sl], q_set[sl] = cap_p, cap_q
-            p_tot, q_tot = with_pv(
-                day.p_kw[sl],
-                day.q_kvar[sl],
-                p_pv_kw=p_pv[sl],
-                q_pv_kvar=q_pv[sl],
-                bus_index=bus_idx,
-            )
-            res = network.power_flow(p_tot, q_tot, vm_slack_pu=day.vm_slack_pu[sl])
-            last = res.snapshot(-1)
-            vm[sl] = res.vm_pu
-            seen = sensors.measure(res.vm_pu, res.va_degree, p_tot, q_tot)
-            vm_meas[sl], p_meas[sl], q_meas[sl] = seen.vm_pu, seen.p_kw, seen.q_kvar
+            last = twin(sl)
         loop.ingest(
             seconds[sl], vm_meas[sl], p_meas[sl], q_meas[sl], weather.ghi[sl], weather.temp_air[sl]
         )
