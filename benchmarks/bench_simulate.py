@@ -66,6 +66,7 @@ def _pandapower_seconds_per_step(
     writer.log_variable("res_bus", "vm_pu")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        pp.runpp(desl_pandapower())  # warm-up: numba compilation stays out of the timing
         start = time.perf_counter()
         run_timeseries(net, time_steps=range(len(rows)), verbose=False)
         elapsed = time.perf_counter() - start
