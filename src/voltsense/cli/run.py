@@ -31,9 +31,12 @@ examples:
 """
 
 
-def register(subparsers: Any) -> None:
-    from voltsense.live.runner import LIVE_CONTROLLERS
+# The controllers `run` offers (kept here so that --help needs no heavy import; the runner
+# checks the same tuple, tests/live/test_live_cli.py keeps the two equal).
+LIVE_CONTROLLERS: tuple[str, ...] = ("robust", "nonrobust", "none")
 
+
+def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "run",
         help="run the controller live against PMU streams and inverters (see a site file)",
