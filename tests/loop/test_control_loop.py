@@ -164,3 +164,26 @@ def test_settings_list_every_problem():
     with pytest.raises(ConfigError) as info:
         LoopSettings(period_s=0, window_s=-1, v_min_pu=1.1, v_max_pu=1.0, confidence=2.0)
     assert len(info.value.problems) == 4
+
+
+def test_state_carries_the_margin_history():
+    from voltsense.control import DisturbanceMargin
+
+    def with_margin():
+        loop = _seeded_loop()
+        loop.margin = DisturbanceMargin(2, 2, period_s=30.0, min_windows=1)
+        return loop
+
+    loop = with_margin()
+    rng = np.random.default_rng(3)
+    for k in range(6):
+        secs = np.arange(30 * k, 30 * (k + 1))
+        _feed(loop, secs, 20.0 + rng.normal(0, 2.0, (30, 2)), np.zeros((30, 2)), seed=k)
+        loop.cycle(30 * (k + 1))
+    other = with_margin()
+    other.restore(loop.state())
+    kp = np.full((2, 2), 1e-3)
+    a = loop.margin.margin(kp, kp * 0.3)
+    b = other.margin.margin(kp, kp * 0.3)
+    np.testing.assert_allclose(b.upper_pu, a.upper_pu)
+    assert b.n_windows == a.n_windows > 0

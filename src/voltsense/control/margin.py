@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -231,6 +232,30 @@ class DisturbanceMargin:
         self._u[idx] = np.concatenate([p, q], axis=1)
         self._next += rows
         self.n_samples = min(self.n_samples + rows, self.capacity)
+
+    def state(self) -> dict[str, Any]:
+        """JSON-able state (the buffered history, NaN as None) for a checkpoint."""
+
+        def plain(a: FloatArray) -> list[Any]:
+            return [[None if not math.isfinite(x) else float(x) for x in row] for row in a]
+
+        v, u = self.history()
+        return {"n_meas": self.n_meas, "n_pv": self.n_pv, "v": plain(v), "u": plain(u)}
+
+    def restore(self, state: Mapping[str, Any]) -> None:
+        """Refill the history from :meth:`state` (a checkpoint of the same layout)."""
+        if (state.get("n_meas"), state.get("n_pv")) != (self.n_meas, self.n_pv):
+            raise ConfigError(
+                f"margin checkpoint is for {state.get('n_meas')} nodes and {state.get('n_pv')} "
+                f"plants, this margin has {self.n_meas} and {self.n_pv}",
+                source="DisturbanceMargin",
+            )
+        v = np.array(state["v"], dtype=np.float64).reshape(-1, self.n_meas)
+        u = np.array(state["u"], dtype=np.float64).reshape(-1, 2 * self.n_pv)
+        self._next = 0
+        self.n_samples = 0
+        if len(v):
+            self.update(v, u[:, : self.n_pv], u[:, self.n_pv :])
 
     def history(self) -> tuple[FloatArray, FloatArray]:
         """The buffered samples in time order: ``vm_pu (T, n_meas)``, ``u (T, 2 n_pv)``."""

@@ -483,9 +483,10 @@ class ControlLoop:
     # -- checkpoint -------------------------------------------------------------------------
 
     def state(self) -> dict[str, Any]:
-        """JSON-able state to resume after a restart (estimator and setpoints)."""
+        """JSON-able state to resume after a restart (estimator, margin history, setpoints)."""
         return {
             "estimator": self.estimator.state(),
+            "margin": self.margin.state() if self.margin is not None else None,
             "setpoint_p_kw": self.setpoint_p_kw.tolist(),
             "setpoint_q_kvar": self.setpoint_q_kvar.tolist(),
             "cycles": self.counters.cycles,
@@ -495,6 +496,9 @@ class ControlLoop:
     def restore(self, state: dict[str, Any]) -> None:
         """Resume from :meth:`state`: the estimator and the setpoints in force."""
         self.estimator = RecursiveLeastSquares.from_state(state["estimator"])
+        if self.margin is not None and state.get("margin"):
+            self.margin.restore(state["margin"])
+            self._margin_cache = None
         self.setpoint_p_kw = np.asarray(state["setpoint_p_kw"], dtype=float)
         self.setpoint_q_kvar = np.asarray(state["setpoint_q_kvar"], dtype=float)
         self.counters.cycles = int(state.get("cycles", 0))
