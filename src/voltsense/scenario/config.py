@@ -414,7 +414,13 @@ class EstimationSettings:
     )
     forgetting: float = _key(0.999, "forgetting factor mu of RLS-F", lo=0, hi=1, lo_open=True)
     tau_min: float = _key(1e-6, "lower eigenvalue bound of RLS-SF", lo=0, lo_open=True)
-    tau_max: float = _key(0.1, "upper eigenvalue bound of RLS-SF", lo=0, lo_open=True)
+    tau_max: float = _key(
+        0.01,
+        "upper eigenvalue bound of RLS-SF (scaled features; bounds the interval growth "
+        "without excitation)",
+        lo=0,
+        lo_open=True,
+    )
     slack_regressor: bool = _key(True, "use the slack voltage change as one more regressor")
     regularization: float = _key(1e-6, "ridge term lambda of the LS seed", lo=0)
     deadband_rel: float = _key(
