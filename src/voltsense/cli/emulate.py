@@ -12,6 +12,7 @@ import signal
 import sys
 from typing import Any
 
+from voltsense.cli.common import add_overrides
 from voltsense.errors import ConfigError
 
 EPILOG = """\
@@ -45,14 +46,7 @@ def register(subparsers: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--site", required=True, metavar="FILE", help="site file (TOML)")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key, after the site file's [set] (repeatable)",
-    )
+    add_overrides(parser, help="override a scenario key, after the site file's [set] (repeatable)")
     parser.add_argument(
         "--start",
         default="12:00:00",

@@ -9,6 +9,7 @@ import signal
 import sys
 from typing import Any
 
+from voltsense.cli.common import add_overrides
 from voltsense.errors import ConfigError
 
 EPILOG = """\
@@ -53,14 +54,7 @@ def register(subparsers: Any) -> None:
         metavar="SECONDS",
         help="stop after this many seconds (default: run until SIGTERM/SIGINT)",
     )
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key, after the site file's [set] (repeatable)",
-    )
+    add_overrides(parser, help="override a scenario key, after the site file's [set] (repeatable)")
     parser.add_argument(
         "--controller",
         default="robust",

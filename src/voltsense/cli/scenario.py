@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import Any
 
+from voltsense.cli.common import add_overrides
 from voltsense.scenario.loader import BUILTIN_SCENARIOS, DEFAULT_SCENARIO, load_scenario
 from voltsense.scenario.schema import describe_keys
 
@@ -57,14 +58,7 @@ def register(subparsers: Any) -> None:
         metavar="NAME|FILE",
         help=f"built-in name or TOML file (default: {DEFAULT_SCENARIO})",
     )
-    p_show.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one key (repeatable), e.g. --set weather.sky=cloudy",
-    )
+    add_overrides(p_show, help="override one key (repeatable), e.g. --set weather.sky=cloudy")
     p_show.add_argument("--no-comments", action="store_true", help="print keys and values only")
     p_show.set_defaults(func=_show)
 

@@ -10,6 +10,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from voltsense.cli.common import add_overrides
 from voltsense.control import CONTROLLER_NAMES
 
 EPILOG = """\
@@ -42,14 +43,7 @@ def register(subparsers: Any) -> None:
         metavar="NAME|FILE",
         help="built-in scenario name or TOML file (default: %(default)s)",
     )
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key (repeatable)",
-    )
+    add_overrides(parser, help="override a scenario key (repeatable)")
     parser.add_argument(
         "--controller",
         default="robust",
