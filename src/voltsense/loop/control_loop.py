@@ -247,10 +247,15 @@ class ControlLoop:
             problems.append("estimator and layout disagree on the numbers of features/outputs")
         if problems:
             raise ConfigError(problems, source="control loop")
-        self._plant_p_col = np.array(self._plant_inj, dtype=np.int64)
+        # Column of each plant's bus in the injection table (its measured P and Q).
+        self._plant_col = np.array(self._plant_inj, dtype=np.int64)
         self._plant_q_col = np.array(
             [layout.q_buses.index(p.bus) if p.bus in layout.q_buses else -1 for p in self.plants],
             dtype=np.int64,
+        )
+        # Columns of the injection table: the q features (the plants' are _plant_col).
+        self._q_feature_col = np.array(
+            [self.injection_buses.index(b) for b in layout.q_buses], dtype=np.int64
         )
         self.window = MeasurementWindow(
             settings.window_s, len(self.pmu_buses), len(self.injection_buses)
@@ -294,14 +299,10 @@ class ControlLoop:
             if self.margin is not None:
                 self.margin.update(
                     vm[tail][:, 1:],
-                    p[tail][:, self._plant_p_col],
-                    self._plant_q(q[tail]),
+                    p[tail][:, self._plant_col],
+                    q[tail][:, self._plant_col],
                 )
         return accepted
-
-    def _plant_q(self, q_inj: FloatArray) -> FloatArray:
-        cols = np.array([self.injection_buses.index(p.bus) for p in self.plants], dtype=np.int64)
-        return q_inj[:, cols] if cols.size else q_inj[:, :0]
 
     # -- the cycle --------------------------------------------------------------------------
 
@@ -314,7 +315,7 @@ class ControlLoop:
         reg = build_regressors(
             rows.vm_pu[:, 1:],
             rows.p_kw,
-            rows.q_kvar[:, [self.injection_buses.index(b) for b in self.layout.q_buses]],
+            rows.q_kvar[:, self._q_feature_col],
             vm_slack_pu=rows.vm_pu[:, 0],
             slack_regressor=self.layout.slack_bus is not None,
             timestamps=rows.second.astype(float),
@@ -439,8 +440,8 @@ class ControlLoop:
         vm = self._latest(rows.vm_pu)[1:]
         p_inj = self._latest(rows.p_kw)
         q_inj = self._latest(rows.q_kvar)
-        p_meas = p_inj[self._plant_p_col]
-        q_meas = q_inj[[self.injection_buses.index(p.bus) for p in self.plants]]
+        p_meas = p_inj[self._plant_col]
+        q_meas = q_inj[self._plant_col]
         p_mpp = np.asarray(self.mpp_forecaster(rows.ghi, rows.temp_air, second), dtype=float)
         if true_coefficients is not None:
             kp = np.asarray(true_coefficients[0], dtype=float)
@@ -448,8 +449,8 @@ class ControlLoop:
             dkp = np.zeros_like(kp)
             dkq = np.zeros_like(kq)
         else:
-            kp = blocks.kp_pu_per_kw[:, self._plant_p_col]
-            dkp = hw.kp_pu_per_kw[:, self._plant_p_col]
+            kp = blocks.kp_pu_per_kw[:, self._plant_col]
+            dkp = hw.kp_pu_per_kw[:, self._plant_col]
             kq = np.zeros_like(kp)
             dkq = np.zeros_like(kp)
             for j, col in enumerate(self._plant_q_col):
