@@ -196,3 +196,43 @@ def test_parallel_runs_equal_serial_runs(midday):
     for name in serial:
         np.testing.assert_array_equal(serial[name].vm_pu, parallel[name].vm_pu)
         np.testing.assert_array_equal(serial[name].p_pv_kw, parallel[name].p_pv_kw)
+
+
+def test_measurements_round_trip_through_voltsense_estimate(tmp_path):
+    """The twin's PMU data, written as measurements.parquet, is what `estimate` reads; its
+    coefficients match the twin's model-based ones at the end of the window."""
+    prep = prepare("desl-2022-07-18", overrides=["time.start_s=36000", "time.duration_s=7200"])
+    result = simulate(prep, "robust")
+    write_run(tmp_path / "sim", result)
+    code = main(
+        [
+            "estimate",
+            str(tmp_path / "sim" / "measurements.parquet"),
+            "--out",
+            str(tmp_path / "est"),
+            "--slack",
+            "B01",
+            "--deadband",
+            "0.002",
+            "0.002",
+            "--no-plots",
+            "--no-progress",
+            "--seed-hours",
+            "1",
+        ]
+    )
+    assert code == 0
+    est = pd.read_parquet(tmp_path / "est" / "coefficients.parquet")
+    last = est[est["timestamp"] == est["timestamp"].max()].set_index(["bus", "wrt_bus", "kind"])
+    truth = result.coefficients
+    truth = truth[truth["timestamp"] == truth["timestamp"].max()]
+    truth = truth[truth["kind"] == "p"].set_index(["bus", "wrt_bus"])["true"]
+    estimated = last.xs("p", level="kind")
+    joined = estimated.join(truth, how="inner")
+    assert len(joined) == 6 * 5
+    # Every Kp is inside its 99 % interval ...
+    assert np.all(np.abs(joined["coef"] - joined["true"]) <= joined["half_width"])
+    # ... and the well-excited ones are pinned down (the curtailed PV1, the load L2).
+    for bus, wrt in (("B11", "B11"), ("B13", "B11"), ("B07", "B14")):
+        row = joined.loc[(bus, wrt)]
+        assert row["half_width"] < 0.3 * abs(row["true"]), (bus, wrt)

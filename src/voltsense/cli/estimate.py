@@ -29,6 +29,7 @@ from voltsense.estimation.regressors import FeatureLayout, build_regressors
 from voltsense.estimation.series import CoefficientSeries, track_coefficients
 from voltsense.estimation.two_stage import seed_from_previous_period
 from voltsense.measurement.table import MeasurementTable, read_measurement_table
+from voltsense.scenario.config import EstimationSettings
 
 logger = logging.getLogger(__name__)
 
@@ -116,8 +117,12 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--forgetting", type=float, default=None, metavar="MU", help="RLS-F forgetting factor"
     )
-    parser.add_argument("--tau-min", type=float, default=None, help="RLS-SF lower eigenvalue bound")
-    parser.add_argument("--tau-max", type=float, default=None, help="RLS-SF upper eigenvalue bound")
+    parser.add_argument(
+        "--tau-min", type=float, default=None, help="RLS-SF lower eigenvalue bound (default 1e-6)"
+    )
+    parser.add_argument(
+        "--tau-max", type=float, default=None, help="RLS-SF upper eigenvalue bound (default 0.01)"
+    )
     parser.add_argument(
         "--no-slack-regressor",
         action="store_true",
@@ -283,7 +288,13 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
     else:
         if args.forgetting is not None:
             raise ConfigError("--forgetting applies to --method f")
-        options.update(tau_min=args.tau_min, tau_max=args.tau_max)
+        # Unset bounds default to the scenarios' (measured on the default day, see
+        # docs/simulation.md), so that `estimate` and `simulate` estimate alike.
+        defaults = EstimationSettings.__dataclass_fields__
+        options.update(
+            tau_min=args.tau_min if args.tau_min is not None else defaults["tau_min"].default,
+            tau_max=args.tau_max if args.tau_max is not None else defaults["tau_max"].default,
+        )
     two = seed_from_previous_period(
         reg.H[:n_seed],
         reg.Gamma[:n_seed],

@@ -76,6 +76,9 @@ def write_run(
     ts_path = out / "timeseries.parquet"
     result.timeseries().to_parquet(ts_path)
     written.append(ts_path)
+    meas_path = out / "measurements.parquet"
+    result.measurements().to_parquet(meas_path, index=False)
+    written.append(meas_path)
     cycles_path = out / "cycles.parquet"
     result.cycles.to_parquet(cycles_path)
     written.append(cycles_path)

@@ -93,6 +93,20 @@ class SimulationResult:
     metrics: dict[str, Any]
     details: dict[str, Any]
 
+    def measurements(self) -> pd.DataFrame:
+        """What the PMUs reported, in the table format ``voltsense estimate`` reads.
+
+        Columns ``timestamp`` (UTC), ``vm_pu.<bus>`` at the PMU buses (slack first),
+        ``p_kw.<bus>`` and ``q_kvar.<bus>`` at the injection buses; NaN where a dropout was.
+        """
+        cols: dict[str, Any] = {"timestamp": self.index}
+        for k, bus in enumerate(self.pmu_buses):
+            cols[f"vm_pu.{bus}"] = self.vm_meas_pu[:, k]
+        for k, bus in enumerate(self.injection_buses):
+            cols[f"p_kw.{bus}"] = self.p_meas_kw[:, k]
+            cols[f"q_kvar.{bus}"] = self.q_meas_kvar[:, k]
+        return pd.DataFrame(cols)
+
     def timeseries(self) -> pd.DataFrame:
         """The 1-s time series as one wide frame (the content of ``timeseries.parquet``).
 
