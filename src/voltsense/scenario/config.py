@@ -80,8 +80,10 @@ def _key(
 class GridSettings:
     """``[grid]``: which network the twin simulates."""
 
-    network: NetworkName = _key(
-        doc="built-in network; its bus names are what every 'bus' key refers to"
+    network: str = _key(
+        doc="built-in network ('desl-microgrid' | 'cigre-lv-residential') or a pandapower JSON "
+        "file (pandapower.to_json; relative to this file); its bus names are what every 'bus' "
+        "key refers to"
     )
 
 
@@ -486,7 +488,11 @@ class Scenario:
     @property
     def bus_names(self) -> tuple[str, ...]:
         """Bus names of the scenario's network, the slack first."""
-        return NETWORK_BUSES[self.grid.network]
+        if self.grid.network in NETWORK_BUSES:
+            return NETWORK_BUSES[self.grid.network]
+        from voltsense.grid.catalog import load_network
+
+        return load_network(self.grid.network, self.base_dir).bus_names
 
     @property
     def slack_bus(self) -> str:

@@ -332,7 +332,7 @@ def _check_buses(scenario: Scenario, names: tuple[str, ...]) -> None:
     if (
         names
         and names[0] != scenario.slack_bus
-        and names[0] in NETWORK_BUSES[scenario.grid.network]
+        and names[0] in NETWORK_BUSES.get(scenario.grid.network, ())
     ):
         log.warning("bus_names start with %r, not the slack %r", names[0], scenario.slack_bus)
 

@@ -19,7 +19,11 @@ __all__ = ["parse_scenario"]
 
 def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> Scenario:
     """Cross-key checks; returns the scenario with automatic bus lists filled in."""
-    buses = s.bus_names
+    try:
+        buses = s.bus_names
+    except ConfigError as exc:  # grid.network names no built-in and no usable file
+        problems.extend(exc.problems)
+        buses, skip_buses = ("",), True
     bus_set = set(buses)
     slack = buses[0]
     allowed_buses = ", ".join(buses)
@@ -132,7 +136,7 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
             if b in seen:
                 problems.append(f"{key}[{i}]: {b!r} is listed twice")
             seen.add(b)
-    if slack in inj:
+    if not skip_buses and slack in inj:
         problems.append(
             f"measurement.injection_buses: {slack!r} is the slack bus, whose "
             "injection is not an input; allowed: any other bus"
@@ -177,7 +181,7 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
         problems.append(
             f"estimation.tau_min: must be below estimation.tau_max ({e.tau_min} >= {e.tau_max})"
         )
-    if e.slack_regressor and slack not in pmu:
+    if not skip_buses and e.slack_regressor and slack not in pmu:
         problems.append(
             f"estimation.slack_regressor: true needs the slack bus {slack!r} in "
             "measurement.pmu_buses"

@@ -36,10 +36,10 @@ from voltsense.estimation import (
     build_regressors,
     seed_from_previous_period,
 )
+from voltsense.grid.catalog import load_network
 from voltsense.grid.network import Network
 from voltsense.loop import ControlLoop, CycleRecord, LoopSettings, MppForecaster
 from voltsense.measurement.sensors import SensorModel
-from voltsense.networks import cigre_lv_residential, desl_microgrid
 from voltsense.scenario import Scenario, build_day, load_scenario
 from voltsense.scenario.day import DayInputs, DaySeries, with_pv
 from voltsense.scenario.profiles import stream
@@ -51,10 +51,6 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
-NETWORK_BUILDERS: dict[str, Callable[[], Network]] = {
-    "desl-microgrid": desl_microgrid,
-    "cigre-lv-residential": cigre_lv_residential,
-}
 
 ProgressFactory = Callable[[int, str], Any]
 
@@ -85,14 +81,7 @@ def _plant_specs(inputs: DayInputs) -> tuple[PlantSpec, ...]:
 
 
 def _network(scenario: Scenario) -> Network:
-    name = scenario.grid.network
-    if name not in NETWORK_BUILDERS:
-        raise ConfigError(
-            f"grid.network={name!r} is not a built-in network; allowed: "
-            + ", ".join(sorted(NETWORK_BUILDERS)),
-            source=scenario.source,
-        )
-    return NETWORK_BUILDERS[name]()
+    return load_network(scenario.grid.network, scenario.base_dir)
 
 
 def _deliver(
