@@ -11,8 +11,6 @@ import pandas as pd
 from voltsense.errors import ConfigError
 from voltsense.grid.network import Network
 
-NETWORKS = ("desl-microgrid", "cigre-lv-residential")
-
 EPILOG = """\
 injections use the generator sign (positive = into the grid), in kW and kvar.
 
@@ -32,7 +30,13 @@ def register(subparsers: Any) -> None:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--network", choices=NETWORKS, default="desl-microgrid")
+    parser.add_argument(
+        "--network",
+        default="desl-microgrid",
+        metavar="NAME|FILE",
+        help="built-in network (desl-microgrid, cigre-lv-residential) or a pandapower JSON "
+        "file (default: %(default)s)",
+    )
     parser.add_argument(
         "--p",
         action="append",
@@ -102,10 +106,9 @@ def coefficient_tables(
 
 
 def run(args: argparse.Namespace) -> int:
-    from voltsense.networks import cigre_lv_residential, desl_microgrid
+    from voltsense.grid.catalog import load_network
 
-    builders = {"desl-microgrid": desl_microgrid, "cigre-lv-residential": cigre_lv_residential}
-    network = builders[args.network]()
+    network = load_network(args.network)
     p = network.p_kw + parse_injections(network, args.p, "p")
     q = network.q_kvar + parse_injections(network, args.q, "q")
     voltages, kp, kq = coefficient_tables(network, p, q, args.vm_slack)
