@@ -12,11 +12,14 @@ from tqdm import tqdm
 
 from voltsense.cli.common import add_overrides
 from voltsense.control import CONTROLLER_NAMES
+from voltsense.simulation.result import OUTPUTS
 
 EPILOG = """\
-outputs in --out: metrics.json (DESIGN section 5 keys), timeseries.parquet (1 s: true and
-measured voltages, injections, setpoints, MPP, estimates with half-widths, true coefficients),
+outputs in --out (--outputs full): metrics.json (DESIGN section 5 keys), details.json,
+timeseries.parquet (1 s: true and measured voltages, injections, setpoints, MPP, estimates with
+half-widths, true coefficients), measurements.parquet (the estimate input format),
 cycles.parquet, coefficients.parquet, the paper's figures as PNG and report.html.
+--outputs light: all but the two 1-s files; --outputs metrics: metrics.json, details.json.
 With --controller all: comparison.csv and comparison.png, each controller in its own folder.
 
 examples:
@@ -58,6 +61,13 @@ def register(subparsers: Any) -> None:
         help="output directory (default: %(default)s)",
     )
     parser.add_argument(
+        "--outputs",
+        default="full",
+        choices=OUTPUTS,
+        help="how much to write: full (1-s time series too), light (no 1-s series), "
+        "metrics (metrics.json and details.json only) (default: %(default)s)",
+    )
+    parser.add_argument(
         "--workers",
         type=int,
         default=None,
@@ -96,11 +106,12 @@ def run(args: argparse.Namespace) -> int:
     names = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
     workers = args.workers if getattr(args, "workers", None) else (os.cpu_count() or 1)
     results = simulate_many(prep, names, workers=workers, progress=_progress(args.quiet))
+    outputs = getattr(args, "outputs", "full")
     if args.controller == "all":
-        write_all(args.out, results)
+        write_all(args.out, results, outputs=outputs)
         print(comparison_table(results).to_string(index=False, float_format="{:.4g}".format))
     else:
-        write_run(args.out, results[names[0]])
+        write_run(args.out, results[names[0]], outputs=outputs)
     head = results.get("robust") or results[names[0]]
     summary = {
         k: head.metrics[k] for k in ("controller", "voltage", "voltage_no_control", "curtailment")
@@ -110,5 +121,6 @@ def run(args: argparse.Namespace) -> int:
         for k in ("cycles", "cycle_ms_p50", "cycle_ms_p99", "fallbacks", "wall_s")
     }
     print(json.dumps(summary, indent=2))
-    print(f"report: {args.out / 'report.html'}")
+    if outputs != "metrics":
+        print(f"report: {args.out / 'report.html'}")
     return 0

@@ -1,4 +1,20 @@
-"""Writing a simulated day to a directory: metrics.json, timeseries.parquet, figures, report."""
+"""Writing a simulated day to a directory: metrics.json, timeseries.parquet, figures, report.
+
+How much is written is one of :data:`OUTPUTS`:
+
+* ``"full"``: everything (``metrics.json``, ``details.json``, ``timeseries.parquet`` at 1 s,
+  ``measurements.parquet``, ``cycles.parquet``, ``coefficients.parquet``, the figures and
+  ``report.html``);
+* ``"light"``: everything except the two 1-s files (``timeseries.parquet``,
+  ``measurements.parquet``): what a sweep keeps of each run;
+* ``"metrics"``: ``metrics.json`` and ``details.json`` only.
+
+Floating-point columns of the Parquet files are stored as float32 (relative precision
+6e-8: 6e-8 pu on a voltage, 1e-6 kW on 20 kW, well below the 1e-4 pu that a violation is
+judged at and below every sensor's noise), with byte-stream-split encoding and zstd
+compression; timestamps are delta-encoded. Metrics are computed in float64 before anything
+is written.
+"""
 
 from __future__ import annotations
 
@@ -9,9 +25,23 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
+from voltsense.errors import ConfigError
 from voltsense.report import all_figures, comparison_figure, write_report
-from voltsense.simulation.result import SimulationResult
+from voltsense.simulation.result import OUTPUTS, Outputs, SimulationResult
+
+__all__ = [
+    "COMPARISON_COLUMNS",
+    "OUTPUTS",
+    "Outputs",
+    "check_outputs",
+    "comparison_table",
+    "write_all",
+    "write_parquet",
+    "write_run",
+]
 
 COMPARISON_COLUMNS = [
     "controller",
@@ -57,34 +87,80 @@ def comparison_table(results: Mapping[str, SimulationResult]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=COMPARISON_COLUMNS)
 
 
+def check_outputs(outputs: str) -> Outputs:
+    """``outputs`` if it is one of :data:`OUTPUTS`, else :class:`ConfigError`."""
+    if outputs not in OUTPUTS:
+        raise ConfigError(f"outputs: {outputs!r} is not allowed; allowed: {', '.join(OUTPUTS)}")
+    return outputs  # type: ignore[return-value]
+
+
+def write_parquet(frame: pd.DataFrame, path: Path, *, index: bool = True) -> Path:
+    """Write ``frame`` compactly: floats as float32 (byte-stream split), zstd, delta times."""
+    table = pa.Table.from_pandas(frame, preserve_index=index)
+    columns = []
+    for field in table.schema:
+        col = table.column(field.name)
+        if pa.types.is_float64(field.type):
+            col = col.cast(pa.float32())
+        columns.append(col)
+    table = pa.Table.from_arrays(columns, names=table.column_names).replace_schema_metadata(
+        table.schema.metadata
+    )
+    floats = [f.name for f in table.schema if pa.types.is_floating(f.type)]
+    times = [f.name for f in table.schema if pa.types.is_timestamp(f.type)]
+    pq.write_table(
+        table,
+        path,
+        compression="zstd",
+        use_dictionary=[
+            f.name for f in table.schema if f.name not in floats and f.name not in times
+        ],
+        use_byte_stream_split=floats,
+        column_encoding={name: "DELTA_BINARY_PACKED" for name in times},
+    )
+    return path
+
+
+def _write_json(path: Path, obj: Any) -> Path:
+    path.write_text(json.dumps(_json_safe(obj), indent=2) + "\n")
+    return path
+
+
 def write_run(
     out: Path,
     result: SimulationResult,
     *,
+    outputs: str = "full",
     comparison: pd.DataFrame | None = None,
     comparison_png: Path | None = None,
 ) -> list[Path]:
-    """Write one run's outputs into ``out``; return the files written."""
+    """Write one run's outputs into ``out``; return the files written.
+
+    Parameters
+    ----------
+    out : path
+        The run's directory (created).
+    result : SimulationResult
+    outputs : {"full", "light", "metrics"}
+        How much to write (see the module docstring).
+    comparison, comparison_png : optional
+        The controllers' comparison table and figure, for the report.
+    """
+    mode = check_outputs(outputs)
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    metrics_path = out / "metrics.json"
-    metrics_path.write_text(json.dumps(_json_safe(result.metrics), indent=2) + "\n")
-    written.append(metrics_path)
-    details_path = out / "details.json"
-    details_path.write_text(json.dumps(_json_safe(result.details), indent=2) + "\n")
-    written.append(details_path)
-    ts_path = out / "timeseries.parquet"
-    result.timeseries().to_parquet(ts_path)
-    written.append(ts_path)
-    meas_path = out / "measurements.parquet"
-    result.measurements().to_parquet(meas_path, index=False)
-    written.append(meas_path)
-    cycles_path = out / "cycles.parquet"
-    result.cycles.to_parquet(cycles_path)
-    written.append(cycles_path)
-    coef_path = out / "coefficients.parquet"
-    result.coefficients.to_parquet(coef_path)
-    written.append(coef_path)
+    written = [
+        _write_json(out / "metrics.json", result.metrics),
+        _write_json(out / "details.json", result.details),
+    ]
+    if mode == "metrics":
+        return written
+    if mode == "full":
+        written.append(write_parquet(result.timeseries(), out / "timeseries.parquet"))
+        written.append(
+            write_parquet(result.measurements(), out / "measurements.parquet", index=False)
+        )
+    written.append(write_parquet(result.cycles, out / "cycles.parquet"))
+    written.append(write_parquet(result.coefficients, out / "coefficients.parquet"))
     figures = all_figures(result, out)
     written += figures
     written.append(
@@ -100,18 +176,37 @@ def write_run(
 
 
 def write_all(
-    out: Path, results: Mapping[str, SimulationResult], *, main: str = "robust"
+    out: Path,
+    results: Mapping[str, SimulationResult],
+    *,
+    main: str = "robust",
+    outputs: str = "full",
 ) -> list[Path]:
     """``--controller all``: each run in ``out/<controller>/``, the comparison and the main
-    controller's report at the top of ``out``."""
+    controller's report, figures and metrics at the top of ``out``.
+
+    The main controller's data files are not repeated at the top: they are in its folder.
+    """
+    mode = check_outputs(outputs)
     out.mkdir(parents=True, exist_ok=True)
     table = comparison_table(results)
     csv = out / "comparison.csv"
     table.to_csv(csv, index=False)
-    png = comparison_figure(table, out / "comparison.png")
-    written = [csv, png]
+    written = [csv]
     for name, result in results.items():
-        written += write_run(out / name, result)
+        written += write_run(out / name, result, outputs=mode)
     head = results.get(main) or next(iter(results.values()))
-    written += write_run(out, head, comparison=table, comparison_png=png)
+    if mode == "metrics":
+        return written + write_run(out, head, outputs="metrics")
+    png = comparison_figure(table, out / "comparison.png")
+    written.append(png)
+    written += [
+        _write_json(out / "metrics.json", head.metrics),
+        _write_json(out / "details.json", head.details),
+    ]
+    figures = all_figures(head, out)
+    written += figures
+    written.append(
+        write_report(out / "report.html", head, figures, comparison=table, comparison_figure=png)
+    )
     return written

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+
+#: How much of a run is written (``--outputs``): see :mod:`voltsense.simulation.outputs`.
+Outputs = Literal["full", "light", "metrics"]
+#: The values of :data:`Outputs`, the fullest first.
+OUTPUTS: tuple[str, ...] = get_args(Outputs)
 
 # The paper's Table II coefficients: (output bus, injection bus).
 PAPER_COEFFICIENTS: tuple[tuple[str, str], ...] = (
