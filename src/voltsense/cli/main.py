@@ -19,6 +19,7 @@ from voltsense.errors import VoltsenseError
 SUBCOMMANDS: tuple[str, ...] = (
     "demo",
     "simulate",
+    "sweep",
     "scenario",
     "estimate",
     "powerflow",
@@ -37,6 +38,7 @@ EPILOG = """\
 examples:
   voltsense demo --out out/demo          the main job on the built-in default, with report
   voltsense simulate --controller all    every controller on the default day, compared
+  voltsense sweep sweep.toml --out sw    many days (seeds, overrides, controllers) on Dask
   voltsense scenario show                the complete default scenario as TOML
   voltsense estimate data.csv --out est  coefficients with intervals from your measurements
   voltsense powerflow                    one power flow and its coefficients as a table
