@@ -308,21 +308,27 @@ def _check_scenario(
         rows = [first]
         for i, (k, vs) in enumerate(grid_items):
             rows += [[*first[:i], override(k, v), *first[i + 1 :]] for v in vs[1:]]
-    found: list[str] = []
+    found: dict[str, list[list[str]]] = {}  # problem -> the grid rows it occurs in
     for row in rows:
         for seed in seeds:
             try:
                 load_scenario(ref, overrides=[*fixed, *row, *seed])
             except ConfigError as exc:
                 for p in exc.problems:
-                    text = _rephrase(p, spec.grid, spec.fixed)
-                    if text not in found:
-                        found.append(text)
+                    seen = found.setdefault(_rephrase(p, spec.grid, spec.fixed), [])
+                    if row not in seen:
+                        seen.append(row)
                 if any(p.startswith("--set") for p in exc.problems):
                     # an unknown key fails every row alike: one row says it all
                     break
+    out: list[str] = []
+    for text, in_rows in found.items():
+        if len(grid_items) > 1 and len(in_rows) < len(rows):  # a combination's problem
+            example = ", ".join(in_rows[0])
+            text += f" (in {len(in_rows)} of {len(rows)} grid rows, such as {example})"
+        out.append(text)
     suffix = f" (scenario {scenario!r})" if label else ""
-    problems.extend(f"{p}{suffix}" for p in found)
+    problems.extend(f"{p}{suffix}" for p in out)
 
 
 @dataclass
@@ -434,7 +440,9 @@ def parse_spec(
                 f"({', '.join(BUILTIN_SCENARIOS)}) nor a file (relative to {base})"
             )
         refs.append(ref or "")
-    parsed = _Parsed(list(keys.scenario), list(keys.controllers), list(keys.seeds), grid, fixed)
+    seeds_ok = not any(k.startswith("seeds") for k in invalid)
+    seeds = list(keys.seeds) if seeds_ok else []  # broken seeds are reported once, above
+    parsed = _Parsed(list(keys.scenario), list(keys.controllers), seeds, grid, fixed)
     for scenario, ref in zip(keys.scenario, refs, strict=True):
         if ref:
             _check_scenario(scenario, ref, parsed, problems, label=len(keys.scenario) > 1)
