@@ -153,3 +153,31 @@ def external_cluster(workdir: Path, *, n_workers: int = 2) -> Iterator[ExternalC
     finally:
         for proc in reversed(procs):
             _stop(proc)
+
+
+@dataclass
+class LocalSweep:
+    spec: Path
+    out: Path
+    bad_weather: Path
+    summary: object
+
+
+@pytest.fixture(scope="session")
+def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> LocalSweep:
+    """One sweep on the default LocalCluster (2 workers): 2 controllers x 2 seeds x a grid
+    of two weather inputs, one of which fails every run it is in: 4 runs ok, 4 failed."""
+    from voltsense.sweep import load_spec, run_sweep
+
+    root = tmp_path_factory.mktemp("local-sweep")
+    bad = root / "bad-weather.csv"
+    bad.write_text("timestamp,ghi\nnot a time,abc\n", encoding="utf-8")
+    spec = write_spec(
+        root / "sweep.toml",
+        controllers=["nonrobust", "none"],
+        seeds=[1, 2],
+        grid={"inputs.weather": ["", str(bad)]},
+    )
+    out = root / "out"
+    summary = run_sweep(load_spec(spec), out, workers=2, progress=False)
+    return LocalSweep(spec=spec, out=out, bad_weather=bad, summary=summary)
