@@ -62,20 +62,29 @@ def test_rls_f_mu1_intervals_are_calibrated_with_ideal_width(seed: int, sigma: f
 @settings(max_examples=2, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_rls_sf_intervals_cover_with_near_ideal_width(seed: int) -> None:
-    """RLS-SF forgets: compare its width with the ideal LS width on its memory (300)."""
+    """RLS-SF forgets: its intervals must match the actual spread of its estimates.
+
+    The half-width comes from the estimate's exact covariance (Joseph recursion through the
+    estimator's own gains), so the standardised errors ``(X̂ − X)/(ΔK/z)`` over many noise
+    draws have an RMS near 1; the forgetting factor ``P`` alone would make them about
+    ``1/sqrt(2)`` (intervals too wide in every excited direction).
+    """
     rng = np.random.default_rng(seed)
     sigma = 1e-4
-    inside, width_ratio = [], []
+    inside, z_err, naive = [], [], []
     for _ in range(30):
         h, g, x = _replication(rng, 300, 900, sigma)
         est = seed_from_previous_period(h[:300], g[:300], method="sf").estimator
         est.update(h[300:], g[300:])
         hw = est.half_width(0.99)
         inside.append(np.abs(est.coef - x) <= hw)
-        ideal = Z99 * sigma * np.sqrt(np.diag(np.linalg.inv(h[-300:].T @ h[-300:])))
-        width_ratio.append(hw / ideal[:, None])
+        z_err.append((est.coef - x) / (hw / Z99))
+        p_hw = Z99 * np.sqrt(np.multiply.outer(np.diag(est.covariance), est.noise_variance))
+        naive.append((est.coef - x) / (p_hw / Z99))
     assert 0.975 <= np.mean(inside) <= 1.0
-    assert 0.8 <= np.mean(width_ratio) <= 1.25
+    rms = float(np.sqrt(np.mean(np.square(z_err))))
+    assert 0.85 <= rms <= 1.15
+    assert float(np.sqrt(np.mean(np.square(naive)))) < 0.8 * rms
 
 
 def test_coverage_over_time_with_picp() -> None:

@@ -148,9 +148,13 @@ def test_rls_sf_eigenvalues_stay_in_bounds(
 # ----------------------------------------------------------------- windup
 def test_no_excitation_winds_up_rls_f_but_not_rls_sf() -> None:
     n, k, steps = 4, 2, 5000
-    rls_f = RecursiveLeastSquares(n, k, method="f", forgetting=0.995, initial_covariance=np.eye(n))
+    # drift=1: the intervals follow the forgetting's own covariance (the Kalman view), so
+    # they show what forgetting does without excitation.
+    rls_f = RecursiveLeastSquares(
+        n, k, method="f", forgetting=0.995, initial_covariance=np.eye(n), drift=1.0
+    )
     rls_sf = RecursiveLeastSquares(
-        n, k, method="sf", tau_min=1e-5, tau_max=1.0, initial_covariance=0.01 * np.eye(n)
+        n, k, method="sf", tau_min=1e-5, tau_max=1.0, initial_covariance=0.01 * np.eye(n), drift=1.0
     )
     h = np.zeros((steps, n))
     g = 1e-3 * np.random.default_rng(0).normal(size=(steps, k))  # noise only
@@ -165,6 +169,10 @@ def test_no_excitation_winds_up_rls_f_but_not_rls_sf() -> None:
     assert w[-1] <= 1.0 + 1e-12 and w[0] > 0.04
     # Windup means RLS-F's intervals explode; RLS-SF's stay bounded.
     assert rls_f.half_width().max() > 100 * rls_sf.half_width().max()
+    # Without drift the estimate's covariance counts the noise only: no data, no change.
+    still = RecursiveLeastSquares(n, k, method="f", forgetting=0.995, initial_covariance=np.eye(n))
+    still.update(h, g)
+    np.testing.assert_allclose(still.estimate_covariance, np.eye(n), rtol=1e-12)
 
 
 def test_rls_f_windup_follows_mu_power_before_the_guard() -> None:
@@ -338,5 +346,5 @@ def test_half_width_shape_and_formula() -> None:
     est.update(h, g)
     hw = est.half_width(0.99)
     assert hw.shape == (4, 3)
-    ref = 2.5758293035489 * np.sqrt(np.outer(np.diag(est.covariance), est.noise_variance))
+    ref = 2.5758293035489 * np.sqrt(np.outer(np.diag(est.estimate_covariance), est.noise_variance))
     np.testing.assert_allclose(hw, ref, rtol=1e-10)

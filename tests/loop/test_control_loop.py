@@ -89,7 +89,9 @@ def test_loop_curtails_to_keep_voltage_below_limit():
     # Without control both plants at 25 kW would give 1.02 + 0.04 = 1.06 pu at A: it curtailed.
     assert p_set.sum() < 50.0
     assert loop.counters.cycles == 20 and loop.counters.fallbacks == 0
-    assert loop.counters.rls_updates >= 20 * 29
+    # 600 rows: 599 pairs, minus the newest row held back for the next cycle, minus one pair
+    # per bridged control sample (19: the last cycle's sample is still held back).
+    assert loop.counters.rls_updates == 599 - 1 - 19
 
 
 def test_stale_data_falls_back_and_keeps_setpoints():
@@ -121,8 +123,9 @@ def test_nan_dropouts_are_skipped_not_interpolated():
     p[10:15] = np.nan
     _feed(loop, np.arange(30), p, np.zeros((30, 2)))
     record = loop.cycle(30)
-    # 29 differences minus the 6 that touch the NaN rows.
-    assert record.rls_updates == 29 - 6
+    # 29 differences, minus the newest row (held back: it is this cycle's control sample),
+    # minus the 6 that touch the NaN rows.
+    assert record.rls_updates == 29 - 1 - 6
 
 
 def test_duplicates_and_late_rows_are_counted_once():

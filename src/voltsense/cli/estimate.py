@@ -25,11 +25,11 @@ import numpy as np
 import pandas as pd
 
 from voltsense.errors import ConfigError, InputDataError
-from voltsense.estimation.regressors import FeatureLayout, build_regressors
+from voltsense.estimation.defaults import DEFAULTS
+from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
+from voltsense.estimation.regressors import FeatureLayout
 from voltsense.estimation.series import CoefficientSeries, track_coefficients
-from voltsense.estimation.two_stage import seed_from_previous_period
 from voltsense.measurement.table import MeasurementTable, read_measurement_table
-from voltsense.scenario.config import EstimationSettings
 
 logger = logging.getLogger(__name__)
 
@@ -115,13 +115,36 @@ def register(subparsers: Any) -> None:
         help="least-squares seed on the first H hours (at most half the data; default 1)",
     )
     parser.add_argument(
-        "--forgetting", type=float, default=None, metavar="MU", help="RLS-F forgetting factor"
+        "--forgetting",
+        type=float,
+        default=None,
+        metavar="MU",
+        help=f"RLS-F forgetting factor (default {DEFAULTS.forgetting})",
     )
     parser.add_argument(
-        "--tau-min", type=float, default=None, help="RLS-SF lower eigenvalue bound (default 1e-6)"
+        "--tau-min",
+        type=float,
+        default=None,
+        help=f"RLS-SF lower eigenvalue bound (default {DEFAULTS.tau_min:g})",
     )
     parser.add_argument(
-        "--tau-max", type=float, default=None, help="RLS-SF upper eigenvalue bound (default 0.01)"
+        "--tau-max",
+        type=float,
+        default=None,
+        help=f"RLS-SF upper eigenvalue bound (default {DEFAULTS.tau_max:g})",
+    )
+    parser.add_argument(
+        "--drift",
+        type=float,
+        default=DEFAULTS.drift,
+        metavar="SHARE",
+        help="random-walk allowance of the coefficients in their intervals, as a share of "
+        f"the forgetting (default {DEFAULTS.drift:g}; docs/estimation.md)",
+    )
+    parser.add_argument(
+        "--no-prewhiten",
+        action="store_true",
+        help="do not whiten the MA(1) residuals of first differences",
     )
     parser.add_argument(
         "--no-slack-regressor",
@@ -140,18 +163,20 @@ def register(subparsers: Any) -> None:
         "--deadband",
         type=float,
         nargs=2,
-        default=(0.0, 0.0),
+        default=(DEFAULTS.deadband_rel, DEFAULTS.deadband_kw),
         metavar=("REL", "KW"),
         help="noise deadband: set a 1-s change of P or Q below KW + REL*|P| to 0 before "
         "regression (against the bias when P, Q and |v| share PMU voltage noise; see "
-        "docs/simulation.md; e.g. 0.002 0.002 for class 0.2/0.5 transducers; default off)",
+        f"docs/estimation.md; default {DEFAULTS.deadband_rel:g} {DEFAULTS.deadband_kw:g}, "
+        "the scenarios' too; 0 0 = off)",
     )
     parser.add_argument(
         "--regularization",
         type=float,
-        default=1e-6,
+        default=DEFAULTS.relative_regularization,
         metavar="REL",
-        help="seed ridge relative to each regressor's energy (default 1e-6)",
+        help="seed ridge relative to each regressor's energy "
+        f"(default {DEFAULTS.relative_regularization:g})",
     )
     parser.add_argument("--no-plots", action="store_true", help="do not write PNG plots")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -232,21 +257,24 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         raise InputDataError(
             f"{rep.source}: no p_kw/q_kvar column with any change: nothing to estimate from"
         )
-    reg = build_regressors(
+    reg, decoupling, _ = measurement_regressors(
         table.vm_pu[outputs].to_numpy(),
         table.p_kw[p_buses].to_numpy().reshape(len(table.timestamp), len(p_buses)),
         table.q_kvar[q_buses].to_numpy().reshape(len(table.timestamp), len(q_buses)),
-        vm_slack_pu=table.vm_pu[slack].to_numpy() if use_slack and slack is not None else None,
-        slack_regressor=use_slack,
-        timestamps=table.timestamp,
-        max_step_s=1.5 * rep.sampling_period_s,
-        excitation_threshold_kw=args.excitation_threshold,
-        deadband_rel=args.deadband[0],
-        deadband_kw=args.deadband[1],
         output_buses=outputs,
         injection_buses=p_buses,
         q_buses=q_buses,
-        slack_bus=slack,
+        slack_bus=slack if use_slack else None,
+        vm_slack_pu=table.vm_pu[slack].to_numpy() if use_slack and slack is not None else None,
+        timestamps=table.timestamp,
+        max_step_s=1.5 * rep.sampling_period_s,
+        control_sample=table.control_sample,
+        # The decoupled basis needs the operating point at every snapshot to map back to
+        # powers; the control loop does that, this command reports in the power basis.
+        decouple=False,
+        excitation_threshold_kw=args.excitation_threshold,
+        deadband_rel=args.deadband[0],
+        deadband_kw=args.deadband[1],
     )
     layout = reg.layout
     n_feat = layout.n_features
@@ -280,31 +308,30 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         )
     period_s = rep.sampling_period_s
     noise_window = max(round(window.total_seconds() / period_s), 2 * n_feat)
-    options: dict[str, Any] = {}
-    if args.method == "f":
-        if args.tau_min is not None or args.tau_max is not None:
-            raise ConfigError("--tau-min/--tau-max apply to --method sf")
-        options["forgetting"] = args.forgetting
-    else:
-        if args.forgetting is not None:
-            raise ConfigError("--forgetting applies to --method f")
-        # Unset bounds default to the scenarios' (measured on the default day, see
-        # docs/simulation.md), so that `estimate` and `simulate` estimate alike.
-        defaults = EstimationSettings.__dataclass_fields__
-        options.update(
-            tau_min=args.tau_min if args.tau_min is not None else defaults["tau_min"].default,
-            tau_max=args.tau_max if args.tau_max is not None else defaults["tau_max"].default,
-        )
-    two = seed_from_previous_period(
-        reg.H[:n_seed],
-        reg.Gamma[:n_seed],
+    if args.method == "f" and (args.tau_min is not None or args.tau_max is not None):
+        raise ConfigError("--tau-min/--tau-max apply to --method sf")
+    if args.method == "sf" and args.forgetting is not None:
+        raise ConfigError("--forgetting applies to --method f")
+    if not (math.isfinite(args.drift) and 0.0 <= args.drift <= 1.0):
+        raise ConfigError(f"--drift {args.drift}: must lie in [0, 1]")
+    seeded = seed_estimator(
+        reg,
+        decoupling,
+        rows=slice(0, n_seed),
         method=args.method,
-        relative_regularization=args.regularization,
+        forgetting=args.forgetting,
+        tau_min=args.tau_min,
+        tau_max=args.tau_max,
         noise_window=noise_window,
-        feature_names=layout.feature_names,
-        **options,
+        relative_regularization=args.regularization,
+        prewhiten=not args.no_prewhiten,
+        drift=args.drift,
     )
+    two = seeded.two_stage
     est = two.estimator
+    h_online, g_online = reg.H[n_seed:], reg.Gamma[n_seed:]
+    if seeded.prewhitener is not None:
+        h_online, g_online = seeded.prewhitener.apply(h_online, g_online, reg.contiguous[n_seed:])
     seed_snapshot = (est.coef, est.half_width(args.confidence), est.noise_variance)
 
     online = reg.n_samples - n_seed
@@ -316,8 +343,8 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
     try:
         tracked = track_coefficients(
             est,
-            reg.H[n_seed:],
-            reg.Gamma[n_seed:],
+            h_online,
+            g_online,
             times[n_seed:],
             layout=layout,
             every=every,
@@ -356,6 +383,11 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             "tau_max": None if math.isnan(est.tau_max) else est.tau_max,
             "relative_regularization": args.regularization,
             "excitation_threshold_kw": args.excitation_threshold,
+            "deadband": list(args.deadband),
+            "drift": args.drift,
+            "prewhiten_theta": seeded.theta,
+            "residual_lag1_autocorrelation": seeded.rho1,
+            "control_samples_bridged": reg.n_bridged,
         },
         "regressors": {
             "pairs_used": reg.n_samples,

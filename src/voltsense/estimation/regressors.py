@@ -168,7 +168,12 @@ class Regressors:
     index : numpy.ndarray of int, shape (M,)
         Row ``t`` of the input the difference ends at (the pair is ``t−1 → t``).
     valid : numpy.ndarray of bool, shape (T,)
-        ``valid[t]`` is True when the pair ``t−1 → t`` is a row of ``H``.
+        ``valid[t]`` is True when a pair ending at row ``t`` is a row of ``H``.
+    start_index : numpy.ndarray of int, shape (M,)
+        Row the difference starts at (``index − 1``, or earlier across a bridged row).
+    contiguous : numpy.ndarray of bool, shape (M,)
+        True when the pair starts where the previous pair ended (the difference chain is
+        unbroken); the first pair is False.
     layout : FeatureLayout
         Names of features and outputs.
     n_dropped_gap, n_dropped_nan, n_dropped_no_excitation : int
@@ -184,6 +189,9 @@ class Regressors:
     n_dropped_gap: int
     n_dropped_nan: int
     n_dropped_no_excitation: int
+    start_index: NDArray[np.int64]
+    contiguous: NDArray[np.bool_]
+    n_bridged: int = 0
 
     @property
     def feature_names(self) -> list[str]:
@@ -226,6 +234,7 @@ def build_regressors(
     excitation_threshold_kw: float | None = None,
     deadband_rel: float = 0.0,
     deadband_kw: float = 0.0,
+    bridge: ArrayLike | None = None,
     output_buses: Sequence[str] | None = None,
     injection_buses: Sequence[str] | None = None,
     q_buses: Sequence[str] | None = None,
@@ -261,6 +270,12 @@ def build_regressors(
         clear sky), its ``Δp`` is that noise alone and regressing on it biases the
         coefficient by about ``|v|/|p|·σ_v²/(σ_v² + σ_i²)`` however small the noise. Zeroing
         such entries removes the bias and keeps the genuine steps (see docs/estimation.md).
+    bridge : array_like of bool, shape (T,), optional
+        Rows to leave out of the difference chain: the pair runs from the row before to the
+        row after (its time step may be one sample longer per bridged row). Used for the
+        samples a control decision was computed from: in closed loop the setpoint that takes
+        effect next depends on that sample's noise, and a pair starting at it would correlate
+        the actuation with the residual (docs/estimation.md, "Closed-loop identification").
     output_buses, injection_buses, q_buses : sequence of str, optional
         Names of the columns of ``vm_pu``, ``p_kw`` and ``q_kvar`` (``q_buses``
         defaults to ``injection_buses``); default ``"out0"...``, ``"inj0"...``.
@@ -290,6 +305,7 @@ def build_regressors(
                 "excitation_threshold_kw",
                 "deadband_rel",
                 "deadband_kw",
+                "bridge",
                 "output_buses",
                 "injection_buses",
                 "q_buses",
@@ -334,33 +350,44 @@ def build_regressors(
         slack_bus=(slack_bus or "slack") if vs is not None else None,
     )
 
-    n_pairs = max(t_len - 1, 0)
     cols = [p, q] + ([vs[:, None]] if vs is not None else [])
-    x = np.concatenate(cols, axis=1)
+    x_all = np.concatenate(cols, axis=1)
+    if bridge is None:
+        rows = np.arange(t_len)
+    else:
+        skip = np.asarray(bridge, dtype=bool).reshape(-1)
+        if skip.shape != (t_len,):
+            raise InputDataError(f"build_regressors: bridge has {skip.size} flags for T={t_len}")
+        rows = np.flatnonzero(~skip)
+    n_bridged = t_len - rows.size
+    x = x_all[rows]
+    v_kept = v[rows]
+    n_pairs = max(rows.size - 1, 0)
+    span = np.diff(rows)  # nominal samples spanned by each pair (1, or more when bridged)
     dx = np.diff(x, axis=0)
-    dv = np.diff(v, axis=0)
+    dv = np.diff(v_kept, axis=0)
 
     gap = np.zeros(n_pairs, dtype=bool)
     if timestamps is not None:
-        ts = _seconds(timestamps).reshape(-1)
-        if ts.shape != (t_len,):
-            raise InputDataError(f"build_regressors: {ts.size} timestamps for T={t_len} rows")
-        step = np.diff(ts)
-        if np.any(~(step > 0)):
-            bad = int(np.flatnonzero(~(step > 0))[0]) + 1
+        ts_all = _seconds(timestamps).reshape(-1)
+        if ts_all.shape != (t_len,):
+            raise InputDataError(f"build_regressors: {ts_all.size} timestamps for T={t_len} rows")
+        step_all = np.diff(ts_all)
+        if np.any(~(step_all > 0)):
+            bad = int(np.flatnonzero(~(step_all > 0))[0]) + 1
             raise InputDataError(
                 f"build_regressors: timestamps must be strictly increasing (row {bad} is not)"
             )
         if max_step_s is not None:
             limit = float(max_step_s)
         else:
-            limit = 1.5 * float(np.median(step)) if n_pairs else 0.0
-        gap = step > limit
+            limit = 1.5 * float(np.median(step_all)) if step_all.size else 0.0
+        gap = np.diff(ts_all[rows]) > limit * span
     elif max_step_s is not None:
         raise ConfigError("build_regressors: max_step_s needs timestamps")
     nan = ~(np.isfinite(dx).all(axis=1) & np.isfinite(dv).all(axis=1)) & ~gap
+    n_pq = p.shape[1] + q.shape[1]
     if deadband_rel or deadband_kw:
-        n_pq = p.shape[1] + q.shape[1]
         pq = x[:, :n_pq]
         with np.errstate(invalid="ignore"):
             level = np.maximum(np.abs(pq[1:]), np.abs(pq[:-1]))
@@ -369,11 +396,15 @@ def build_regressors(
     low = np.zeros(n_pairs, dtype=bool)
     if excitation_threshold_kw is not None:
         thr = float(excitation_threshold_kw)
-        n_pq = p.shape[1] + q.shape[1]
         with np.errstate(invalid="ignore"):
             low = (np.abs(dx[:, :n_pq]) < thr).all(axis=1) & ~gap & ~nan
     keep = ~(gap | nan | low)
-    index = np.flatnonzero(keep) + 1
+    pair = np.flatnonzero(keep)
+    index = rows[pair + 1]
+    start = rows[pair]
+    contiguous = np.zeros(index.size, dtype=bool)
+    if index.size > 1:
+        contiguous[1:] = start[1:] == index[:-1]
     valid = np.zeros(t_len, dtype=bool)
     valid[index] = True
     counts = (int(gap.sum()), int(nan.sum()), int(low.sum()))
@@ -394,4 +425,7 @@ def build_regressors(
         n_dropped_gap=counts[0],
         n_dropped_nan=counts[1],
         n_dropped_no_excitation=counts[2],
+        start_index=start.astype(np.int64),
+        contiguous=contiguous,
+        n_bridged=int(n_bridged),
     )

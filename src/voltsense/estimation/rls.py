@@ -104,6 +104,7 @@ _OPTIONS = (
     "noise_window",
     "feature_scale",
     "covariance_limit",
+    "drift",
 )
 
 
@@ -140,6 +141,13 @@ class RecursiveLeastSquares:
     covariance_limit : float, default 1e8
         RLS-F only: bound on the trace of the scaled covariance beyond which the
         division by ``μ`` is skipped (anti-overflow guard; windup stays visible).
+    drift : float, default 0
+        Random-walk allowance of the true coefficients in the estimate's covariance
+        (:attr:`estimate_covariance`), per sample, as a share of the forgetting the
+        estimator applies (``τ_min`` per sample in scaled units for RLS-SF, ``(1/μ − 1) P``
+        for RLS-F): 0 counts the noise alone, 1 makes the covariance equal ``P`` (the
+        Kalman-filter view of forgetting). The coefficients do move with the operating
+        point, so a small share keeps the intervals calibrated (docs/estimation.md).
 
     Raises
     ------
@@ -162,6 +170,7 @@ class RecursiveLeastSquares:
         noise_window: int = 300,
         feature_scale: ArrayLike | None = None,
         covariance_limit: float = DEFAULT_COVARIANCE_LIMIT,
+        drift: float = 0.0,
         **unknown: Any,
     ) -> None:
         where = "RecursiveLeastSquares"
@@ -207,6 +216,9 @@ class RecursiveLeastSquares:
         limit = float(covariance_limit)
         if not limit > 0.0:
             problems.append(f"{where}: covariance_limit={covariance_limit} must be > 0")
+        drift_share = float(drift)
+        if not (math.isfinite(drift_share) and drift_share >= 0.0):
+            problems.append(f"{where}: drift={drift!r} must be a finite number >= 0")
 
         d = np.ones(n) if feature_scale is None else np.asarray(feature_scale, dtype=float).copy()
         if d.shape != (n,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
@@ -253,9 +265,11 @@ class RecursiveLeastSquares:
         self.tau_max = t_max
         self.noise_window = window
         self.covariance_limit = limit
+        self.drift = drift_share
         self._d = d
         self._x = np.ascontiguousarray(x * d[:, None])
         self._p = np.ascontiguousarray(p)
+        self._q = self._p.copy()  # exact covariance of the estimate / σ² (scaled)
         self._buf = np.zeros((window, m))
         self._buf_sum = np.zeros(m)
         self._buf_pos = 0
@@ -278,6 +292,28 @@ class RecursiveLeastSquares:
     def covariance(self) -> NDArray[np.float64]:
         """Current covariance factor ``P`` in original units, (n_features, n_features)."""
         return self._p / np.outer(self._d, self._d)
+
+    @property
+    def estimate_covariance(self) -> NDArray[np.float64]:
+        """Covariance of the estimate divided by ``σ²_i``, in original units.
+
+        Propagated exactly through the estimator's own gains (the Joseph form
+        ``Q ← (I − G h) Q (I − G h)ᵀ + G Gᵀ``, started at the seed's ``(HᵀH)⁻¹``), so it is
+        right under forgetting, where ``P`` is not: with forgetting factor ``μ`` in steady
+        state ``σ² P`` overstates the variance by about ``1 + μ`` (docs/estimation.md).
+        """
+        return self._q / np.outer(self._d, self._d)
+
+    def set_estimate_covariance(self, covariance: ArrayLike) -> None:
+        """Start :attr:`estimate_covariance` at ``covariance`` (original units), e.g. the LS
+        seed's ``(HᵀH)⁻¹`` when the estimator's own ``P₀`` was clipped into bounds."""
+        c = np.asarray(covariance, dtype=float)
+        if c.shape != (self.n_features, self.n_features) or not np.all(np.isfinite(c)):
+            raise ConfigError(
+                f"set_estimate_covariance: need a finite ({self.n_features}, "
+                f"{self.n_features}) matrix, got {c.shape}"
+            )
+        self._q = np.ascontiguousarray(0.5 * (c + c.T) * np.outer(self._d, self._d))
 
     @property
     def scaled_covariance(self) -> NDArray[np.float64]:
@@ -310,8 +346,11 @@ class RecursiveLeastSquares:
         return self._buf_filled
 
     def half_width(self, confidence: float = 0.99) -> NDArray[np.float64]:
-        """Interval half-widths ``z·sqrt(σ²_i P_jj)``, shape (n_features, n_outputs)."""
-        diag = np.diag(self._p) / self._d**2
+        """Interval half-widths ``z·sqrt(σ²_i Q_jj)``, shape (n_features, n_outputs).
+
+        ``Q`` is :attr:`estimate_covariance`, the exact covariance of the estimate.
+        """
+        diag = np.diag(self._q) / self._d**2
         return _half_width(diag, self.noise_variance, confidence=confidence)
 
     def predict(self, h: ArrayLike) -> NDArray[np.float64]:
@@ -378,6 +417,7 @@ class RecursiveLeastSquares:
             self.n_skipped += 1
             return np.full(self.n_outputs, np.nan)
         x += k[:, None] * (e * (1.0 / s))
+        s_q = self._propagate(hr, k * (1.0 / s))
         u = k * (1.0 / math.sqrt(s))
         p -= u[:, None] * u
         diag = p.reshape(-1)[:: self.n_features + 1]
@@ -392,7 +432,7 @@ class RecursiveLeastSquares:
         else:
             self._selective_forgetting_exact()
         self.n_updates += 1
-        w2 = e * e * ((mu / s) if is_f else (1.0 / s))
+        w2 = e * e * (1.0 / s_q)
         pos = self._buf_pos
         self._buf_sum += w2 - self._buf[pos]
         self._buf[pos] = w2
@@ -442,8 +482,8 @@ class RecursiveLeastSquares:
                 continue
             e = g[i] - hr @ x
             res[i] = e
-            innov[i] = s
             x += k[:, None] * (e * (1.0 / s))
+            innov[i] = self._propagate(hr, k * (1.0 / s))
             u = k * (1.0 / sqrt(s))
             p -= u[:, None] * u
             if is_f:
@@ -461,14 +501,32 @@ class RecursiveLeastSquares:
         used = np.isfinite(innov)
         n_used = int(used.sum())
         self.n_updates += n_used
-        # Standardised squared residuals e² / (1 + h P⁻ hᵀ), with P⁻ = P/μ for RLS-F.
-        var_factor = innov[used] / mu if is_f else innov[used]
-        self._push_noise(res[used] ** 2 / var_factor[:, None])
+        # Standardised squared residuals e² / (1 + h Q⁻ hᵀ), Q⁻ the estimate's covariance.
+        self._push_noise(res[used] ** 2 / innov[used][:, None])
         self._since_check += n_used
         if self._since_check >= _CHECK_EVERY:
             self._since_check = 0
             self._check_positive_definite()
         return res
+
+    def _propagate(self, hr: NDArray[np.float64], gain: NDArray[np.float64]) -> float:
+        """Joseph update of the estimate's covariance for the step ``X̂ += gain·e``.
+
+        Returns ``1 + h Q⁻ hᵀ``, the a-priori residual's variance over ``σ²``.
+        """
+        q = self._q
+        w = q @ hr
+        hqh = float(hr @ w)
+        # (I − g hᵀ) Q (I − g hᵀ)ᵀ + g gᵀ = Q − g wᵀ − w gᵀ + (hᵀQh + 1) g gᵀ
+        q -= gain[:, None] * w
+        q -= w[:, None] * gain
+        q += (hqh + 1.0) * (gain[:, None] * gain)
+        if self.drift:
+            if self.method == "sf":
+                q.reshape(-1)[:: self.n_features + 1] += self.drift * self.tau_min
+            else:
+                q += (self.drift * (1.0 / self.forgetting - 1.0)) * self._p
+        return 1.0 + hqh
 
     def _selective_forgetting_exact(self) -> None:
         """Apply the SF eigenvalue map through an eigendecomposition of ``P̄`` (in place)."""
@@ -532,7 +590,7 @@ class RecursiveLeastSquares:
         """An independent copy (arrays copied; cheap)."""
         new = object.__new__(RecursiveLeastSquares)
         new.__dict__.update(self.__dict__)
-        for name in ("_d", "_x", "_p", "_buf", "_buf_sum"):
+        for name in ("_d", "_x", "_p", "_q", "_buf", "_buf_sum"):
             setattr(new, name, getattr(self, name).copy())
         if self._s2_init is not None:
             new._s2_init = self._s2_init.copy()
@@ -555,9 +613,11 @@ class RecursiveLeastSquares:
             "tau_max": None if math.isnan(self.tau_max) else self.tau_max,
             "noise_window": self.noise_window,
             "covariance_limit": self.covariance_limit,
+            "drift": self.drift,
             "feature_scale": self._d.tolist(),
             "coef_scaled": self._x.tolist(),
             "covariance_scaled": self._p.tolist(),
+            "estimate_covariance_scaled": self._q.tolist(),
             "noise_buffer": self._buf.tolist(),
             "noise_sum": self._buf_sum.tolist(),
             "noise_position": self._buf_pos,
@@ -627,6 +687,7 @@ class RecursiveLeastSquares:
             m,
             noise_window=int(state["noise_window"]),
             covariance_limit=float(state["covariance_limit"]),
+            drift=float(state.get("drift", 0.0)),
             feature_scale=state["feature_scale"],
             **kwargs,
         )
@@ -638,6 +699,12 @@ class RecursiveLeastSquares:
             raise ConfigError(f"RLS state: array of the wrong size ({exc})") from exc
         est._x = np.ascontiguousarray(x)
         est._p = np.ascontiguousarray(p)
+        q_state = state.get("estimate_covariance_scaled")
+        try:
+            q = p.copy() if q_state is None else np.array(q_state, dtype=float).reshape(n, n)
+        except ValueError as exc:
+            raise ConfigError(f"RLS state: array of the wrong size ({exc})") from exc
+        est._q = np.ascontiguousarray(q)
         est._buf = buf
         est._buf_sum = np.array(state["noise_sum"], dtype=float).reshape(m)
         est._buf_pos = int(state["noise_position"])

@@ -85,6 +85,7 @@ def seed_from_previous_period(
     tau_min: float | None = None,
     tau_max: float | None = None,
     noise_window: int = 300,
+    drift: float = 0.0,
     feature_scale: Literal["auto"] | ArrayLike = "auto",
     feature_names: Sequence[str] | None = None,
     **unknown: Any,
@@ -106,7 +107,7 @@ def seed_from_previous_period(
         feature scale (``= r·Σ_t h_tj²`` for the RMS scale; a column without any
         excitation gets the median scale). 1e-6 keeps a collinear or unexcited seed
         solvable at negligible bias.
-    forgetting, tau_min, tau_max, noise_window
+    forgetting, tau_min, tau_max, noise_window, drift
         Passed to :class:`RecursiveLeastSquares`.
     feature_scale : "auto" or array_like, default "auto"
         ``"auto"``: :func:`feature_scale_from` on ``H``.
@@ -136,6 +137,7 @@ def seed_from_previous_period(
                 "tau_min",
                 "tau_max",
                 "noise_window",
+                "drift",
                 "feature_scale",
                 "feature_names",
             ],
@@ -184,7 +186,9 @@ def seed_from_previous_period(
         initial_covariance=p_scaled / np.outer(d, d),
         initial_noise_variance=noise if np.all(np.isfinite(noise)) else None,
         noise_window=noise_window,
+        drift=drift,
         feature_scale=d,
         **options,
     )
+    est.set_estimate_covariance(ls.covariance)
     return TwoStageSeed(estimator=est, seed=ls, feature_scale=d)

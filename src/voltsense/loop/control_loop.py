@@ -39,7 +39,11 @@ from voltsense.control import (
 )
 from voltsense.control.types import USABLE_STATUSES
 from voltsense.errors import ConfigError, VoltsenseError
-from voltsense.estimation import FeatureLayout, RecursiveLeastSquares, build_regressors
+from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
+from voltsense.estimation.decoupling import Decoupling, decoupling_for
+from voltsense.estimation.defaults import DEFAULTS
+from voltsense.estimation.pipeline import measurement_regressors
+from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.loop.window import MeasurementWindow
 
 log = logging.getLogger(__name__)
@@ -73,6 +77,9 @@ class LoopSettings:
         Data older than this at cycle time make the cycle a fallback ("stale") [s].
     deadband_rel, deadband_kw : float
         Noise deadband of the regressors (:func:`voltsense.estimation.build_regressors`).
+    bridge_control_samples : bool
+        Leave each cycle's control sample (the last row before the cycle, whose voltage
+        the decision used) out of the difference chain (docs/estimation.md).
     margin_every : int
         Recompute the disturbance margin every this many cycles (it is learned from an hour
         of history, so a refresh every few minutes loses nothing and saves most of its cost).
@@ -86,8 +93,9 @@ class LoopSettings:
     confidence: float = 0.99
     stale_after_s: float = 10.0
     margin_every: int = 10
-    deadband_rel: float = 0.0
-    deadband_kw: float = 0.0
+    deadband_rel: float = DEFAULTS.deadband_rel
+    deadband_kw: float = DEFAULTS.deadband_kw
+    bridge_control_samples: bool = DEFAULTS.bridge_control_samples
 
     def __post_init__(self) -> None:
         problems = []
@@ -194,6 +202,13 @@ class ControlLoop:
     settings : LoopSettings
     margin : DisturbanceMargin, optional
         Without one, the margins are zero (the paper's formulation).
+    prewhitener : Prewhitener, optional
+        The MA(1) filter of the seed (:func:`voltsense.estimation.pipeline.seed_estimator`);
+        None: rows go to the estimator unfiltered.
+    decoupling : Decoupling, optional
+        Which features the estimator sees divided by their bus voltage; None: the
+        decoupling of ``layout`` that the seed used by default (every p/q feature of an
+        output bus). Pass ``decoupling_for(layout, enabled=False)`` for none.
     clock : callable
         Monotonic clock [s] used to time cycles (``time.perf_counter``).
     """
@@ -210,6 +225,8 @@ class ControlLoop:
         mpp_forecaster: MppForecaster,
         settings: LoopSettings,
         margin: DisturbanceMargin | None = None,
+        prewhitener: Prewhitener | None = None,
+        decoupling: Decoupling | None = None,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.plants = tuple(plants)
@@ -221,6 +238,8 @@ class ControlLoop:
         self.mpp_forecaster = mpp_forecaster
         self.settings = settings
         self.margin = margin
+        self.prewhitener = prewhitener
+        self.decoupling = decoupling if decoupling is not None else decoupling_for(layout)
         self.clock = clock
         problems = []
         out = self.pmu_buses[1:]
@@ -260,7 +279,9 @@ class ControlLoop:
         self.window = MeasurementWindow(
             settings.window_s, len(self.pmu_buses), len(self.injection_buses)
         )
-        self._processed = 0  # absolute row number of the last row differenced into RLS
+        self._processed = 0  # rows consumed as pair endpoints (the newest is held back)
+        self._last_pair_end: int | None = None  # second the last pair fed to RLS ended at
+        self._control_seconds: list[int] = []  # recent cycles' control samples
         self.counters = LoopCounters()
         n_pv = len(self.plants)
         self.setpoint_p_kw = np.array([p.s_kva for p in self.plants], dtype=float)
@@ -307,25 +328,81 @@ class ControlLoop:
     # -- the cycle --------------------------------------------------------------------------
 
     def _update_estimator(self) -> int:
-        # Difference across the boundary: include the last row already processed.
+        # Difference across the boundary: start at the last row already consumed. The newest
+        # row is held back: it is this cycle's control sample, bridged once the cycle used it.
         rows = self.window.since(max(self._processed - 1, 0))
-        self._processed = self.window.rows_written
-        if rows.second.size < 2:
+        take = rows.second.size - 1
+        if take < 2:
             return 0
-        reg = build_regressors(
-            rows.vm_pu[:, 1:],
-            rows.p_kw,
-            rows.q_kvar[:, self._q_feature_col],
-            vm_slack_pu=rows.vm_pu[:, 0],
-            slack_regressor=self.layout.slack_bus is not None,
-            timestamps=rows.second.astype(float),
+        self._processed = self.window.rows_written - 1
+        sec = rows.second[:take]
+        bridge = None
+        if self.settings.bridge_control_samples and self._control_seconds:
+            bridge = np.isin(sec, np.asarray(self._control_seconds, dtype=np.int64))
+            bridge[0] = False  # the chain's first row is an endpoint already consumed
+        vm = rows.vm_pu[:take]
+        reg, _, _ = measurement_regressors(
+            vm[:, 1:],
+            rows.p_kw[:take],
+            rows.q_kvar[:take][:, self._q_feature_col],
+            output_buses=self.layout.output_buses,
+            injection_buses=self.layout.p_buses,
+            q_buses=self.layout.q_buses,
+            slack_bus=self.layout.slack_bus,
+            vm_slack_pu=vm[:, 0] if self.layout.slack_bus is not None else None,
+            timestamps=sec.astype(float),
             max_step_s=1.5,
+            control_sample=bridge,
+            decouple=self.decoupling.active,
+            bridge_control_samples=True,
             deadband_rel=self.settings.deadband_rel,
             deadband_kw=self.settings.deadband_kw,
         )
         if reg.n_samples:
-            self.estimator.update(reg.H, reg.Gamma)
+            h, g = reg.H, reg.Gamma
+            if self.prewhitener is not None:
+                contiguous = reg.contiguous.copy()
+                contiguous[0] = (
+                    self._last_pair_end is not None
+                    and int(sec[reg.start_index[0]]) == self._last_pair_end
+                )
+                h, g = self.prewhitener.apply(h, g, contiguous)
+            self._last_pair_end = int(sec[reg.index[-1]])
+            self.estimator.update(h, g)
+        # keep only control samples that can still be inside a future chain
+        horizon = int(sec[-1])
+        self._control_seconds = [c for c in self._control_seconds if c >= horizon]
         return int(reg.n_samples)
+
+    def _newest_second(self) -> int:
+        """Second of the newest row in the window (the sample this cycle decides on)."""
+        return int(self.window.since(self.window.rows_written - 1).second[-1])
+
+    def _readout(self) -> tuple[Any, Any]:
+        """Coefficients and half-widths in the power basis at the latest operating point."""
+        est = self.estimator
+        if not self.decoupling.active:
+            return (
+                self.layout.split(est.coef),
+                self.layout.split(est.half_width(self.settings.confidence)),
+            )
+        view = self.window.since(self.window.rows_written - self.settings.period_s)
+        vm = self._latest(view.vm_pu)[1:]
+        p = self._latest(view.p_kw)
+        q = self._latest(view.q_kvar)[self._q_feature_col]
+        level = np.concatenate([p, q, np.zeros(1 if self.layout.slack_bus else 0)])
+        for j, o in enumerate(self.decoupling.feature_output):
+            if o >= 0:
+                level[j] = level[j] / vm[o]
+        coef, hw, _ = self.decoupling.to_power(
+            est.coef,
+            est.estimate_covariance,
+            est.noise_variance,
+            level_iota=level,
+            vm_level_pu=vm,
+            confidence=self.settings.confidence,
+        )
+        return self.layout.split(coef), self.layout.split(hw)
 
     def cycle(
         self,
@@ -353,8 +430,7 @@ class ControlLoop:
         m_up = m_lo = np.zeros(len(self.pmu_buses) - 1)
         try:
             n_updates = self._update_estimator()
-            blocks = self.layout.split(self.estimator.coef)
-            hw = self.layout.split(self.estimator.half_width(self.settings.confidence))
+            blocks, hw = self._readout()
             stale = (
                 self._last_valid_second is None
                 or second - self._last_valid_second > self.settings.stale_after_s
@@ -362,6 +438,7 @@ class ControlLoop:
             if stale:
                 reason = "stale"
             else:
+                self._control_seconds.append(self._newest_second())
                 inputs, p_mpp, m_up, m_lo = self._inputs(second, blocks, hw, true_coefficients)
                 setpoints = (
                     _nothing_to_control(inputs)

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from voltsense._options import reject_unknown
 from voltsense.errors import InputDataError
@@ -143,6 +144,7 @@ class MeasurementTable:
     p_kw: pd.DataFrame
     q_kvar: pd.DataFrame
     report: TableReport
+    control_sample: NDArray[np.bool_] | None = None
 
     @property
     def injection_buses(self) -> list[str]:
@@ -234,7 +236,7 @@ def read_measurement_table(
     ignored: list[str] = []
     problems: list[str] = []
     for col in header:
-        if col == "timestamp":
+        if col in ("timestamp", "control_sample"):
             continue
         kind, dot, bus = col.partition(".")
         if kind in KINDS and dot:
@@ -342,10 +344,17 @@ def read_measurement_table(
     )
     for line in report.lines()[1:]:
         logger.info("%s:%s", src, line)
+    control = None
+    if "control_sample" in header:
+        # The rows a controller decided on (written by simulate and record): bridged in the
+        # difference chain (docs/estimation.md, "Closed-loop identification").
+        flags = pd.to_numeric(kept["control_sample"], errors="coerce")
+        control = flags.fillna(0).to_numpy(dtype=float) != 0
     return MeasurementTable(
         timestamp=index,
         vm_pu=blocks["vm_pu"],
         p_kw=blocks["p_kw"],
         q_kvar=blocks["q_kvar"],
         report=report,
+        control_sample=control,
     )

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from voltsense.estimation.defaults import DEFAULTS
+
 __all__ = [
     "NETWORK_BUSES",
     "ControlSettings",
@@ -414,25 +416,50 @@ class EstimationSettings:
     method: Literal["sf", "f"] = _key(
         doc="'sf': RLS with selective forgetting; 'f': RLS with a forgetting factor"
     )
-    forgetting: float = _key(0.999, "forgetting factor mu of RLS-F", lo=0, hi=1, lo_open=True)
-    tau_min: float = _key(1e-6, "lower eigenvalue bound of RLS-SF", lo=0, lo_open=True)
+    forgetting: float = _key(
+        DEFAULTS.forgetting, "forgetting factor mu of RLS-F", lo=0, hi=1, lo_open=True
+    )
+    tau_min: float = _key(DEFAULTS.tau_min, "lower eigenvalue bound of RLS-SF", lo=0, lo_open=True)
     tau_max: float = _key(
-        0.01,
+        DEFAULTS.tau_max,
         "upper eigenvalue bound of RLS-SF (scaled features; bounds the interval growth "
         "without excitation)",
         lo=0,
         lo_open=True,
     )
     slack_regressor: bool = _key(True, "use the slack voltage change as one more regressor")
-    regularization: float = _key(1e-6, "ridge term lambda of the LS seed", lo=0)
+    regularization: float = _key(DEFAULTS.regularization, "ridge term lambda of the LS seed", lo=0)
     deadband_rel: float = _key(
-        0.002,
+        DEFAULTS.deadband_rel,
         "noise deadband: a 1-s change of P or Q below deadband_kw + deadband_rel*|P| is set "
         "to 0 before regression (about 3 sigma of the class 0.2/0.5 PMU power noise; 0 = off)",
         lo=0,
         hi=0.1,
     )
-    deadband_kw: float = _key(0.002, "absolute part of the noise deadband", lo=0, unit="kW")
+    deadband_kw: float = _key(
+        DEFAULTS.deadband_kw, "absolute part of the noise deadband", lo=0, unit="kW"
+    )
+    decouple: bool = _key(
+        DEFAULTS.decouple,
+        "regress on P, Q divided by their bus's measured voltage: removes the voltage "
+        "transducer noise they share with the output (errors in variables)",
+    )
+    bridge_control_samples: bool = _key(
+        DEFAULTS.bridge_control_samples,
+        "leave the sample each control decision used out of the difference chain "
+        "(closed-loop identification)",
+    )
+    prewhiten: bool = _key(
+        DEFAULTS.prewhiten,
+        "whiten the MA(1) residuals of first differences (calibrated intervals)",
+    )
+    drift: float = _key(
+        DEFAULTS.drift,
+        "random-walk allowance of the coefficients in their intervals, as a share of the "
+        "forgetting (0: sensor noise only; 1: the forgetting's own covariance P)",
+        lo=0,
+        hi=1,
+    )
     seed_probe_share: float = _key(
         0.05,
         "previous day (LS seed): each controllable plant's cap is lowered by this share of "

@@ -30,12 +30,10 @@ from voltsense.control import (
     make_controller,
 )
 from voltsense.errors import ConfigError
-from voltsense.estimation import (
-    FeatureLayout,
-    RecursiveLeastSquares,
-    build_regressors,
-    seed_from_previous_period,
-)
+from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
+from voltsense.estimation.decoupling import Decoupling
+from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
+from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.grid.catalog import load_network
 from voltsense.grid.network import Network
 from voltsense.loop import ControlLoop, CycleRecord, LoopSettings, MppForecaster
@@ -71,6 +69,8 @@ class Prepared:
     vm_no_control_pu: FloatArray
     seed_state: dict[str, Any]
     layout: FeatureLayout
+    whitener_state: dict[str, Any] | None
+    decoupling: Decoupling
 
 
 def _plant_specs(inputs: DayInputs) -> tuple[PlantSpec, ...]:
@@ -188,33 +188,32 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
     sensors = _sensors(scenario, network, pmu_buses, injection_buses, inputs.previous)
     seen = sensors.measure(previous.vm_pu, previous.va_degree, p_prev, q_prev)
     q_cols = [injection_buses.index(b) for b in q_buses]
-    reg = build_regressors(
+    reg, decoupling, _ = measurement_regressors(
         seen.vm_pu[:, 1:],
         seen.p_kw,
         seen.q_kvar[:, q_cols],
-        vm_slack_pu=seen.vm_pu[:, 0],
-        slack_regressor=scenario.estimation.slack_regressor,
-        timestamps=np.arange(inputs.previous.n_steps, dtype=float),
-        max_step_s=1.5,
         output_buses=pmu_buses[1:],
         injection_buses=injection_buses,
         q_buses=q_buses,
-        slack_bus=pmu_buses[0],
+        slack_bus=pmu_buses[0] if est.slack_regressor else None,
+        vm_slack_pu=seen.vm_pu[:, 0],
+        timestamps=np.arange(inputs.previous.n_steps, dtype=float),
+        max_step_s=1.5,
+        decouple=est.decouple,
         deadband_rel=est.deadband_rel,
         deadband_kw=est.deadband_kw,
     )
-    options: dict[str, Any] = {"method": est.method, "noise_window": scenario.control.window_s}
-    if est.method == "sf":
-        options.update(tau_min=est.tau_min, tau_max=est.tau_max)
-    else:
-        options.update(forgetting=est.forgetting)
-    seed = seed_from_previous_period(
-        reg.H,
-        reg.Gamma,
+    seed = seed_estimator(
+        reg,
+        decoupling,
+        method=est.method,
+        forgetting=est.forgetting,
+        tau_min=est.tau_min,
+        tau_max=est.tau_max,
+        noise_window=scenario.control.window_s,
         regularization=est.regularization,
-        relative_regularization=1e-6,
-        feature_names=reg.feature_names,
-        **options,
+        prewhiten=est.prewhiten,
+        drift=est.drift,
     )
     return Prepared(
         scenario=scenario,
@@ -227,8 +226,10 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         pmu_idx=network.index(list(pmu_buses)),
         inj_idx=network.index(list(injection_buses)),
         vm_no_control_pu=no_control.vm_pu,
-        seed_state=seed.estimator.state(),
+        seed_state=seed.two_stage.estimator.state(),
         layout=reg.layout,
+        whitener_state=None if seed.prewhitener is None else seed.prewhitener.state(),
+        decoupling=decoupling,
     )
 
 
@@ -311,6 +312,7 @@ def build_loop(
         stale_after_s=stale_after_s,
         deadband_rel=sc.estimation.deadband_rel,
         deadband_kw=sc.estimation.deadband_kw,
+        bridge_control_samples=sc.estimation.bridge_control_samples,
     )
     n_meas = len(prep.pmu_buses) - 1
     margin = None
@@ -336,6 +338,14 @@ def build_loop(
         ),
         settings=settings,
         margin=margin,
+        prewhitener=(
+            None
+            if prep.whitener_state is None
+            else Prewhitener.from_state(
+                prep.whitener_state, prep.layout.n_features, prep.layout.n_outputs
+            )
+        ),
+        decoupling=prep.decoupling,
     )
 
 

@@ -1,0 +1,63 @@
+"""The estimator's defaults: one place that ``simulate``, ``estimate``, live ``run`` and the
+Python API all read (the scenario's ``[estimation]`` keys default to these values).
+
+How each value was chosen, on which tuning set, and what it gives on the disjoint evaluation
+set is in docs/estimation.md ("Tuning and evaluation").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+__all__ = ["DEFAULTS", "EstimatorDefaults"]
+
+
+@dataclass(frozen=True)
+class EstimatorDefaults:
+    """Default options of the coefficient estimator.
+
+    Attributes
+    ----------
+    method : {"sf", "f"}
+        Online estimator: RLS with selective forgetting, or with a forgetting factor.
+    forgetting : float
+        RLS-F forgetting factor ``μ``.
+    tau_min, tau_max : float
+        RLS-SF eigenvalue bounds of the scaled covariance.
+    deadband_rel, deadband_kw : float
+        Noise deadband of the power regressors (relative [1] and absolute [kW] parts).
+    decouple : bool
+        Regress on injections divided by the measured voltage of their own bus, which
+        removes the voltage-transducer noise that P, Q share with the output (see
+        :mod:`voltsense.estimation.decoupling`).
+    bridge_control_samples : bool
+        Leave the sample each control decision was computed from out of the difference
+        chain (closed-loop identification, see :func:`build_regressors`).
+    prewhiten : bool
+        Whiten the MA(1) residuals of first differences before the estimator (see
+        :mod:`voltsense.estimation.prewhiten`).
+    drift : float
+        Random-walk allowance of the coefficients in the interval covariance, as a share of
+        the estimator's forgetting (:class:`RecursiveLeastSquares`, ``drift``).
+    regularization : float
+        Ridge ``λ`` of the LS seed, in feature units².
+    relative_regularization : float
+        Extra seed ridge relative to each regressor's energy.
+    """
+
+    method: Literal["sf", "f"] = "sf"
+    forgetting: float = 0.999
+    tau_min: float = 1e-6
+    tau_max: float = 0.01
+    deadband_rel: float = 0.002
+    deadband_kw: float = 0.002
+    decouple: bool = False
+    bridge_control_samples: bool = True
+    prewhiten: bool = True
+    drift: float = 0.3
+    regularization: float = 1e-6
+    relative_regularization: float = 1e-6
+
+
+DEFAULTS = EstimatorDefaults()

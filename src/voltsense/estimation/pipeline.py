@@ -1,0 +1,192 @@
+"""From raw measurements to a seeded estimator: the one path ``simulate``, ``estimate``, the
+live ``run`` and the Python API share.
+
+1. injections decoupled from the voltage-transducer noise (:mod:`.decoupling`);
+2. first differences with gaps skipped, the control samples bridged and the noise deadband
+   (:func:`.build_regressors`);
+3. an LS fit whose residuals give the MA(1) coefficient ``θ`` of the differenced noise,
+   then the rows whitened (:mod:`.prewhiten`) and LS again: the seed;
+4. the RLS estimator started from it (:func:`.seed_from_previous_period`).
+
+Every option defaults to :data:`voltsense.estimation.defaults.DEFAULTS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from voltsense.estimation.decoupling import Decoupling, decoupling_for
+from voltsense.estimation.defaults import DEFAULTS
+from voltsense.estimation.least_squares import least_squares
+from voltsense.estimation.prewhiten import Prewhitener, lag1_autocorrelation, ma1_theta
+from voltsense.estimation.regressors import FeatureLayout, Regressors, build_regressors
+from voltsense.estimation.rls import Method
+from voltsense.estimation.two_stage import TwoStageSeed, seed_from_previous_period
+
+__all__ = ["Seeded", "decouple_injections", "measurement_regressors", "seed_estimator"]
+
+FloatArray = NDArray[np.float64]
+
+
+def decouple_injections(
+    p_kw: ArrayLike, q_kvar: ArrayLike, vm_out_pu: ArrayLike, decoupling: Decoupling, n_p: int
+) -> tuple[FloatArray, FloatArray]:
+    """``p / |v|`` and ``q / |v|`` where ``decoupling`` says so (others unchanged)."""
+    p = np.array(p_kw, dtype=float, copy=True)
+    q = np.array(q_kvar, dtype=float, copy=True)
+    v = np.asarray(vm_out_pu, dtype=float)
+    for j, o in enumerate(decoupling.feature_output):
+        if o < 0:
+            continue
+        if j < n_p:
+            p[:, j] = p[:, j] / v[:, o]
+        elif j - n_p < q.shape[1]:
+            q[:, j - n_p] = q[:, j - n_p] / v[:, o]
+    return p, q
+
+
+def measurement_regressors(
+    vm_out_pu: ArrayLike,
+    p_kw: ArrayLike,
+    q_kvar: ArrayLike,
+    *,
+    output_buses: Sequence[str],
+    injection_buses: Sequence[str],
+    q_buses: Sequence[str],
+    slack_bus: str | None,
+    vm_slack_pu: ArrayLike | None,
+    timestamps: ArrayLike,
+    max_step_s: float | None,
+    control_sample: ArrayLike | None = None,
+    decouple: bool = DEFAULTS.decouple,
+    bridge_control_samples: bool = DEFAULTS.bridge_control_samples,
+    deadband_rel: float = DEFAULTS.deadband_rel,
+    deadband_kw: float = DEFAULTS.deadband_kw,
+    excitation_threshold_kw: float | None = None,
+) -> tuple[Regressors, Decoupling, FloatArray]:
+    """Regressors of the voltage model from measured rows, and the feature levels.
+
+    Returns
+    -------
+    regressors : Regressors
+        In the decoupled basis (see :mod:`voltsense.estimation.decoupling`).
+    decoupling : Decoupling
+    levels : (T, n_features)
+        The decoupled feature values of every input row (the operating point the
+        coefficients are mapped back to powers at).
+    """
+    layout = FeatureLayout(
+        output_buses=tuple(output_buses),
+        p_buses=tuple(injection_buses),
+        q_buses=tuple(q_buses),
+        slack_bus=slack_bus,
+    )
+    dec = decoupling_for(layout, enabled=decouple)
+    v = np.asarray(vm_out_pu, dtype=float)
+    p, q = decouple_injections(p_kw, q_kvar, v, dec, len(layout.p_buses))
+    bridge = None
+    if bridge_control_samples and control_sample is not None:
+        bridge = np.asarray(control_sample, dtype=bool)
+    reg = build_regressors(
+        v,
+        p,
+        q,
+        vm_slack_pu=vm_slack_pu,
+        slack_regressor=slack_bus is not None,
+        timestamps=timestamps,
+        max_step_s=max_step_s,
+        excitation_threshold_kw=excitation_threshold_kw,
+        deadband_rel=deadband_rel,
+        deadband_kw=deadband_kw,
+        bridge=bridge,
+        output_buses=layout.output_buses,
+        injection_buses=layout.p_buses,
+        q_buses=layout.q_buses,
+        slack_bus=slack_bus or "slack",
+    )
+    parts = [p, q]
+    if slack_bus is not None:
+        parts.append(np.zeros((p.shape[0], 1)))
+    return reg, dec, np.concatenate(parts, axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class Seeded:
+    """A seeded estimator with what the online updates need.
+
+    Attributes
+    ----------
+    two_stage : TwoStageSeed
+        The RLS estimator (``two_stage.estimator``) and its LS seed.
+    prewhitener : Prewhitener or None
+        The MA(1) filter, its chain at the end of the seed period.
+    decoupling : Decoupling
+    rho1 : float
+        Lag-1 autocorrelation of the un-whitened seed residuals (pooled over outputs).
+    """
+
+    two_stage: TwoStageSeed
+    prewhitener: Prewhitener | None
+    decoupling: Decoupling
+    rho1: float
+
+    @property
+    def theta(self) -> float:
+        """MA(1) coefficient used by the prewhitener (0 without one)."""
+        return self.prewhitener.theta if self.prewhitener is not None else 0.0
+
+
+def seed_estimator(
+    reg: Regressors,
+    decoupling: Decoupling,
+    *,
+    rows: slice | None = None,
+    method: Method = DEFAULTS.method,
+    forgetting: float | None = None,
+    tau_min: float | None = None,
+    tau_max: float | None = None,
+    noise_window: int = 300,
+    regularization: float = DEFAULTS.regularization,
+    relative_regularization: float = DEFAULTS.relative_regularization,
+    prewhiten: bool = DEFAULTS.prewhiten,
+    drift: float = DEFAULTS.drift,
+) -> Seeded:
+    """Seed an RLS estimator on ``reg`` (its rows ``rows``; default all), whitened."""
+    sl = rows if rows is not None else slice(None)
+    h, g, contiguous = reg.H[sl], reg.Gamma[sl], reg.contiguous[sl].copy()
+    if contiguous.size:
+        contiguous[0] = False
+    names = reg.feature_names
+    options: dict[str, Any] = {"method": method, "noise_window": noise_window, "drift": drift}
+    if method == "sf":
+        options.update(
+            tau_min=DEFAULTS.tau_min if tau_min is None else tau_min,
+            tau_max=DEFAULTS.tau_max if tau_max is None else tau_max,
+        )
+    else:
+        options.update(forgetting=DEFAULTS.forgetting if forgetting is None else forgetting)
+    first = least_squares(
+        h,
+        g,
+        regularization=regularization + relative_regularization * np.sum(h * h, axis=0),
+        feature_names=names,
+    )
+    rho1 = lag1_autocorrelation(g - h @ first.coef, contiguous)
+    white: Prewhitener | None = None
+    if prewhiten:
+        white = Prewhitener(ma1_theta(rho1), reg.layout.n_features, reg.layout.n_outputs)
+        h, g = white.apply(h, g, contiguous)
+    two = seed_from_previous_period(
+        h,
+        g,
+        regularization=regularization,
+        relative_regularization=relative_regularization,
+        feature_names=names,
+        **options,
+    )
+    return Seeded(two_stage=two, prewhitener=white, decoupling=decoupling, rho1=rho1)
