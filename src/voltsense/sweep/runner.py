@@ -45,6 +45,9 @@ class SweepSummary:
         ``DIR/runs.parquet``.
     wall_s : float
         Wall-clock time of the call [s].
+    run_s : float
+        Wall-clock time from the first task's submission to the last result [s]: ``wall_s``
+        without starting and stopping the cluster (0 with nothing to do).
     """
 
     total: int
@@ -53,6 +56,13 @@ class SweepSummary:
     skipped: int
     runs_path: Path
     wall_s: float
+    run_s: float = 0.0
+
+    @property
+    def runs_per_minute(self) -> float:
+        """Runs finished (ok or failed) per minute of ``run_s``."""
+        n = self.done + self.failed
+        return 60.0 * n / self.run_s if self.run_s > 0 else 0.0
 
     @property
     def nothing_to_do(self) -> bool:
@@ -164,7 +174,7 @@ def run_sweep(
     from distributed import as_completed
 
     from voltsense.sweep.cluster import open_client
-    from voltsense.sweep.task import run_group
+    from voltsense.sweep.task import run_group, warm_up
 
     clean_partial(out)
     (out / "spec.toml").write_text(spec.text, encoding="utf-8")
@@ -172,8 +182,11 @@ def run_sweep(
     lost: dict[str, dict[str, Any]] = {}
     n_done = n_failed = 0
     n_todo = sum(1 for r in runs if r.run_id not in finished)
+    run_s = 0.0
     try:
         with open_client(scheduler=scheduler, workers=workers) as client:
+            client.run(warm_up)  # imports stay out of run_s
+            submitted = time.perf_counter()
             futures = {
                 client.submit(
                     run_group, g, str(out), outputs, key=f"voltsense-sweep-{g.group_id}-{token}"
@@ -202,6 +215,7 @@ def run_sweep(
                     bar.update(len(todo))
                     bar.set_postfix(failed=n_failed, refresh=False)
                     future.release()
+            run_s = time.perf_counter() - submitted
     finally:
         records = {**finished_runs(out, runs), **lost}
         write_runs_file(out, runs_frame(spec, records, out))
@@ -212,4 +226,5 @@ def run_sweep(
         skipped=len(runs) - n_todo,
         runs_path=runs_path,
         wall_s=time.perf_counter() - start,
+        run_s=run_s,
     )

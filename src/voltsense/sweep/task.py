@@ -19,7 +19,13 @@ from typing import Any
 from voltsense.sweep.spec import Group, RunRow
 from voltsense.sweep.store import read_record, record_of, write_run_dir
 
-__all__ = ["run_group"]
+__all__ = ["run_group", "warm_up"]
+
+
+def warm_up() -> None:
+    """Import what a task needs (run on every worker before the first task)."""
+    import voltsense.simulation.engine
+    import voltsense.simulation.outputs  # noqa: F401
 
 
 def _now() -> str:
