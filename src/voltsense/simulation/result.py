@@ -102,7 +102,9 @@ class SimulationResult:
         """What the PMUs reported, in the table format ``voltsense estimate`` reads.
 
         Columns ``timestamp`` (UTC), ``vm_pu.<bus>`` at the PMU buses (slack first),
-        ``p_kw.<bus>`` and ``q_kvar.<bus>`` at the injection buses; NaN where a dropout was.
+        ``p_kw.<bus>`` and ``q_kvar.<bus>`` at the injection buses; NaN where a dropout was;
+        ``control_sample``: True on the rows the controller decided on (the second before each
+        cycle), which ``estimate`` bridges (docs/estimation.md, "Closed-loop identification").
         """
         cols: dict[str, Any] = {"timestamp": self.index}
         for k, bus in enumerate(self.pmu_buses):
@@ -110,6 +112,11 @@ class SimulationResult:
         for k, bus in enumerate(self.injection_buses):
             cols[f"p_kw.{bus}"] = self.p_meas_kw[:, k]
             cols[f"q_kvar.{bus}"] = self.q_meas_kvar[:, k]
+        control = np.zeros(len(self.index), dtype=bool)
+        if len(self.cycles):
+            rows = self.index.get_indexer(pd.DatetimeIndex(self.cycles["timestamp"])) - 1
+            control[rows[rows >= 0]] = True
+        cols["control_sample"] = control
         return pd.DataFrame(cols)
 
     def timeseries(self) -> pd.DataFrame:

@@ -1,0 +1,34 @@
+"""`simulate` marks the samples its controller decided on, and `voltsense estimate` (with its
+defaults, the scenarios') bridges them (docs/estimation.md, "Closed-loop identification")."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+
+from voltsense.cli.main import main
+from voltsense.estimation.defaults import DEFAULTS
+from voltsense.simulation.engine import prepare, simulate
+from voltsense.simulation.outputs import write_run
+
+
+def test_estimate_bridges_the_control_samples_simulate_marks(tmp_path):
+    prep = prepare("desl-2022-07-18", overrides=["time.start_s=36000", "time.duration_s=7200"])
+    result = simulate(prep, "nonrobust")
+    write_run(tmp_path / "sim", result)
+    meas = pd.read_parquet(tmp_path / "sim" / "measurements.parquet")
+    flagged = pd.DatetimeIndex(meas.loc[meas["control_sample"], "timestamp"])
+    cycles = pd.DatetimeIndex(result.cycles["timestamp"])
+    # the flagged row is the second before each cycle
+    assert list(flagged + pd.Timedelta(seconds=1)) == list(cycles)
+    out = tmp_path / "est"
+    code = main(["estimate", str(tmp_path / "sim" / "measurements.parquet"), "--out", str(out),
+                 "--no-plots", "--no-progress"])  # fmt: skip
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["options"]["control_samples_bridged"] == len(cycles)
+    assert summary["options"]["deadband"] == [DEFAULTS.deadband_rel, DEFAULTS.deadband_kw]
+    # differenced white noise: the residuals' lag-1 autocorrelation is near -0.5 and whitened
+    assert -0.6 < summary["options"]["residual_lag1_autocorrelation"] < -0.3
+    assert summary["options"]["prewhiten_theta"] < -0.3
