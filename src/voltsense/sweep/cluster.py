@@ -74,6 +74,9 @@ def open_client(
                     processes=True,
                     host="127.0.0.1",
                     dashboard_address=None,
+                    # no dashboard; the scheduler's small HTTP server (health, metrics) on
+                    # any free loopback port rather than 8787, which another cluster may hold
+                    scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                     env=dict(THREAD_ENV),
                 )
             )
