@@ -26,6 +26,8 @@ from voltsense.sweep.store import (
 
 __all__ = ["SweepSummary", "run_sweep"]
 
+_POLL_S = 1.0  # [s] how often the progress bar looks for finished run folders
+
 
 @dataclass(frozen=True)
 class SweepSummary:
@@ -171,7 +173,7 @@ def run_sweep(
             wall_s=time.perf_counter() - start,
         )
 
-    from distributed import as_completed
+    from distributed import wait
 
     from voltsense.sweep.cluster import open_client
     from voltsense.sweep.task import run_group, warm_up
@@ -180,7 +182,7 @@ def run_sweep(
     (out / "spec.toml").write_text(spec.text, encoding="utf-8")
     token = hashlib.sha256(f"{out}|{outputs}".encode()).hexdigest()[:8]
     lost: dict[str, dict[str, Any]] = {}
-    n_done = n_failed = 0
+    n_done = n_failed = 0  # of this call's runs, counted when the last task is back
     n_todo = sum(1 for r in runs if r.run_id not in finished)
     run_s = 0.0
     try:
@@ -193,28 +195,47 @@ def run_sweep(
                 ): g
                 for g in groups
             }
+            status: dict[str, str] = {}  # run id -> "ok" | "failed", this call's runs
+
+            def show(bar: Any) -> None:
+                bar.n = len(status)
+                bar.set_postfix(failed=sum(v != "ok" for v in status.values()), refresh=False)
+                bar.refresh()
+
             with _progress_bar(n_todo, progress) as bar:
-                for future in as_completed(futures):
-                    group = futures[future]
-                    todo = [r for r in group.runs if r.run_id not in finished]
-                    records: dict[str, dict[str, Any]] = {}
-                    if future.status == "finished":
-                        records = {rec["run_id"]: rec for rec in future.result()}
-                    else:  # the task was lost (KilledWorker after too many deaths...)
-                        exc = future.exception() if future.status == "error" else None
-                        for r in todo:
-                            on_disk = read_record(out, r.run_id)
-                            if on_disk is None:
-                                on_disk = lost[r.run_id] = _lost(r, exc)
-                            records[r.run_id] = on_disk
-                    for r in todo:
-                        if records.get(r.run_id, {}).get("status") == "ok":
-                            n_done += 1
-                        else:
-                            n_failed += 1
-                    bar.update(len(todo))
-                    bar.set_postfix(failed=n_failed, refresh=False)
-                    future.release()
+                pending = set(futures)
+                while pending:
+                    try:  # a run is counted as soon as its folder appears, not its task
+                        completed, pending = wait(
+                            pending, timeout=_POLL_S, return_when="FIRST_COMPLETED"
+                        )
+                    except TimeoutError:
+                        completed = set()
+                    for future in completed:
+                        group = futures[future]
+                        todo = [r for r in group.runs if r.run_id not in finished]
+                        if future.status == "finished":
+                            ids = {r.run_id for r in todo}
+                            for rec in future.result():
+                                if rec["run_id"] in ids:
+                                    status[rec["run_id"]] = str(rec.get("status"))
+                        else:  # the task was lost (KilledWorker after too many deaths...)
+                            exc = future.exception() if future.status == "error" else None
+                            for r in todo:
+                                on_disk = read_record(out, r.run_id)
+                                if on_disk is None:
+                                    on_disk = lost[r.run_id] = _lost(r, exc)
+                                status[r.run_id] = str(on_disk.get("status"))
+                        future.release()
+                    for future in pending:
+                        for r in futures[future].runs:
+                            if r.run_id not in finished and r.run_id not in status:
+                                found = read_record(out, r.run_id)
+                                if found is not None:
+                                    status[r.run_id] = str(found.get("status"))
+                    show(bar)
+            n_done = sum(v == "ok" for v in status.values())
+            n_failed = len(status) - n_done
             run_s = time.perf_counter() - submitted
     finally:
         records = {**finished_runs(out, runs), **lost}
