@@ -140,3 +140,24 @@ def test_cli_errors(tmp_path, capsys):
     assert "voltsense sweep report DIR" in capsys.readouterr().err
     assert main(["sweep", "report", str(tmp_path)]) == 1
     assert "no such file" in capsys.readouterr().err
+
+
+def test_cluster_options_are_checked(local_sweep, tmp_path):
+    from voltsense.errors import ConfigError
+    from voltsense.sweep.cluster import open_client
+
+    from .conftest import free_port
+
+    spec = load_spec(local_sweep.spec)
+    with pytest.raises(ConfigError, match="give --scheduler or --workers, not both"):
+        run_sweep(spec, tmp_path / "a", scheduler="tcp://127.0.0.1:1", workers=2)
+    with pytest.raises(ConfigError, match="workers: 0 is out of range; allowed: >= 1"):
+        run_sweep(spec, tmp_path / "b", workers=0)
+    with pytest.raises(ConfigError, match="outputs: 'all' is not allowed; allowed: full, light"):
+        run_sweep(spec, tmp_path / "c", outputs="all")
+    address = f"tcp://127.0.0.1:{free_port()}"  # nothing listens there
+    with (
+        pytest.raises(ConfigError, match="scheduler: cannot reach"),
+        open_client(scheduler=address, timeout_s=1.0),
+    ):
+        pass
