@@ -3,7 +3,9 @@
 - random realistic instances (seeded numpy generators, driven by hypothesis);
 - the Bertsimas–Sim protection by linear programming over the uncertainty set (scipy HiGHS);
 - the robust QP written by explicit enumeration of the vertices of the budgeted
-  uncertainty set (no ``z``, ``g``, ``y``: a different formulation of the same problem).
+  uncertainty set (no ``z``, ``g``, ``y``: a different formulation of the same problem),
+  with the sign-cut intervals and the nominal floor written out independently of
+  ``voltsense.control.uncertainty`` and the standard form.
 """
 
 from __future__ import annotations
@@ -47,12 +49,16 @@ def random_inputs(
     n_meas: int,
     *,
     v_range: tuple[float, float] = (1.0, 1.06),
+    width: tuple[float, float] = (0.0, 0.4),
+    kq_range: tuple[float, float] = (-5e-4, 1.5e-3),
 ) -> ControlInputs:
+    """Random realistic inputs; half-widths are ``width`` times the coefficients (draw
+    ``width`` above 1 for intervals that contain 0, as in issue 9)."""
     n = len(plants)
     s = np.array([p.s_kva for p in plants])
     zeta = np.array([p.zeta for p in plants])
     kp = rng.uniform(2e-4, 4e-3, (n_meas, n))
-    kq = rng.uniform(-5e-4, 1.5e-3, (n_meas, n))
+    kq = rng.uniform(*kq_range, (n_meas, n))
     p_meas = rng.uniform(0.0, 1.0, n) * s
     q_meas = np.where(
         [p.q_control for p in plants],
@@ -63,8 +69,8 @@ def random_inputs(
         vm_pu=rng.uniform(*v_range, n_meas),
         kp_pu_per_kw=kp,
         kq_pu_per_kvar=kq,
-        dkp_pu_per_kw=rng.uniform(0.0, 0.4, (n_meas, n)) * kp,
-        dkq_pu_per_kvar=rng.uniform(0.0, 0.4, (n_meas, n)) * np.abs(kq) + 1e-5,
+        dkp_pu_per_kw=rng.uniform(*width, (n_meas, n)) * kp,
+        dkq_pu_per_kvar=rng.uniform(*width, (n_meas, n)) * np.abs(kq) + 1e-5,
         p_meas_kw=p_meas,
         q_meas_kvar=q_meas,
         p_mpp_kw=rng.uniform(0.0, 1.2, n) * s,
@@ -108,10 +114,53 @@ def budget_vertices(n_terms: int, budget: float) -> np.ndarray:
     return np.array(out) if out else np.zeros((1, n_terms))
 
 
-def vertex_robust_qp(
-    plants: list[PlantSpec], inputs: ControlInputs, xi: float, penalty: float
+def cut_intervals(
+    coef: np.ndarray, half_width: np.ndarray, sign_prior: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The robust QP by vertex enumeration (SOC capability); returns p, q, slack [pu]."""
+    """(nominal, lower end, upper end) of each interval; with the sign prior the interval
+    [K̂ − ΔK, K̂ + ΔK] is intersected with K >= 0 unless it lies entirely below 0, and the
+    nominal is the estimate moved into the intersection."""
+    lo, hi = coef - half_width, coef + half_width
+    nominal = coef.copy()
+    if sign_prior:
+        keep = hi >= 0
+        lo = np.where(keep, np.maximum(lo, 0.0), lo)
+        nominal = np.where(keep, np.minimum(np.maximum(coef, lo), hi), coef)
+    return nominal, lo, hi
+
+
+def _node_sets(
+    plants: list[PlantSpec], inputs: ControlInputs, sign_prior: bool
+) -> tuple[np.ndarray, ...]:
+    qc = np.array([p.q_control for p in plants])
+    kq = np.where(qc, inputs.kq_pu_per_kvar, 0.0)
+    dkq = np.where(qc, inputs.dkq_pu_per_kvar, 0.0)
+    kp_n, kp_lo, kp_hi = cut_intervals(inputs.kp_pu_per_kw, inputs.dkp_pu_per_kw, sign_prior)
+    kq_n, kq_lo, kq_hi = cut_intervals(kq, dkq, sign_prior)
+    return kp_n, kp_lo, kp_hi, kq_n, kq_lo, kq_hi
+
+
+def _vertex_coefficients(nominal: np.ndarray, lo: np.ndarray, hi: np.ndarray, delta: np.ndarray):
+    """The coefficient at a vertex δ of the budget set: from the nominal towards hi (δ > 0)
+    or towards lo (δ < 0) by the fraction |δ|."""
+    return nominal + np.where(delta > 0, delta * (hi - nominal), delta * (nominal - lo))
+
+
+def vertex_robust_qp(
+    plants: list[PlantSpec],
+    inputs: ControlInputs,
+    xi: float,
+    penalty: float,
+    *,
+    sign_prior: bool = False,
+    nominal_weight: float | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The robust QP by vertex enumeration (SOC capability); returns p, q, slack [pu].
+
+    ``sign_prior``: the intervals of :func:`cut_intervals`; ``nominal_weight``: the nominal
+    floor (``v + K̂ Δu`` within the limits, slack cost ``nominal_weight · penalty``) at
+    every node with ``xi > 0``.
+    """
     n = len(plants)
     m = inputs.n_meas
     qc = np.array([p.q_control for p in plants])
@@ -128,13 +177,19 @@ def vertex_robust_qp(
     cons += [q[j] == 0 for j in range(n) if not qc[j]]
     cons += [cp.norm(cp.hstack([p[j], q[j]])) <= s_kva[j] for j in range(n) if qc[j]]
     vertices = budget_vertices(2 * n, xi)
+    kp_n, kp_lo, kp_hi, kq_n, kq_lo, kq_hi = _node_sets(plants, inputs, sign_prior and xi > 0)
     for i in range(m):
         for delta in vertices:
-            kp = inputs.kp_pu_per_kw[i] + delta[:n] * inputs.dkp_pu_per_kw[i]
-            kq = np.where(qc, inputs.kq_pu_per_kvar[i] + delta[n:] * inputs.dkq_pu_per_kvar[i], 0)
+            kp = _vertex_coefficients(kp_n[i], kp_lo[i], kp_hi[i], delta[:n])
+            kq = _vertex_coefficients(kq_n[i], kq_lo[i], kq_hi[i], delta[n:])
             v = inputs.vm_pu[i] + kp @ dp + kq @ dq
             cons += [v <= inputs.v_max_pu[i] + s[i], v >= inputs.v_min_pu[i] - s[i]]
     objective = cp.sum_squares(p - p_hat) + cp.sum_squares(q) + penalty * cp.sum(s)
+    if nominal_weight is not None and xi > 0:
+        s_nom = cp.Variable(m, nonneg=True)
+        v_nom = inputs.vm_pu + kp_n @ dp + kq_n @ dq
+        cons += [v_nom <= inputs.v_max_pu + s_nom, v_nom >= inputs.v_min_pu - s_nom]
+        objective = objective + nominal_weight * penalty * cp.sum(s_nom)
     prob = cp.Problem(cp.Minimize(objective), cons)
     prob.solve(solver=cp.CLARABEL)
     assert prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE), prob.status
@@ -142,7 +197,13 @@ def vertex_robust_qp(
 
 
 def worst_case_voltages(
-    plants: list[PlantSpec], inputs: ControlInputs, p: np.ndarray, q: np.ndarray, xi: float
+    plants: list[PlantSpec],
+    inputs: ControlInputs,
+    p: np.ndarray,
+    q: np.ndarray,
+    xi: float,
+    *,
+    sign_prior: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Max and min predicted voltage over the vertices of the uncertainty set."""
     n = len(plants)
@@ -150,11 +211,13 @@ def worst_case_voltages(
     dp = p - inputs.p_meas_kw
     dq = np.where(qc, q - inputs.q_meas_kvar, 0.0)
     vertices = budget_vertices(2 * n, xi)
+    # as in the controller, the sign prior shapes uncertainty sets only (nodes with xi > 0)
+    kp_n, kp_lo, kp_hi, kq_n, kq_lo, kq_hi = _node_sets(plants, inputs, sign_prior and xi > 0)
     hi = np.full(inputs.n_meas, -np.inf)
     lo = np.full(inputs.n_meas, np.inf)
     for delta in vertices:
-        kp = inputs.kp_pu_per_kw + delta[None, :n] * inputs.dkp_pu_per_kw
-        kq = inputs.kq_pu_per_kvar + delta[None, n:] * inputs.dkq_pu_per_kvar
+        kp = _vertex_coefficients(kp_n, kp_lo, kp_hi, delta[None, :n])
+        kq = _vertex_coefficients(kq_n, kq_lo, kq_hi, delta[None, n:])
         v = inputs.vm_pu + kp @ dp + kq @ dq
         hi = np.maximum(hi, v)
         lo = np.minimum(lo, v)
@@ -162,7 +225,25 @@ def worst_case_voltages(
 
 
 def objective(
-    inputs: ControlInputs, p: np.ndarray, q: np.ndarray, slack: np.ndarray, penalty: float
+    inputs: ControlInputs,
+    p: np.ndarray,
+    q: np.ndarray,
+    slack: np.ndarray,
+    penalty: float,
+    nominal_slack: np.ndarray | None = None,
+    nominal_weight: float = 0.0,
 ) -> float:
     p_hat = np.maximum(inputs.p_mpp_kw, 0.0)
-    return float(np.sum((p - p_hat) ** 2) + np.sum(q**2) + penalty * np.sum(slack))
+    extra = 0.0 if nominal_slack is None else nominal_weight * penalty * np.sum(nominal_slack)
+    return float(np.sum((p - p_hat) ** 2) + np.sum(q**2) + penalty * np.sum(slack) + extra)
+
+
+def nominal_violation(
+    plants: list[PlantSpec], inputs: ControlInputs, p: np.ndarray, q: np.ndarray
+) -> np.ndarray:
+    """Violation of the limits by ``v + K̂p Δp + K̂q Δq`` with the inputs' estimates [pu]."""
+    qc = np.array([pl.q_control for pl in plants])
+    dp = p - inputs.p_meas_kw
+    dq = np.where(qc, q - inputs.q_meas_kvar, 0.0)
+    v = inputs.vm_pu + inputs.kp_pu_per_kw @ dp + np.where(qc, inputs.kq_pu_per_kvar, 0) @ dq
+    return np.maximum(0.0, np.maximum(v - inputs.v_max_pu, inputs.v_min_pu - v))

@@ -1,4 +1,8 @@
-"""The robust QP against the hand-solved cases of tests/data/control (closed form / KKT)."""
+"""The robust QP against the hand-solved cases of tests/data/control (closed form / KKT).
+
+A case may give controller ``options`` (e.g. the paper's formulation, ``sign_prior`` and
+``nominal_floor`` off) and an expected ``nominal_slack_pu``.
+"""
 
 from __future__ import annotations
 
@@ -45,13 +49,16 @@ def _build(case: dict) -> tuple[list[PlantSpec], ControlInputs]:
 @pytest.mark.parametrize("case", CASES, ids=[c["id"] for c in CASES])
 def test_hand_case(case: dict, backend: dict) -> None:
     plants, inputs = _build(case)
-    ctrl = RobustController(plants, 1, xi=case["xi"], **backend)
+    ctrl = RobustController(plants, 1, xi=case["xi"], **backend, **case.get("options", {}))
     result = ctrl.solve(inputs)
     exp = case["expected"]
     assert result.status == exp["status"], result.message
     np.testing.assert_allclose(result.p_kw, [exp["p_kw"]], atol=1e-5)
     np.testing.assert_allclose(result.q_kvar, [exp["q_kvar"]], atol=1e-5)
     np.testing.assert_allclose(result.slack_pu, [exp["slack_pu"]], atol=1e-8)
+    if "nominal_slack_pu" in exp:
+        assert result.nominal_slack_pu is not None
+        np.testing.assert_allclose(result.nominal_slack_pu, [exp["nominal_slack_pu"]], atol=1e-8)
 
 
 def test_solving_twice_gives_the_same_answer() -> None:

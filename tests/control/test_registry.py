@@ -82,6 +82,8 @@ def test_unknown_name() -> None:
         ("robust", {"budget": 1.0}, "budget"),
         ("nonrobust", {"xi": 1.0}, "xi"),
         ("oracle", {"xi": 0.0}, "xi"),
+        ("nonrobust", {"sign_prior": False}, "sign_prior"),
+        ("oracle", {"nominal_floor": False}, "nominal_floor"),
         ("none", {"penalty": 1.0}, "penalty"),
         ("local", {"xi": 1.0}, "xi"),
     ],
@@ -101,3 +103,16 @@ def test_options_pass_through_to_the_qp() -> None:
     assert isinstance(ctrl, RobustController) and ctrl.solver == "osqp"
     with pytest.raises(ConfigError, match="penalty"):
         make_controller("robust", PLANTS, 1, penalty=0.0)
+
+
+def test_robust_defaults_and_issue9_options() -> None:
+    """The robust controller cuts its intervals at 0 and floors the nominal prediction by
+    default; both can be switched off (the paper's formulation)."""
+    robust = make_controller("robust", PLANTS, 1)
+    assert isinstance(robust, RobustController)
+    assert robust.sign_prior and robust.nominal_floor
+    paper = make_controller("robust", PLANTS, 1, sign_prior=False, nominal_floor=False)
+    assert isinstance(paper, RobustController)
+    assert not paper.sign_prior and not paper.nominal_floor
+    weighted = make_controller("robust", PLANTS, 1, nominal_weight=50.0)
+    assert isinstance(weighted, RobustController) and weighted.nominal_weight == 50.0

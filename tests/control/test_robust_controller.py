@@ -287,3 +287,119 @@ def test_box_shortcut_equals_the_dual_form_at_the_threshold() -> None:
         np.testing.assert_allclose(a.p_kw, b.p_kw, atol=5e-4)
         np.testing.assert_allclose(a.q_kvar, b.q_kvar, atol=5e-4)
         np.testing.assert_allclose(a.protection_pu, b.protection_pu, atol=1e-6)
+
+
+# --- issue 9: intervals that contain zero ------------------------------------------------
+
+
+def _issue9_inputs(**kw: object) -> ControlInputs:
+    """Node B09 over the limit; PV1's effect known (interval away from 0), PV2's not
+    (Kp and Kq intervals across 0, the numbers measured in issue 9)."""
+    base: dict[str, object] = {
+        "vm_pu": [1.045],
+        "kp_pu_per_kw": [[4.7e-4, 5.6e-4]],
+        "kq_pu_per_kvar": [[0.0, 1.6e-4]],
+        "dkp_pu_per_kw": [[2.0e-4, 5.7e-4]],
+        "dkq_pu_per_kvar": [[0.0, 1.3e-3]],
+        "p_meas_kw": [10.0, 20.0],
+        "q_meas_kvar": [0.0, 0.0],
+        "p_mpp_kw": [10.0, 20.0],
+        "v_min_pu": 0.96,
+        "v_max_pu": 1.04,
+    }
+    base.update(kw)
+    return ControlInputs(**base)  # type: ignore[arg-type]
+
+
+def test_sign_prior_alone_does_not_act() -> None:
+    """Hand case `interval_contains_zero_*` with the nominal floor off: the sign-cut worst
+    case of a curtailment is flat (no effect), so nothing is curtailed: the floor is needed."""
+    inputs = ControlInputs(
+        vm_pu=[1.045],
+        kp_pu_per_kw=[[5.6e-4]],
+        kq_pu_per_kvar=[[0.0]],
+        dkp_pu_per_kw=[[5.7e-4]],
+        p_meas_kw=[20.0],
+        q_meas_kvar=[0.0],
+        p_mpp_kw=[20.0],
+        v_min_pu=0.96,
+        v_max_pu=1.04,
+    )
+    alone = RobustController([PV1], 1, nominal_floor=False).solve(inputs)
+    assert alone.status == "optimal_with_slack"
+    assert alone.p_kw[0] == pytest.approx(20.0, abs=1e-2)  # interior point: ~1e-3 kW here
+    assert alone.slack_pu[0] == pytest.approx(0.005, abs=1e-9)
+    both = RobustController([PV1], 1).solve(inputs)
+    assert both.p_kw[0] == pytest.approx(20.0 - 0.005 / 5.6e-4, abs=1e-5)
+
+
+def test_robust_acts_first_with_the_plant_whose_effect_is_known() -> None:
+    """Issue 9 in two plants: the paper's box freezes PV2 (its curtailment may raise the
+    voltage in the worst case) and cannot meet the limit with PV1 alone. The defaults
+    curtail PV1 fully (each kW provably lowers B09 by >= 2.7e-4 pu) and then PV2/Q until
+    the nominal prediction is at the limit."""
+    paper = RobustController([PV1, PV2], 1, sign_prior=False, nominal_floor=False)
+    old = paper.solve(_issue9_inputs())
+    assert old.status == "optimal_with_slack"
+    assert old.p_kw[1] == pytest.approx(20.0, abs=1e-3) and old.q_kvar[1] == pytest.approx(0)
+    assert old.predicted_vm_pu[0] > 1.04 + 1e-4  # not even the nominal prediction is met
+    new = RobustController([PV1, PV2], 1).solve(_issue9_inputs())
+    assert new.status == "optimal_with_slack"  # no setpoint *provably* meets the limit
+    assert new.p_kw[0] == pytest.approx(0.0, abs=1e-4)
+    assert new.predicted_vm_pu[0] == pytest.approx(1.04, abs=1e-9)
+    assert new.nominal_slack_pu is not None and new.nominal_slack_pu[0] == pytest.approx(0)
+    # 4.7e-3 pu from PV1, the remaining 3e-4 pu from PV2's P and Q (KKT split)
+    dp2, q2 = new.p_kw[1] - 20.0, new.q_kvar[1]
+    assert 5.6e-4 * dp2 + 1.6e-4 * q2 == pytest.approx(-3e-4, abs=1e-9)
+    assert q2 / dp2 == pytest.approx(1.6e-4 / 5.6e-4, rel=1e-3)
+    # and the worst case is better than doing nothing: 1.045 − 10·(4.7e-4 − 2e-4)
+    assert new.slack_pu[0] == pytest.approx(0.005 - 10 * 2.7e-4, abs=1e-8)
+    nonrobust = RobustController([PV1, PV2], 1, xi=0.0).solve(_issue9_inputs())
+    assert nonrobust.status == "optimal" and nonrobust.p_kw[0] > 1.0  # spreads the effort
+
+
+def test_sign_conflicts_are_counted_and_logged_once(caplog: pytest.LogCaptureFixture) -> None:
+    """An interval entirely below 0 contradicts the prior: its plain interval is used."""
+    ctrl = RobustController([PV1, PV2], 2)
+    bad = _inputs(kq_pu_per_kvar=[[4.0e-4, -5.0e-4], [3.0e-4, 5.0e-4]])
+    with caplog.at_level(logging.WARNING):
+        first = ctrl.solve(bad)
+        second = ctrl.solve(bad)
+    assert first.sign_conflicts == 1 and second.sign_conflicts == 1
+    assert ctrl.sign_conflict_cycles == 2
+    assert caplog.text.count("entirely negative") == 1
+    assert ctrl.solve(_inputs()).sign_conflicts == 0
+    # with the plain interval for that coefficient, the result is the prior-free one there
+    plain = RobustController([PV1, PV2], 2, sign_prior=False).solve(bad)
+    np.testing.assert_allclose(first.p_kw, plain.p_kw, atol=1e-4)
+    np.testing.assert_allclose(first.q_kvar, plain.q_kvar, atol=1e-4)
+
+
+def test_sign_prior_only_where_there_is_an_uncertainty_set() -> None:
+    """Nodes with ξ = 0 predict with the estimate as given (a negative one included);
+    protected nodes with the estimate moved into the cut interval."""
+    kq = [[4.0e-4, -1.0e-4], [3.0e-4, -1.0e-4]]  # PV2's Kq: −1e-4 ± 1e-4 → [0, 0]
+    inputs = _inputs(kq_pu_per_kvar=kq, q_meas_kvar=[0.0, 2.0])
+    res = RobustController([PV1, PV2], 2, xi=[0.0, 4.0]).solve(inputs)
+    dp = res.p_kw - inputs.p_meas_kw
+    dq = res.q_kvar - inputs.q_meas_kvar
+    raw = inputs.vm_pu + inputs.kp_pu_per_kw @ dp + inputs.kq_pu_per_kvar @ dq
+    assert res.predicted_vm_pu[0] == pytest.approx(raw[0], abs=1e-12)
+    cut = inputs.vm_pu[1] + inputs.kp_pu_per_kw[1] @ dp  # PV2's Kq moved to 0
+    assert res.predicted_vm_pu[1] == pytest.approx(cut, abs=1e-12)
+    assert abs(dq[1]) > 1e-3  # so the two differ
+
+
+def test_issue9_options_validated() -> None:
+    with pytest.raises(ConfigError) as info:
+        RobustController(
+            [PV1],
+            1,
+            sign_prior="yes",
+            nominal_floor=1,
+            nominal_weight=0.5,  # type: ignore[arg-type]
+        )
+    joined = " ".join(info.value.problems)
+    for word in ("sign_prior", "nominal_floor", "nominal_weight"):
+        assert word in joined
+    assert not RobustController([PV1], 1, xi=0.0).nominal_floor  # nothing to floor at ξ = 0

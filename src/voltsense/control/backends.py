@@ -180,6 +180,7 @@ class CvxpyBackend:
         *,
         xi: FloatArray,
         penalty: float,
+        nominal_penalty: float | None = None,
         capability: Literal["soc", "polygon"],
         n_sides: int,
         solver: SolverName,
@@ -218,7 +219,16 @@ class CvxpyBackend:
         self.prot_nodes = prot_nodes
         self.box_nodes = box_nodes
         has_y = bool(mr or mb)
+        nom_nodes = np.flatnonzero(xi > 0) if nominal_penalty is not None else np.zeros(0, int)
 
+        # half-widths above / below the nominal, per node kind: {"box"|"budget": (up, down)}
+        def halfwidths(kind: str, rows: int, cols: int) -> tuple[Any, Any]:
+            return (
+                cp.Parameter((rows, cols), nonneg=True, name=f"{kind}_up"),
+                cp.Parameter((rows, cols), nonneg=True, name=f"{kind}_down"),
+            )
+
+        self._hw: dict[str, tuple[Any, Any]] = {}
         p = cp.Variable(n, name="p_kw")
         dp = cp.Variable(n, name="dp_kw")
         s = cp.Variable(m, name="s_mpu")
@@ -227,26 +237,16 @@ class CvxpyBackend:
         change = self.kp @ dp  # [pu]
         objective = cp.sum_squares(p - self.p_mpp) + (penalty / c) * cp.sum(s)
         aux: Any = 0.0
-        prot_r: Any = None
-        prot_box: Any = None
+        # worst-case push of each term, upwards and downwards: [(node kind, expression)]
+        prot_up: Any = 0.0
+        prot_lo: Any = 0.0
+        terms: list[tuple[Any, Any, str, int]] = []  # (y⁺, y⁻, name, count) per variable kind
         if has_y:
-            yp = cp.Variable(n, name="yp_kw")
-            cons.append(cp.abs(dp) <= yp)
-            aux = cp.sum(yp)
-        if mb:
-            self.dkp_box = cp.Parameter((mb, n), nonneg=True, name="dkp_box")
-            prot_box = c * (self.dkp_box @ yp)
-        if mr:
-            self.dkp = cp.Parameter((mr, n), nonneg=True, name="dkp")
-            z = cp.Variable(mr, name="z_mpu")
-            gp = cp.Variable((mr, n), name="gp_mpu")
-            prot_r = cp.multiply(xi_r, z) + cp.sum(gp, axis=1)
-            cons += [
-                z[:, None] + gp >= cp.multiply(c * self.dkp, cp.reshape(yp, (1, n), order="C")),
-                z >= 0,
-                gp >= 0,
-            ]
-            aux = aux + cp.sum(z) + cp.sum(gp)
+            ypp = cp.Variable(n, nonneg=True, name="yp_plus_kw")
+            ypm = cp.Variable(n, nonneg=True, name="yp_minus_kw")
+            cons += [dp <= ypp, -dp <= ypm]
+            aux = cp.sum(ypp) + cp.sum(ypm)
+            terms.append((ypp, ypm, "p", n))
         self._q: Any = None
         if nq:
             self.kq = cp.Parameter((m, nq), name="kq")
@@ -269,31 +269,61 @@ class CvxpyBackend:
                     cons.append(np.cos(angles) * pq[k] + np.sin(angles) * q[k] <= s_kva[j] * factor)
             objective = objective + cp.sum_squares(q)
             if has_y:
-                yq = cp.Variable(nq, name="yq_kvar")
-                cons.append(cp.abs(dq) <= yq)
-                aux = aux + cp.sum(yq)
-            if mb:
-                self.dkq_box = cp.Parameter((mb, nq), nonneg=True, name="dkq_box")
-                prot_box = prot_box + c * (self.dkq_box @ yq)
-            if mr:
-                self.dkq = cp.Parameter((mr, nq), nonneg=True, name="dkq")
-                gq = cp.Variable((mr, nq), name="gq_mpu")
-                prot_r = prot_r + cp.sum(gq, axis=1)
-                cons += [
-                    z[:, None] + gq
-                    >= cp.multiply(c * self.dkq, cp.reshape(yq, (1, nq), order="C")),
-                    gq >= 0,
-                ]
-                aux = aux + cp.sum(gq)
+                yqp = cp.Variable(nq, nonneg=True, name="yq_plus_kvar")
+                yqm = cp.Variable(nq, nonneg=True, name="yq_minus_kvar")
+                cons += [dq <= yqp, -dq <= yqm]
+                aux = aux + cp.sum(yqp) + cp.sum(yqm)
+                terms.append((yqp, yqm, "q", nq))
+        if mb:
+            box_up: Any = 0.0
+            box_lo: Any = 0.0
+            for y_plus, y_minus, kind, cols in terms:
+                up, down = self._hw[f"box_{kind}"] = halfwidths(f"box_{kind}", mb, cols)
+                box_up = box_up + c * (up @ y_plus + down @ y_minus)
+                box_lo = box_lo + c * (down @ y_plus + up @ y_minus)
+            prot_up = prot_up + select_box @ box_up
+            prot_lo = prot_lo + select_box @ box_lo
+        if mr:
+            for side in ("up", "lo"):
+                z = cp.Variable(mr, nonneg=True, name=f"z_{side}_mpu")
+                total: Any = cp.multiply(xi_r, z)
+                aux = aux + cp.sum(z)
+                for y_plus, y_minus, kind, cols in terms:
+                    if side == "up":
+                        up, down = self._hw[f"budget_{kind}"] = halfwidths(
+                            f"budget_{kind}", mr, cols
+                        )
+                    else:
+                        up, down = self._hw[f"budget_{kind}"]
+                    first, second = (up, down) if side == "up" else (down, up)
+                    g = cp.Variable((mr, cols), nonneg=True, name=f"g{kind}_{side}_mpu")
+                    row_plus = cp.reshape(y_plus, (1, cols), order="C")
+                    row_minus = cp.reshape(y_minus, (1, cols), order="C")
+                    cons.append(
+                        z[:, None] + g
+                        >= c * (cp.multiply(first, row_plus) + cp.multiply(second, row_minus))
+                    )
+                    total = total + cp.sum(g, axis=1)
+                    aux = aux + cp.sum(g)
+                if side == "up":
+                    prot_up = prot_up + select @ total
+                else:
+                    prot_lo = prot_lo + select @ total
         upper = c * (self.vm + change - self.v_max) - s
         lower = c * (self.v_min - self.vm - change) - s
-        if mr:
-            upper = upper + select @ prot_r
-            lower = lower + select @ prot_r
-        if mb:
-            upper = upper + select_box @ prot_box
-            lower = lower + select_box @ prot_box
-        cons += [upper <= 0, lower <= 0]
+        cons += [upper + prot_up <= 0, lower + prot_lo <= 0]
+        if len(nom_nodes):
+            assert nominal_penalty is not None
+            # in units of 1/weight mpu (cost per unit = the robust slack's), as in the
+            # standard form: OSQP stalls on the huge multiplier of s_nom >= 0 otherwise
+            weight = nominal_penalty / penalty
+            s_nom = cp.Variable(len(nom_nodes), nonneg=True, name="s_nominal_scaled")
+            nominal = c * (self.vm + change)
+            cons += [
+                nominal[nom_nodes] - c * self.v_max[nom_nodes] <= s_nom / weight,
+                c * self.v_min[nom_nodes] - nominal[nom_nodes] <= s_nom / weight,
+            ]
+            objective = objective + (penalty / c) * cp.sum(s_nom)
         if has_y:
             objective = objective + AUX_COST * aux
         self.problem = cp.Problem(cp.Minimize(objective), cons)
@@ -317,19 +347,20 @@ class CvxpyBackend:
         self.v_max.value = v_max
         self.v_min.value = v_min
         self.kp.value = data.kp
-        if len(self.prot_nodes):
-            self.dkp.value = data.dkp[self.prot_nodes]
-        if len(self.box_nodes):
-            self.dkp_box.value = data.dkp[self.box_nodes]
         self.p_meas.value = data.p_meas_kw
         self.p_mpp.value = data.p_mpp_kw
         self.p_cap.value = np.minimum(data.p_mpp_kw, self.s_kva)
+        widths = {
+            "p": (data.kp_up, data.kp_down),
+            "q": (data.kq_up[:, self.q_plants], data.kq_down[:, self.q_plants]),
+        }
+        for key, (up, down) in self._hw.items():
+            kind, var = key.split("_")
+            nodes = self.box_nodes if kind == "box" else self.prot_nodes
+            up.value = widths[var][0][nodes]
+            down.value = widths[var][1][nodes]
         if self._q is not None:
             self.kq.value = data.kq[:, self.q_plants]
-            if len(self.prot_nodes):
-                self.dkq.value = data.dkq[self.prot_nodes][:, self.q_plants]
-            if len(self.box_nodes):
-                self.dkq_box.value = data.dkq[self.box_nodes][:, self.q_plants]
             self.q_meas.value = data.q_meas_kvar[self.q_plants]
         try:
             with warnings.catch_warnings(record=True) as caught:

@@ -3,7 +3,8 @@
 All share the :class:`~voltsense.control.types.Controller` protocol, so the loop treats
 them alike (same scenario, same sensors):
 
-- ``robust``: :class:`~voltsense.control.robust.RobustController` (default full box ``xi``).
+- ``robust``: :class:`~voltsense.control.robust.RobustController` (default full box ``xi``,
+  sign prior and nominal floor on).
 - ``nonrobust``: the same QP with ``xi = 0``.
 - ``oracle``: the same QP; the caller feeds the twin's true coefficients with zero
   half-widths (the controller cannot tell, so nothing differs here but the name).
@@ -41,7 +42,7 @@ _QP_OPTIONS = (
     "slack_tol_pu",
 )
 ALLOWED_OPTIONS: dict[str, tuple[str, ...]] = {
-    "robust": ("xi", *_QP_OPTIONS),
+    "robust": ("xi", "sign_prior", "nominal_floor", "nominal_weight", *_QP_OPTIONS),
     "nonrobust": _QP_OPTIONS,
     "oracle": _QP_OPTIONS,
     "local": ("settings", *LocalSettings.__dataclass_fields__),
@@ -106,10 +107,11 @@ def make_controller(
     n_meas : int
         Number of measured (constrained) nodes.
     **options
-        ``robust``: ``xi`` and the QP options of
-        :class:`~voltsense.control.robust.RobustController` (``penalty``, ``capability``,
-        ``n_sides``, ``formulation``, ``solver``, ``slack_tol_pu``); ``nonrobust`` and
-        ``oracle``: the QP options (``xi`` is fixed to 0); ``local``: ``settings`` (a
+        ``robust``: ``xi``, ``sign_prior``, ``nominal_floor``, ``nominal_weight`` and the QP
+        options of :class:`~voltsense.control.robust.RobustController` (``penalty``,
+        ``capability``, ``n_sides``, ``formulation``, ``solver``, ``slack_tol_pu``);
+        ``nonrobust`` and ``oracle``: the QP options (``xi`` is fixed to 0, so the
+        robust-only options would do nothing and are rejected); ``local``: ``settings`` (a
         :class:`~voltsense.control.local.LocalSettings` or mapping) or the individual
         :class:`LocalSettings` fields; ``none``: nothing.
 

@@ -4,6 +4,16 @@
 re-solved every cycle with new coefficients, half-widths, measurements and forecasts.
 ``xi = 0`` is the non-robust controller; the ``oracle`` is the same QP fed with the true
 coefficients and zero half-widths.
+
+Two additions to the paper's formulation keep the robust controller acting when the
+intervals are wide (issue 9; measured in ``docs/control.md``), both on by default:
+
+- ``sign_prior``: the coefficient intervals are cut at 0 (an injection never lowers a
+  voltage, :mod:`voltsense.control.uncertainty`), so a curtailment is never assumed to
+  raise the voltage;
+- ``nominal_floor``: the nominal (non-robust) prediction must meet the limits first, with a
+  penalty ``nominal_weight`` times the robust slack's; the robust constraints then hold as
+  far as any setpoint can make them.
 """
 
 from __future__ import annotations
@@ -12,7 +22,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,6 +38,7 @@ from voltsense.control.budget import protection
 from voltsense.control.local import LocalSettings
 from voltsense.control.standard_form import Capability, CycleData, StandardForm
 from voltsense.control.types import ControlInputs, PlantSpec, Setpoints, Status
+from voltsense.control.uncertainty import deviations, intervals
 from voltsense.errors import ConfigError, InputDataError
 
 __all__ = ["RobustController", "check_inputs_match", "predict_voltage"]
@@ -46,6 +57,16 @@ feasible provided the penalty exceeds the largest voltage-constraint multiplier,
 ``≈ 2·curtailment / K`` [kW²/pu]; 1e7 covers 25 kW of curtailment with ``K`` down to
 5e-6 pu/kW. When no setpoint can satisfy the limits, every plant whose coefficient helps
 by more than ``2·(p̂ − p)/penalty`` pu/kW is curtailed (fully, for realistic ``K``)."""
+
+
+DEFAULT_NOMINAL_WEIGHT = 1.0e3
+"""Cost of the nominal floor's slack relative to ``penalty`` [-].
+
+Large enough that the nominal violation is minimised first: the robust slack's pull
+against a curtailment is at most ``(ΔK − K̂)/K̂`` times the nominal's push per node (the
+plain box with an interval across 0; with the sign prior it is 0), and the tests check the
+order on random inputs; small enough (1e10 kW²/pu with the default penalty) for the
+interior-point solver's accuracy."""
 
 
 SNAP_KW = 1e-2
@@ -84,6 +105,16 @@ def check_inputs_match(
         raise InputDataError(f"{where}: " + "; ".join(problems))
 
 
+class _Evaluation(NamedTuple):
+    """The closed-form check of a solution (all (n_meas,) [pu], 0 at nodes left out)."""
+
+    predicted: FloatArray
+    protection_upper: FloatArray
+    protection_lower: FloatArray
+    slack: FloatArray
+    nominal_slack: FloatArray
+
+
 class RobustController:
     """Robust voltage control by PV curtailment and reactive power (Bertsimas–Sim QP).
 
@@ -109,6 +140,17 @@ class RobustController:
         OSQP needs ``capability="polygon"``.
     slack_tol_pu : float
         Violation above which a solution is reported ``optimal_with_slack`` [pu].
+    sign_prior : bool
+        Cut the coefficient intervals of the protected (``ξ > 0``) nodes at 0, where the
+        estimate allows (:mod:`voltsense.control.uncertainty`); the nominal there is the
+        estimate clipped into the cut interval. Nodes with ``ξ = 0`` use the estimates as
+        given.
+    nominal_floor : bool
+        At the protected nodes, also constrain the nominal prediction, with a slack that
+        costs ``nominal_weight · penalty``: the nominal violation is then never worse than
+        the non-robust controller's. No effect if every ``ξ`` is 0.
+    nominal_weight : float
+        See :data:`DEFAULT_NOMINAL_WEIGHT` (> 1).
     name : str
         Name reported by the controller (``"robust"``, ``"nonrobust"``, ``"oracle"``).
     """
@@ -127,6 +169,9 @@ class RobustController:
         formulation: Formulation = "direct",
         solver: SolverName = "clarabel",
         slack_tol_pu: float = 1e-6,
+        sign_prior: bool = True,
+        nominal_floor: bool = True,
+        nominal_weight: float = DEFAULT_NOMINAL_WEIGHT,
         name: str = "robust",
     ) -> None:
         where = f"controller {name!r}"
@@ -169,6 +214,15 @@ class RobustController:
             problems.append("solver='osqp' solves QPs only: use capability='polygon'")
         if not (isinstance(slack_tol_pu, int | float) and slack_tol_pu >= 0):
             problems.append(f"slack_tol_pu={slack_tol_pu!r} must be >= 0")
+        for flag, value in (("sign_prior", sign_prior), ("nominal_floor", nominal_floor)):
+            if not isinstance(value, bool | np.bool_):
+                problems.append(f"{flag}={value!r} must be True or False")
+        if not (
+            isinstance(nominal_weight, int | float)
+            and math.isfinite(nominal_weight)
+            and nominal_weight > 1
+        ):
+            problems.append(f"nominal_weight={nominal_weight!r} must be a finite number > 1")
         if problems:
             raise ConfigError(problems, source=where)
 
@@ -181,6 +235,13 @@ class RobustController:
         self.formulation: Formulation = formulation
         self.solver: SolverName = solver
         self.slack_tol_pu = float(slack_tol_pu)
+        self.sign_prior = bool(sign_prior)
+        self.nominal_floor = bool(nominal_floor) and bool(np.any(self.xi > 0))
+        self.nominal_weight = float(nominal_weight)
+        self.sign_conflict_cycles = 0
+        """Cycles so far in which some coefficient contradicted the sign prior."""
+        self._protected = self.xi > 0
+        nominal_penalty = self.penalty * self.nominal_weight if self.nominal_floor else None
         self._s_kva = np.array([p.s_kva for p in self.plants])
         self._zeta = np.array([p.zeta for p in self.plants])
         self._q_control = np.array([p.q_control for p in self.plants], dtype=bool)
@@ -191,6 +252,7 @@ class RobustController:
                 self.n_meas,
                 xi=self.xi,
                 penalty=self.penalty,
+                nominal_penalty=nominal_penalty,
                 capability=capability,
                 n_sides=n_sides,
             )
@@ -201,6 +263,7 @@ class RobustController:
                 self.n_meas,
                 xi=self.xi,
                 penalty=self.penalty,
+                nominal_penalty=nominal_penalty,
                 capability=capability,
                 n_sides=n_sides,
                 solver=solver,
@@ -210,7 +273,8 @@ class RobustController:
         return (
             f"RobustController(name={self.name!r}, n_pv={len(self.plants)}, n_meas={self.n_meas}, "
             f"xi={self.xi.tolist()}, capability={self.capability!r}, "
-            f"formulation={self.formulation!r}, solver={self.solver!r})"
+            f"formulation={self.formulation!r}, solver={self.solver!r}, "
+            f"sign_prior={self.sign_prior}, nominal_floor={self.nominal_floor})"
         )
 
     # ------------------------------------------------------------------ one cycle
@@ -228,7 +292,7 @@ class RobustController:
         """
         start = time.perf_counter()
         check_inputs_match(f"controller {self.name!r}", inputs, self.plants, self.n_meas)
-        data, dropped, problem = self._clean(inputs)
+        data, dropped, problem, conflicts = self._clean(inputs)
         if data is None:
             logger.warning("controller %s: invalid input: %s", self.name, problem)
             return self._no_solution(inputs, "invalid_input", problem, start, dropped)
@@ -237,26 +301,32 @@ class RobustController:
             logger.warning("controller %s: solver failed: %s", self.name, result.message)
             return self._no_solution(inputs, "solver_failed", result.message, start, dropped)
         p, q = self._project(result.p_kw, result.q_kvar, data.p_mpp_kw)
-        predicted, prot, slack = self._evaluate(data, p, q)
-        p, q, predicted, prot, slack = self._snap_to_mpp(data, p, q, predicted, prot, slack)
-        slack[~data.active] = 0.0
+        p, q, ev = self._snap_to_mpp(data, p, q, self._evaluate(data, p, q))
+        predicted = ev.predicted.copy()
         predicted[~data.active] = np.nan
-        status: Status = "optimal_with_slack" if slack.max() > self.slack_tol_pu else "optimal"
+        status: Status = "optimal_with_slack" if ev.slack.max() > self.slack_tol_pu else "optimal"
         return Setpoints(
             p_kw=p,
             q_kvar=q,
             status=status,
-            slack_pu=slack,
+            slack_pu=ev.slack,
             predicted_vm_pu=predicted,
-            protection_pu=prot,
+            protection_pu=ev.protection_upper,
             solve_ms=(time.perf_counter() - start) * 1e3,
             dropped_nodes=dropped,
             message=result.message,
+            protection_lower_pu=ev.protection_lower,
+            nominal_slack_pu=ev.nominal_slack,
+            sign_conflicts=conflicts,
         )
 
     # ------------------------------------------------------------------ helpers
-    def _clean(self, inputs: ControlInputs) -> tuple[CycleData | None, tuple[int, ...], str]:
-        """NaN handling: drop bad nodes, refuse bad plant data; clip negative forecasts."""
+    def _clean(self, inputs: ControlInputs) -> tuple[CycleData | None, tuple[int, ...], str, int]:
+        """NaN handling: drop bad nodes, refuse bad plant data; clip negative forecasts.
+
+        Also builds the coefficient intervals (sign prior at the protected nodes) and
+        returns the number of sign conflicts among the enforced coefficients.
+        """
         plant_arrays = {
             "p_meas_kw": inputs.p_meas_kw,
             "q_meas_kvar": np.where(self._q_control, inputs.q_meas_kvar, 0.0),
@@ -289,20 +359,46 @@ class RobustController:
                 list(dropped),
             )
         if bad_plants:
-            return None, dropped, "non-finite plant data: " + ", ".join(bad_plants)
+            return None, dropped, "non-finite plant data: " + ", ".join(bad_plants), 0
 
-        def zeroed(arr: FloatArray) -> FloatArray:
+        def zeroed(arr: FloatArray, columns: NDArray[np.bool_] | None = None) -> FloatArray:
             out = np.where(node_ok[:, None], arr, 0.0)
             out = np.where(np.isfinite(out), out, 0.0)
+            if columns is not None:
+                out = np.where(columns[None, :], out, 0.0)
             return np.asarray(out, dtype=np.float64)
 
+        kp, dkp = zeroed(inputs.kp_pu_per_kw), zeroed(inputs.dkp_pu_per_kw)
+        kq = zeroed(inputs.kq_pu_per_kvar, self._q_control)
+        dkq = zeroed(inputs.dkq_pu_per_kvar, self._q_control)
+        # the sign prior shapes the uncertainty sets, so only the protected nodes' rows
+        protected = self._protected[:, None]
+        ip = intervals(kp, dkp, sign_prior=self.sign_prior)
+        iq = intervals(kq, dkq, sign_prior=self.sign_prior)
+        conflicts = int(
+            np.count_nonzero(ip.conflicts & protected & node_ok[:, None])
+            + np.count_nonzero(iq.conflicts & protected & node_ok[:, None])
+        )
+        if conflicts:
+            self.sign_conflict_cycles += 1
+            log = logger.warning if self.sign_conflict_cycles == 1 else logger.debug
+            log(
+                "controller %s: %d coefficient interval(s) entirely negative, against the "
+                "physical sign (an injection raises the voltage): their plain intervals are "
+                "used (cycles with conflicts so far: %d; later ones are logged at DEBUG)",
+                self.name,
+                conflicts,
+                self.sign_conflict_cycles,
+            )
         p_mpp = np.maximum(inputs.p_mpp_kw, 0.0)
         data = CycleData(
             vm_pu=np.where(node_ok, inputs.vm_pu, 1.0),
-            kp=zeroed(inputs.kp_pu_per_kw),
-            kq=np.where(self._q_control[None, :], zeroed(inputs.kq_pu_per_kvar), 0.0),
-            dkp=zeroed(inputs.dkp_pu_per_kw),
-            dkq=np.where(self._q_control[None, :], zeroed(inputs.dkq_pu_per_kvar), 0.0),
+            kp=np.where(protected, ip.nominal, kp),
+            kq=np.where(protected, iq.nominal, kq),
+            kp_up=np.where(protected, ip.up, dkp),
+            kp_down=np.where(protected, ip.down, dkp),
+            kq_up=np.where(protected, iq.up, dkq),
+            kq_down=np.where(protected, iq.down, dkq),
             p_meas_kw=np.asarray(inputs.p_meas_kw, dtype=np.float64),
             q_meas_kvar=np.asarray(plant_arrays["q_meas_kvar"], dtype=np.float64),
             p_mpp_kw=p_mpp,
@@ -310,50 +406,51 @@ class RobustController:
             v_max_pu=np.where(node_ok, inputs.v_max_eff_pu, 2.0),
             active=node_ok,
         )
-        return data, dropped, ""
+        return data, dropped, "", conflicts
 
-    def _evaluate(
-        self, data: CycleData, p: FloatArray, q: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Nominal prediction, Bertsimas–Sim protection (closed form) and violation [pu]."""
+    def _evaluate(self, data: CycleData, p: FloatArray, q: FloatArray) -> _Evaluation:
+        """Nominal prediction, Bertsimas–Sim protections (closed form) and violations [pu]."""
         dp = p - data.p_meas_kw
         dq = np.where(self._q_control, q - data.q_meas_kvar, 0.0)
         predicted = predict_voltage(data.vm_pu, data.kp, data.kq, dp, dq)
-        deviation = np.concatenate([data.dkp * np.abs(dp), data.dkq * np.abs(dq)], axis=1)
-        prot = protection(deviation, self.xi)
+        up_p, lo_p = deviations(data.kp_up, data.kp_down, dp)
+        up_q, lo_q = deviations(data.kq_up, data.kq_down, dq)
+        both = np.stack(
+            [np.concatenate([up_p, up_q], axis=1), np.concatenate([lo_p, lo_q], axis=1)]
+        )
+        prot_up, prot_lo = protection(both, self.xi[None, :])
         slack = np.maximum(
             0.0,
-            np.maximum(predicted + prot - data.v_max_pu, data.v_min_pu - predicted + prot),
+            np.maximum(predicted + prot_up - data.v_max_pu, data.v_min_pu - predicted + prot_lo),
         )
+        nominal = np.maximum(0.0, np.maximum(predicted - data.v_max_pu, data.v_min_pu - predicted))
         slack[~data.active] = 0.0
-        return predicted, prot, slack
+        nominal[~data.active] = 0.0
+        return _Evaluation(predicted, prot_up, prot_lo, slack, nominal)
 
     def _snap_to_mpp(
-        self,
-        data: CycleData,
-        p: FloatArray,
-        q: FloatArray,
-        predicted: FloatArray,
-        prot: FloatArray,
-        slack: FloatArray,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        self, data: CycleData, p: FloatArray, q: FloatArray, ev: _Evaluation
+    ) -> tuple[FloatArray, FloatArray, _Evaluation]:
         """Put plants within ``SNAP_KW`` of their cap exactly on it, if that stays admissible.
 
         Where the voltage does not bind, the optimum is ``p = p̂`` with the bound
         ``p ≤ p̂`` active at a zero multiplier (no strict complementarity), which interior
         point methods approach only to ~1e-4..1e-3 kW. Moving those plants to the cap
-        lowers the objective; it is kept only if the robust violation does not grow.
+        lowers the objective; it is kept only if neither the robust nor the nominal
+        violation grows.
         """
         cap = np.minimum(data.p_mpp_kw, self._s_kva)
         near = (cap - p > 0) & (cap - p < SNAP_KW)
         if not near.any():
-            return p, q, predicted, prot, slack
+            return p, q, ev
         p_new = np.where(near, cap, p)
         p_new, q_new = self._project(p_new, q, data.p_mpp_kw)
-        pred_new, prot_new, slack_new = self._evaluate(data, p_new, q_new)
-        if np.all(slack_new <= slack + 1e-12):
-            return p_new, q_new, pred_new, prot_new, slack_new
-        return p, q, predicted, prot, slack
+        ev_new = self._evaluate(data, p_new, q_new)
+        if np.all(ev_new.slack <= ev.slack + 1e-12) and np.all(
+            ev_new.nominal_slack <= ev.nominal_slack + 1e-12
+        ):
+            return p_new, q_new, ev_new
+        return p, q, ev
 
     def _project(
         self, p: FloatArray, q: FloatArray, p_mpp: FloatArray

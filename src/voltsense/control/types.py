@@ -41,7 +41,9 @@ Status = Literal[
 
 ``optimal``: the voltage constraints (robust ones where ``xi > 0``) hold at the solution.
 ``optimal_with_slack``: no admissible setpoint satisfies them; the solution minimises the
-violation (reported in ``Setpoints.slack_pu``) and curtails what helps.
+violation (reported in ``Setpoints.slack_pu``) and curtails what helps. With the nominal
+floor (the robust controller's default) it first meets the nominal prediction where any
+setpoint can (``Setpoints.nominal_slack_pu``), then the robust constraints as well as it can.
 ``solver_failed`` / ``invalid_input``: no usable setpoints (``p_kw``/``q_kvar`` are NaN); the
 caller keeps the previous setpoints (fallback).
 ``passthrough``: the ``none`` and ``local`` controllers, which do not optimise.
@@ -258,13 +260,24 @@ class Setpoints:
         Nominal prediction ``v + K̂p Δp + K̂q Δq`` [pu] (NaN at nodes left out).
     protection_pu : (n_meas,)
         Bertsimas–Sim protection of each node's prediction at these setpoints [pu]: the
-        worst-case deviation of the uncertain terms within the budget ``xi``.
+        worst-case *upward* deviation of the uncertain terms within the budget ``xi``
+        (the one the upper limit is checked with).
     solve_ms : float
         Wall time of the whole ``solve`` call [ms].
     dropped_nodes : tuple of int
         Nodes left out of this cycle's constraints because of NaN inputs.
     message : str
         Human-readable detail (solver status on failure).
+    protection_lower_pu : (n_meas,) or None
+        The worst-case *downward* deviation (checked against the lower limit) [pu]; equal to
+        ``protection_pu`` for symmetric intervals. None: not computed (pass-through).
+    nominal_slack_pu : (n_meas,) or None
+        Violation of the enforced limits by the nominal prediction ``predicted_vm_pu``
+        [pu]; 0 where it is inside them. None: not computed (pass-through).
+    sign_conflicts : int
+        Coefficients whose whole interval was negative this cycle, against the physical
+        sign prior (they kept their plain interval); see
+        :mod:`voltsense.control.uncertainty`.
     """
 
     p_kw: FloatArray
@@ -276,6 +289,9 @@ class Setpoints:
     solve_ms: float
     dropped_nodes: tuple[int, ...] = ()
     message: str = ""
+    protection_lower_pu: FloatArray | None = None
+    nominal_slack_pu: FloatArray | None = None
+    sign_conflicts: int = 0
 
     @property
     def ok(self) -> bool:
