@@ -111,6 +111,8 @@ def control_figure(ok: pd.DataFrame, controllers: Sequence[str]) -> str:
             for c in controllers
         ]
         _boxes(ax, groups, label(col))
+        if col == "voltage.seconds_above_max":  # the uncontrolled day dwarfs the others
+            ax.set_yscale("symlog", linthresh=10.0)
         ax.set_title(label(col), fontsize=10)
     return _png(fig)
 
