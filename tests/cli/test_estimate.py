@@ -76,7 +76,15 @@ def test_reference_case(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert "duplicate timestamp (dropped): 4" in stdout and "Kp[B03,B03]" in stdout
 
     frame = pd.read_parquet(out / "coefficients.parquet")
-    assert list(frame.columns) == ["timestamp", "bus", "wrt_bus", "kind", "coef", "half_width"]
+    assert list(frame.columns) == [
+        "timestamp",
+        "bus",
+        "wrt_bus",
+        "kind",
+        "coef",
+        "half_width",
+        "identifiable",
+    ]
     assert str(frame["timestamp"].dt.tz) == "UTC"
     last = frame[frame["timestamp"] == frame["timestamp"].max()].set_index(
         ["bus", "kind", "wrt_bus"]

@@ -32,3 +32,15 @@ def test_estimate_bridges_the_control_samples_simulate_marks(tmp_path):
     # differenced white noise: the residuals' lag-1 autocorrelation is near -0.5 and whitened
     assert -0.6 < summary["options"]["residual_lag1_autocorrelation"] < -0.3
     assert summary["options"]["prewhiten_theta"] < -0.3
+    # the constant-power-factor loads L1 (B03) and L2 (B14): Kp, Kq not separately identifiable
+    flagged_buses = {c["wrt_bus"] for c in summary["not_identifiable_separately"]}
+    assert flagged_buses == {"B03", "B14"}
+    coefs = pd.read_parquet(out / "coefficients.parquet")
+    blocked = coefs[~coefs["identifiable"]]
+    assert set(blocked["wrt_bus"]) == {"B03", "B14"} and set(blocked["kind"]) == {"p", "q"}
+    combos = pd.read_parquet(out / "combinations.parquet")
+    assert set(combos["wrt_bus"]) == {"B03", "B14"}
+    assert (combos["half_width"] > 0).all()
+    # simulate reports the same combinations, scored against the twin
+    assert {c["wrt_bus"] for c in result.details["not_identifiable_separately"]} == flagged_buses
+    assert any(k.endswith(",B03]") for k in result.details["identifiable_combinations"])

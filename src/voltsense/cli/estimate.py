@@ -26,6 +26,11 @@ import pandas as pd
 
 from voltsense.errors import ConfigError, InputDataError
 from voltsense.estimation.defaults import DEFAULTS
+from voltsense.estimation.identifiability import (
+    CollinearPair,
+    collinear_injections,
+    combination_estimates,
+)
 from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
 from voltsense.estimation.regressors import FeatureLayout
 from voltsense.estimation.series import CoefficientSeries, track_coefficients
@@ -211,6 +216,7 @@ class EstimateOutcome:
 
     series: CoefficientSeries
     summary: dict[str, Any]
+    collinear: tuple[CollinearPair, ...] = ()
 
 
 def _not_identifiable(frame: pd.DataFrame) -> list[str]:
@@ -332,7 +338,20 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
     h_online, g_online = reg.H[n_seed:], reg.Gamma[n_seed:]
     if seeded.prewhitener is not None:
         h_online, g_online = seeded.prewhitener.apply(h_online, g_online, reg.contiguous[n_seed:])
-    seed_snapshot = (est.coef, est.half_width(args.confidence), est.noise_variance)
+    seed_snapshot = (
+        est.coef,
+        est.half_width(args.confidence),
+        est.noise_variance,
+        est.estimate_covariance,
+    )
+    collinear = collinear_injections(est.estimate_covariance, layout)
+    if collinear:
+        logger.warning(
+            "%s: Kp and Kq of %s are not identifiable separately (P and Q move together); "
+            "see combinations in the outputs",
+            rep.source,
+            ", ".join(c.wrt_bus for c in collinear),
+        )
 
     online = reg.n_samples - n_seed
     bar = None
@@ -362,6 +381,11 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         n_samples=np.concatenate([[n_seed], tracked.n_samples]).astype(np.int64),
         layout=layout,
         confidence=float(args.confidence),
+        covariance=(
+            None
+            if tracked.covariance is None
+            else np.concatenate([seed_snapshot[3][None], tracked.covariance])
+        ),
     )
     summary: dict[str, Any] = {
         "input": rep.as_dict(),
@@ -410,8 +434,17 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             "periods": len(tracked.timestamp),
         },
         "final": final_summary(series),
+        "not_identifiable_separately": [
+            {
+                "wrt_bus": c.wrt_bus,
+                "correlation": c.correlation,
+                "combination": f"Kp + {c.q_weight:.4g}·Kq",
+                "q_weight": c.q_weight,
+            }
+            for c in collinear
+        ],
     }
-    return EstimateOutcome(series=series, summary=summary)
+    return EstimateOutcome(series=series, summary=summary, collinear=collinear)
 
 
 def main_coefficients(series: CoefficientSeries) -> list[tuple[int, int]]:
@@ -490,11 +523,44 @@ def plot_main(series: CoefficientSeries, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def write_coefficients(series: CoefficientSeries, out: Path, fmt: str) -> Path:
-    """Write the long-form table; returns its path."""
-    frame = series.to_frame()
+def combinations_frame(
+    series: CoefficientSeries, collinear: tuple[CollinearPair, ...]
+) -> pd.DataFrame:
+    """Long form of the identifiable combinations ``Kp + t·Kq`` of the collinear buses:
+    ``timestamp, bus, wrt_bus, combination, q_weight, coef, half_width``."""
+    rows: list[dict[str, Any]] = []
+    if not collinear or series.covariance is None:
+        return pd.DataFrame(
+            columns=["timestamp", "bus", "wrt_bus", "combination", "q_weight", "coef", "half_width"]
+        )
+    lay = series.layout
+    for k, ts in enumerate(series.timestamp):
+        values, widths = combination_estimates(
+            series.coef[k],
+            series.covariance[k],
+            series.noise_variance[k],
+            collinear,
+            confidence=series.confidence,
+        )
+        for c_idx, pair in enumerate(collinear):
+            for i, bus in enumerate(lay.output_buses):
+                rows.append(
+                    {
+                        "timestamp": ts,
+                        "bus": bus,
+                        "wrt_bus": pair.wrt_bus,
+                        "combination": f"Kp{pair.q_weight:+.4g}Kq",
+                        "q_weight": pair.q_weight,
+                        "coef": values[c_idx, i],
+                        "half_width": widths[c_idx, i],
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def _write_table(frame: pd.DataFrame, out: Path, stem: str, fmt: str) -> Path:
     if fmt == "csv":
-        path = out / "coefficients.csv"
+        path = out / f"{stem}.csv"
         ts = frame["timestamp"]
         whole = bool((ts.dt.microsecond == 0).all() and (ts.dt.nanosecond == 0).all())
         frame["timestamp"] = ts.dt.strftime(
@@ -502,9 +568,26 @@ def write_coefficients(series: CoefficientSeries, out: Path, fmt: str) -> Path:
         )
         frame.to_csv(path, index=False, float_format="%.10g")
     else:
-        path = out / "coefficients.parquet"
+        path = out / f"{stem}.parquet"
         frame.to_parquet(path, index=False)
     return path
+
+
+def write_coefficients(
+    series: CoefficientSeries,
+    out: Path,
+    fmt: str,
+    collinear: tuple[CollinearPair, ...] = (),
+) -> Path:
+    """Write the long-form table (with an ``identifiable`` column); returns its path.
+
+    ``identifiable`` is False on the p and q rows of a bus whose Kp and Kq the data cannot
+    tell apart (:mod:`voltsense.estimation.identifiability`).
+    """
+    frame = series.to_frame()
+    blocked = {c.wrt_bus for c in collinear}
+    frame["identifiable"] = ~(frame["kind"].isin(["p", "q"]) & frame["wrt_bus"].isin(blocked))
+    return _write_table(frame, out, "coefficients", fmt)
 
 
 def summary_lines(summary: dict[str, Any], table: MeasurementTable) -> list[str]:
@@ -553,7 +636,12 @@ def run(args: argparse.Namespace) -> int:
     outcome = estimate_table(table, args)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    files = {"coefficients": write_coefficients(outcome.series, out, args.format).name}
+    files = {
+        "coefficients": write_coefficients(outcome.series, out, args.format, outcome.collinear).name
+    }
+    if outcome.collinear:
+        combos = combinations_frame(outcome.series, outcome.collinear)
+        files["combinations"] = _write_table(combos, out, "combinations", args.format).name
     if not args.no_plots:
         plot_main(outcome.series, out / "coefficients.png")
         files["plot"] = "coefficients.png"

@@ -46,6 +46,9 @@ class CoefficientSeries:
         Names of features and outputs.
     confidence : float
         Confidence of the intervals.
+    covariance : numpy.ndarray, shape (K, n_features, n_features), optional
+        The estimate's covariance up to ``σ²_i`` at each snapshot
+        (:attr:`RecursiveLeastSquares.estimate_covariance`).
     """
 
     timestamp: pd.DatetimeIndex
@@ -55,6 +58,7 @@ class CoefficientSeries:
     n_samples: NDArray[np.int64]
     layout: FeatureLayout
     confidence: float
+    covariance: NDArray[np.float64] | None = None
 
     def to_frame(self) -> pd.DataFrame:
         """Long form: ``timestamp, bus, wrt_bus, kind, coef, half_width``.
@@ -157,6 +161,7 @@ def track_coefficients(
     coef = np.empty((n_rep, estimator.n_features, estimator.n_outputs))
     hw = np.empty_like(coef)
     s2 = np.empty((n_rep, estimator.n_outputs))
+    cov = np.empty((n_rep, estimator.n_features, estimator.n_features))
     counts = np.zeros(n_rep, dtype=np.int64)
     for k in range(n_rep):
         a, b = int(bounds[k]), int(bounds[k + 1])
@@ -166,6 +171,7 @@ def track_coefficients(
         coef[k] = estimator.coef
         hw[k] = estimator.half_width(confidence)
         s2[k] = estimator.noise_variance
+        cov[k] = estimator.estimate_covariance
         if progress is not None:
             progress(b - a)
     return CoefficientSeries(
@@ -176,4 +182,5 @@ def track_coefficients(
         n_samples=counts,
         layout=layout,
         confidence=float(confidence),
+        covariance=cov,
     )

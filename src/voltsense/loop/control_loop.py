@@ -42,6 +42,11 @@ from voltsense.errors import ConfigError, VoltsenseError
 from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
 from voltsense.estimation.decoupling import Decoupling, decoupling_for
 from voltsense.estimation.defaults import DEFAULTS
+from voltsense.estimation.identifiability import (
+    CollinearPair,
+    collinear_injections,
+    combination_estimates,
+)
 from voltsense.estimation.pipeline import measurement_regressors
 from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.loop.window import MeasurementWindow
@@ -147,6 +152,9 @@ class CycleRecord:
         The controller's voltage slack (> 0: a violation it could not prevent) [pu].
     rls_updates : int
         1-s regressor rows fed to the estimator in this cycle.
+    combination_coef, combination_half_width : (n_pairs, n_out)
+        ``Kp + t·Kq`` of the buses whose Kp and Kq are not identifiable separately
+        (:attr:`ControlLoop.collinear`), and its half-width.
     """
 
     second: int
@@ -166,6 +174,8 @@ class CycleRecord:
     margin_lower_pu: FloatArray
     slack_pu: FloatArray
     rls_updates: int
+    combination_coef: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    combination_half_width: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
 @dataclass
@@ -288,6 +298,14 @@ class ControlLoop:
         self.setpoint_q_kvar = np.zeros(n_pv)
         self._last_valid_second: int | None = None
         self._margin_cache: tuple[FloatArray, FloatArray] | None = None
+        #: Buses whose Kp and Kq the seed could not tell apart (constant power factor).
+        self.collinear: tuple[CollinearPair, ...] = collinear_injections(
+            estimator.estimate_covariance, layout
+        )
+        self._combos: tuple[FloatArray, FloatArray] = (
+            np.zeros((0, layout.n_outputs)),
+            np.zeros((0, layout.n_outputs)),
+        )
 
     # -- data in ----------------------------------------------------------------------------
 
@@ -381,27 +399,31 @@ class ControlLoop:
     def _readout(self) -> tuple[Any, Any]:
         """Coefficients and half-widths in the power basis at the latest operating point."""
         est = self.estimator
+        conf = self.settings.confidence
         if not self.decoupling.active:
-            return (
-                self.layout.split(est.coef),
-                self.layout.split(est.half_width(self.settings.confidence)),
+            coef, cov = est.coef, est.estimate_covariance
+            hw = est.half_width(conf)
+        else:
+            view = self.window.since(self.window.rows_written - self.settings.period_s)
+            vm = self._latest(view.vm_pu)[1:]
+            p = self._latest(view.p_kw)
+            q = self._latest(view.q_kvar)[self._q_feature_col]
+            level = np.concatenate([p, q, np.zeros(1 if self.layout.slack_bus else 0)])
+            for j, o in enumerate(self.decoupling.feature_output):
+                if o >= 0:
+                    level[j] = level[j] / vm[o]
+            coef, hw, cov = self.decoupling.to_power(
+                est.coef,
+                est.estimate_covariance,
+                est.noise_variance,
+                level_iota=level,
+                vm_level_pu=vm,
+                confidence=conf,
             )
-        view = self.window.since(self.window.rows_written - self.settings.period_s)
-        vm = self._latest(view.vm_pu)[1:]
-        p = self._latest(view.p_kw)
-        q = self._latest(view.q_kvar)[self._q_feature_col]
-        level = np.concatenate([p, q, np.zeros(1 if self.layout.slack_bus else 0)])
-        for j, o in enumerate(self.decoupling.feature_output):
-            if o >= 0:
-                level[j] = level[j] / vm[o]
-        coef, hw, _ = self.decoupling.to_power(
-            est.coef,
-            est.estimate_covariance,
-            est.noise_variance,
-            level_iota=level,
-            vm_level_pu=vm,
-            confidence=self.settings.confidence,
-        )
+        if self.collinear:
+            self._combos = combination_estimates(
+                coef, cov, est.noise_variance, self.collinear, confidence=conf
+            )
         return self.layout.split(coef), self.layout.split(hw)
 
     def cycle(
@@ -495,6 +517,8 @@ class ControlLoop:
                 else np.zeros(n_out)
             ),
             rls_updates=n_updates,
+            combination_coef=self._combos[0].copy(),
+            combination_half_width=self._combos[1].copy(),
         )
 
     def _latest(self, values: FloatArray) -> FloatArray:

@@ -551,6 +551,43 @@ def estimation_metrics(coefficients: pd.DataFrame, *, confidence: float) -> dict
     return ordered
 
 
+def combination_metrics(
+    prep: Prepared,
+    loop: ControlLoop,
+    records: Sequence[CycleRecord],
+    truth: Sequence[tuple[int, Any]],
+    *,
+    confidence: float,
+) -> dict[str, Any]:
+    """RMSE, PICP, PINAW of each identifiable combination ``Kp + t·Kq`` against the twin's."""
+    out: dict[str, Any] = {}
+    if not loop.collinear or not records:
+        return out
+    lay = prep.layout
+    out_idx = prep.network.index(list(lay.output_buses))
+    est = np.array([r.combination_coef for r in records])
+    hw = np.array([r.combination_half_width for r in records])
+    if est.ndim != 3 or est.shape[1] != len(loop.collinear):
+        return out
+    for k, pair in enumerate(loop.collinear):
+        j = prep.network.index([pair.wrt_bus])[0]
+        true = np.array(
+            [
+                s.kp_pu_per_kw[out_idx, j] + pair.q_weight * s.kq_pu_per_kvar[out_idx, j]
+                for _, s in truth
+            ]
+        )
+        for i, bus in enumerate(lay.output_buses):
+            x_true, x_est, w = true[:, i], est[:, k, i], hw[:, k, i]
+            p = float(est_metrics.picp(x_true, x_est - w, x_est + w))
+            out[f"Kp{pair.q_weight:+.3g}Kq[{bus},{pair.wrt_bus}]"] = {
+                "rmse": float(est_metrics.rmse(x_true, x_est)),
+                "picp": p,
+                "pinaw": float(est_metrics.pinaw(x_est - w, x_est + w, x_true)),
+            }
+    return out
+
+
 def _result(
     prep: Prepared,
     name: str,
@@ -607,6 +644,17 @@ def _result(
     }
     details = {
         "scenario": sc.name,
+        "not_identifiable_separately": [
+            {
+                "wrt_bus": c.wrt_bus,
+                "correlation": c.correlation,
+                "combination": f"Kp + {c.q_weight:.4g}·Kq",
+            }
+            for c in loop.collinear
+        ],
+        "identifiable_combinations": combination_metrics(
+            prep, loop, records, truth, confidence=c.confidence
+        ),
         "fallback_reasons": dict(loop.counters.fallback_reasons),
         "controller_slack_cycles": int(np.sum(cycles["slack_max_pu"] > 1e-9)) if len(cycles) else 0,
         "rls_updates": loop.counters.rls_updates,

@@ -1,0 +1,136 @@
+"""Coefficients that the data cannot tell apart, and the combination they do determine.
+
+A load at a constant power factor moves its P and Q together (``Δq = tanφ·Δp``), so the data
+determine only ``Kp + tanφ·Kq`` of that bus, not ``Kp`` and ``Kq`` separately: their estimates
+are strongly anti-correlated (−0.99 for the default day's loads L1 and L2) and each alone has
+an interval 5–7 times wider than the combination's. An estimate in such a direction can sit
+several of its own standard errors away from the truth while the combination is right.
+
+:func:`collinear_injections` finds those buses from the estimate's covariance (shared by all
+outputs), and :func:`combination_estimates` gives the well-determined combination with its
+interval: the eigenvector of the smallest variance of the bus's 2×2 (Kp, Kq) covariance block,
+scaled to weight 1 on Kp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from voltsense.errors import InputDataError
+from voltsense.estimation.intervals import z_score
+from voltsense.estimation.regressors import FeatureLayout
+
+__all__ = [
+    "DEFAULT_CORRELATION_LIMIT",
+    "CollinearPair",
+    "collinear_injections",
+    "combination_estimates",
+]
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_CORRELATION_LIMIT = 0.95
+"""``|corr(K̂p, K̂q)|`` at or above which a bus's pair is reported as not identifiable
+separately (each interval then at least ``1/sqrt(1 − 0.95²) ≈ 3.2`` times the width it would
+have if the other coefficient were known)."""
+
+
+@dataclass(frozen=True)
+class CollinearPair:
+    """A bus whose ``Kp`` and ``Kq`` are not identifiable separately.
+
+    Attributes
+    ----------
+    wrt_bus : str
+        The injection bus.
+    p_feature, q_feature : int
+        Feature indices of its ``Δp`` and ``Δq``.
+    correlation : float
+        Correlation of the two estimates (the same for every output).
+    q_weight : float
+        ``t`` of the identifiable combination ``Kp + t·Kq`` (``≈ tanφ`` of the load).
+    """
+
+    wrt_bus: str
+    p_feature: int
+    q_feature: int
+    correlation: float
+    q_weight: float
+
+    @property
+    def name(self) -> str:
+        """``Kp+0.33Kq`` style label (the bus pair is added by the caller)."""
+        return f"Kp{self.q_weight:+.3g}Kq"
+
+
+def collinear_injections(
+    covariance: ArrayLike,
+    layout: FeatureLayout,
+    *,
+    correlation_limit: float = DEFAULT_CORRELATION_LIMIT,
+) -> tuple[CollinearPair, ...]:
+    """Buses of ``layout`` whose ``(Kp, Kq)`` estimates correlate beyond the limit.
+
+    Parameters
+    ----------
+    covariance : array_like, shape (n_features, n_features)
+        Covariance of the estimate up to the noise factor (e.g.
+        :attr:`RecursiveLeastSquares.estimate_covariance`).
+    layout : FeatureLayout
+    correlation_limit : float, default 0.95
+    """
+    c = np.asarray(covariance, dtype=float)
+    n = layout.n_features
+    if c.shape != (n, n):
+        raise InputDataError(f"collinear_injections: covariance {c.shape}, layout has {n}")
+    n_p = len(layout.p_buses)
+    out = []
+    for k, bus in enumerate(layout.q_buses):
+        if bus not in layout.p_buses:
+            continue
+        i, j = layout.p_buses.index(bus), n_p + k
+        block = c[np.ix_([i, j], [i, j])]
+        denom = float(np.sqrt(block[0, 0] * block[1, 1]))
+        if not (denom > 0 and np.all(np.isfinite(block))):
+            continue
+        rho = float(block[0, 1] / denom)
+        if abs(rho) < correlation_limit:
+            continue
+        _, u = np.linalg.eigh(0.5 * (block + block.T))
+        best = u[:, 0]
+        if abs(best[0]) < 1e-12:
+            continue
+        out.append(CollinearPair(bus, i, j, rho, float(best[1] / best[0])))
+    return tuple(out)
+
+
+def combination_estimates(
+    coef: ArrayLike,
+    covariance: ArrayLike,
+    noise_variance: ArrayLike,
+    pairs: tuple[CollinearPair, ...],
+    *,
+    confidence: float,
+) -> tuple[FloatArray, FloatArray]:
+    """``Kp + t·Kq`` of each pair for every output, and its half-width.
+
+    Returns
+    -------
+    coef, half_width : (n_pairs, n_outputs)
+    """
+    x = np.asarray(coef, dtype=float)
+    c = np.asarray(covariance, dtype=float)
+    s2 = np.maximum(np.asarray(noise_variance, dtype=float), 0.0)
+    z = z_score(confidence)
+    values = np.empty((len(pairs), x.shape[1]))
+    widths = np.empty_like(values)
+    for k, pair in enumerate(pairs):
+        w = np.zeros(x.shape[0])
+        w[pair.p_feature] = 1.0
+        w[pair.q_feature] = pair.q_weight
+        values[k] = w @ x
+        widths[k] = z * np.sqrt(max(float(w @ c @ w), 0.0) * s2)
+    return values, widths

@@ -1,0 +1,37 @@
+"""The collinearity detector: a constant-power-factor load's Kp and Kq are reported as one
+identifiable combination ``Kp + tanφ·Kq``; a bus whose P and Q move independently is not."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from voltsense.estimation import FeatureLayout, least_squares
+from voltsense.estimation.identifiability import collinear_injections, combination_estimates
+
+
+def test_constant_power_factor_load_is_flagged_with_its_tan_phi():
+    rng = np.random.default_rng(4)
+    n = 5000
+    tan_phi = 0.33
+    dp_load = rng.normal(0, 1.0, n)
+    dp_pv = rng.normal(0, 1.0, n)
+    dq_pv = rng.normal(0, 0.5, n)  # a four-quadrant plant: Q independent of P
+    h = np.column_stack([dp_load, dp_pv, tan_phi * dp_load + rng.normal(0, 0.01, n), dq_pv])
+    kp = np.array([[1.0e-3, 2.0e-3]])
+    kq = np.array([[0.4e-3, 0.6e-3]])
+    layout = FeatureLayout(output_buses=("X",), p_buses=("L", "PV"), q_buses=("L", "PV"))
+    x = layout.join(kp, kq)
+    g = h @ x + rng.normal(0, 1e-4, (n, 1))
+    ls = least_squares(h, g)
+    pairs = collinear_injections(ls.covariance, layout)
+    assert [p.wrt_bus for p in pairs] == ["L"]
+    assert abs(pairs[0].correlation) > 0.95
+    assert abs(pairs[0].q_weight - tan_phi) < 0.02
+    value, width = combination_estimates(
+        ls.coef, ls.covariance, ls.noise_variance, pairs, confidence=0.99
+    )
+    true = kp[0, 0] + pairs[0].q_weight * kq[0, 0]
+    assert abs(value[0, 0] - true) <= width[0, 0]
+    # the combination is pinned down far better than Kp alone
+    kp_width = 2.5758 * np.sqrt(ls.covariance[0, 0] * ls.noise_variance[0])
+    assert width[0, 0] < 0.2 * kp_width
