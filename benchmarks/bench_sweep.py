@@ -6,12 +6,15 @@ The sweep: controller ``nonrobust``, 8 seeds, a 4-hour midday window of the defa
 preparation: both days' inputs, the uncontrolled window, the LS seed). Runs per minute are
 counted over ``SweepSummary.run_s`` (first submission to last result: the cluster's start
 and the workers' imports left out) and over the whole call. The peer of the 2-worker figure
-is the 1-worker figure measured in the same run; target ratio >= 1.7 on 2 cores.
+is the 1-worker figure measured in the same run; target ratio >= 1.7 on 2 cores. Each line
+also says how many cores the workers got (their CPU seconds over the wall time) and the load
+average: on a machine shared with other work, 2 workers get less than 2 cores.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import random
 import resource
@@ -102,11 +105,16 @@ def _hand_started_cluster(workdir: Path, n_workers: int = 2) -> Iterator[str]:
 def _sweep(label: str, **kwargs: object) -> SweepSummary:
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         summary = run_sweep(_spec(), Path(tmp), progress=False, **kwargs)  # type: ignore[arg-type]
+        records = [json.loads(p.read_text()) for p in Path(tmp).glob("runs/*/run.json")]
     assert summary.failed == 0 and summary.done == len(SEEDS), summary
     whole = 60.0 * summary.done / summary.wall_s
+    # one controller per task: every run has its own preparation
+    cpu = sum(r["prepare_cpu_s"] + r["simulate_cpu_s"] for r in records)
     print(
         f"{label:<34} {summary.runs_per_minute:6.1f} runs/min over the runs "
-        f"({summary.run_s:5.1f} s), {whole:6.1f} runs/min whole call ({summary.wall_s:5.1f} s)",
+        f"({summary.run_s:5.1f} s), {whole:6.1f} runs/min whole call ({summary.wall_s:5.1f} s); "
+        f"workers used {cpu / summary.run_s:.2f} cores, {cpu / len(records):.1f} CPU s per run; "
+        f"load average {os.getloadavg()[0]:.1f}",
         flush=True,
     )
     return summary

@@ -68,7 +68,7 @@ def run_group(group: Group, out_dir: str, outputs: str) -> list[dict[str, Any]]:
             records[row.run_id] = rec
     if todo:
         started = _now()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             prep = prepare(group.scenario_ref, overrides=group.overrides)
         except Exception as exc:  # recorded with the runs; the sweep goes on
@@ -77,10 +77,10 @@ def run_group(group: Group, out_dir: str, outputs: str) -> list[dict[str, Any]]:
                 write_run_dir(out, row, rec)
                 records[row.run_id] = rec
         else:
-            prepare_s = time.perf_counter() - t0
+            prepare_s, prepare_cpu_s = time.perf_counter() - t0, time.process_time() - c0
             for row in todo:
                 started = _now()
-                t1 = time.perf_counter()
+                t1, c1 = time.perf_counter(), time.process_time()
                 try:
                     result = simulate(prep, row.controller)
                 except Exception as exc:  # recorded with the run; the sweep goes on
@@ -94,8 +94,10 @@ def run_group(group: Group, out_dir: str, outputs: str) -> list[dict[str, Any]]:
                     "error_type": None,
                     "error": None,
                     "outputs": outputs,
-                    "prepare_s": prepare_s,
+                    "prepare_s": prepare_s,  # [s] wall, shared by the group's runs
+                    "prepare_cpu_s": prepare_cpu_s,  # [s] CPU of this process
                     "simulate_s": time.perf_counter() - t1,
+                    "simulate_cpu_s": time.process_time() - c1,
                     "started_at": started,
                     "finished_at": _now(),
                     "host": socket.gethostname(),
