@@ -109,7 +109,7 @@ def _sweep(label: str, **kwargs: object) -> SweepSummary:
     assert summary.failed == 0 and summary.done == len(SEEDS), summary
     whole = 60.0 * summary.done / summary.wall_s
     # one controller per task: every run has its own preparation
-    cpu = sum(r["prepare_cpu_s"] + r["simulate_cpu_s"] for r in records)
+    cpu = sum(r["prepare_cpu_s"] + r["simulate_cpu_s"] + r["write_cpu_s"] for r in records)
     print(
         f"{label:<34} {summary.runs_per_minute:6.1f} runs/min over the runs "
         f"({summary.run_s:5.1f} s), {whole:6.1f} runs/min whole call ({summary.wall_s:5.1f} s); "
@@ -130,7 +130,12 @@ def _run_day_cpu() -> tuple[float, float]:
     return cpu, time.perf_counter() - wall0
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)  # run the finally blocks: stop the hand-started cluster
+
+
 def run() -> None:
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     print(
         f"sweep: nonrobust x {len(SEEDS)} seeds, window {WINDOW['time.duration_s'] / 3600:g} h, "
         f"light outputs; {os.cpu_count()} cores",

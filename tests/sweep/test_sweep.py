@@ -161,3 +161,17 @@ def test_cluster_options_are_checked(local_sweep, tmp_path):
         open_client(scheduler=address, timeout_s=1.0),
     ):
         pass
+
+
+def test_a_subset_of_a_finished_sweep_runs_nothing_and_lists_its_own_runs(local_sweep, tmp_path):
+    out = tmp_path / "subset"
+    shutil.copytree(local_sweep.out, out)
+    text = local_sweep.spec.read_text().replace('"nonrobust",', "")
+    assert text != local_sweep.spec.read_text()
+    subset = tmp_path / "subset.toml"
+    subset.write_text(text)
+    summary = run_sweep(load_spec(subset), out, progress=False)
+    assert summary.nothing_to_do and summary.skipped == 4
+    runs = read_runs(out)
+    assert len(runs) == 4 and set(runs["controller"]) == {"none"}
+    assert (out / "spec.toml").read_text() == text

@@ -48,6 +48,8 @@ def test_a_group_prepares_once_writes_each_run_and_skips_them_afterwards(tmp_pat
         assert metrics["controller"] == row.controller
         assert rec == read_record(tmp_path, row.run_id)
         assert rec["overrides"][-1] == "seed=7"
+        for key in ("prepare_cpu_s", "simulate_cpu_s", "write_cpu_s"):
+            assert 0 < rec[key] < 120
     assert not [p for p in (tmp_path / "runs").iterdir() if p.name.startswith(".tmp")]
     # A rerun of the task prepares nothing and returns the same records.
     again = run_group(group, str(tmp_path), "light")

@@ -161,8 +161,13 @@ def run_sweep(
                 del finished[rid]
     runs_path = out / RUNS_FILE
     groups = [g for g in spec.groups() if any(r.run_id not in finished for r in g.runs)]
+    spec_path = out / "spec.toml"
+    same_spec = spec_path.is_file() and spec_path.read_text(encoding="utf-8") == spec.text
     if not groups:
-        if not runs_path.is_file():
+        # the same sweep again touches nothing; another spec whose runs are all in DIR
+        # (a subset, say) gets its own spec.toml and runs.parquet
+        if not same_spec or not runs_path.is_file():
+            spec_path.write_text(spec.text, encoding="utf-8")
             write_runs_file(out, runs_frame(spec, finished, out))
         return SweepSummary(
             total=len(runs),
@@ -179,7 +184,7 @@ def run_sweep(
     from voltsense.sweep.task import run_group, warm_up
 
     clean_partial(out)
-    (out / "spec.toml").write_text(spec.text, encoding="utf-8")
+    spec_path.write_text(spec.text, encoding="utf-8")
     token = hashlib.sha256(f"{out}|{outputs}".encode()).hexdigest()[:8]
     lost: dict[str, dict[str, Any]] = {}
     n_done = n_failed = 0  # of this call's runs, counted when the last task is back

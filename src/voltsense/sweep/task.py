@@ -104,8 +104,11 @@ def run_group(group: Group, out_dir: str, outputs: str) -> list[dict[str, Any]]:
                     "pid": os.getpid(),
                 }
 
-                def write(folder: Path, result: Any = result) -> None:
+                def write(folder: Path, result: Any = result, rec: dict[str, Any] = rec) -> None:
+                    t2, c2 = time.perf_counter(), time.process_time()
                     write_run(folder, result, outputs=outputs)
+                    rec["write_s"] = time.perf_counter() - t2  # before run.json is written
+                    rec["write_cpu_s"] = time.process_time() - c2
 
                 write_run_dir(out, row, rec, write)
                 records[row.run_id] = rec
