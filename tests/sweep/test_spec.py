@@ -180,3 +180,21 @@ def test_parse_spec_from_python():
     assert {r.overrides[-1] for r in spec.runs()} == {"seed=3"}
     with pytest.raises(ConfigError, match=r"^<tuning>: "):
         parse_spec({"controllers": ["x"], "seeds": [1]}, source="<tuning>")
+
+
+def test_list_values_and_array_items_as_on_the_command_line():
+    spec = parse_spec(
+        {
+            "controllers": ["none"],
+            "seeds": [1],
+            "grid": {"pv.PV1.kwp": [15, 20], "measurement.pmu_buses": [["B01", "B11"], []]},
+        }
+    )
+    assert len(spec) == 4
+    assert spec.groups()[0].overrides == (
+        "pv.PV1.kwp=15",
+        'measurement.pmu_buses=["B01", "B11"]',
+        "seed=1",
+    )
+    with pytest.raises(ConfigError, match=r'grid\."pv\.PV9\.kwp": no item \'PV9\' in pv'):
+        parse_spec({"controllers": ["none"], "seeds": [1], "grid": {"pv.PV9.kwp": [1.0]}})

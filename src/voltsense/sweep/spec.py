@@ -75,7 +75,9 @@ class SeedRange:
 
 
 def toml_literal(value: Any) -> str:
-    """``value`` written as a TOML literal, the text ``--set KEY=VALUE`` takes."""
+    """``value`` written as a TOML literal on one line, the text ``--set KEY=VALUE`` takes."""
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_literal(v) for v in value) + "]"
     return tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
 
 
