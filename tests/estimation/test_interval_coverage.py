@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.signal import lfilter
 
 from voltsense.estimation import (
     RecursiveLeastSquares,
@@ -17,6 +18,7 @@ from voltsense.estimation import (
     seed_from_previous_period,
 )
 from voltsense.estimation.intervals import z_score
+from voltsense.estimation.prewhiten import lag1_autocorrelation
 from voltsense.metrics import picp
 
 N, K = 11, 6
@@ -122,3 +124,54 @@ def test_rls_sf_tracks_a_change_rls_f_mu1_does_not() -> None:
     f1.update(h[1000:], g[1000:])
     assert np.all(np.abs(sf.coef - x2) <= sf.half_width(0.99))
     assert np.abs(f1.coef - x2).max() > 0.05 * np.abs(x2).max()
+
+
+def _differenced(rng: np.random.Generator, n_rows: int, kind: str):
+    """Levels measured with white noise and regressed in first differences, as for the PMU
+    data: the residuals are MA(1) with lag-1 autocorrelation −0.5. ``kind`` sets how the
+    regressors move: ``steps`` (sparse jumps, like setpoints), ``ramps`` (persistent
+    increments, like PV under a clear sky) or ``noise`` (a constant measured with noise:
+    the regressor is differenced noise itself)."""
+    n_feat, n_out = 6, 3
+    scales = 10.0 ** rng.uniform(-2, 1, size=n_feat)
+    x = rng.normal(size=(n_feat, n_out)) * 1e-3 / scales[:, None]
+    shape = (n_rows + 1, n_feat)
+    if kind == "steps":
+        inc = rng.normal(size=shape) * scales * (rng.random(shape) < 0.2)
+    elif kind == "ramps":
+        inc = lfilter([1.0], [1.0, -0.95], rng.normal(size=shape), axis=0) * scales * 0.3
+    else:
+        inc = np.diff(rng.normal(size=(n_rows + 2, n_feat)), axis=0) * scales
+    levels = np.cumsum(inc, axis=0)
+    v = levels @ x + 1e-4 * rng.normal(size=(n_rows + 1, n_out))
+    return np.diff(levels, axis=0), np.diff(v, axis=0), x
+
+
+@settings(max_examples=2, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), kind=st.sampled_from(["steps", "ramps", "noise"]))
+def test_intervals_are_calibrated_under_ma1_residuals(seed: int, kind: str) -> None:
+    """With the residuals' lag-1 correlation carried exactly (``residual_correlation``), the
+    standardised errors over many noise draws have an RMS near 1 whatever the regressors
+    do; the white-noise formula is far off for ramps (too wide) and noise (too narrow)."""
+    rng = np.random.default_rng(seed)
+    z_ma1, z_white = [], []
+    for _ in range(20):
+        h, g, x = _differenced(rng, 1200, kind)
+        chain = np.ones(h.shape[0], dtype=bool)
+        chain[0] = False
+        first = least_squares(h[:400], g[:400])
+        rho = lag1_autocorrelation(g[:400] - h[:400] @ first.coef, chain[:400])
+        assert -0.6 < rho < -0.4
+        for options, out in (
+            ({"residual_correlation": float(np.clip(rho, -0.5, 0.5)), "contiguous": chain[:400]},
+             z_ma1),
+            ({}, z_white),
+        ):  # fmt: skip
+            est = seed_from_previous_period(h[:400], g[:400], method="sf", **options).estimator
+            est.update(h[400:], g[400:], contiguous=chain[400:])
+            out.append((est.coef - x) / (est.half_width(0.99) / Z99))
+    rms = float(np.sqrt(np.mean(np.square(z_ma1))))
+    assert 0.85 <= rms <= 1.15, rms
+    if kind != "steps":  # steps: consecutive increments are uncorrelated, both formulas agree
+        white = float(np.sqrt(np.mean(np.square(z_white))))
+        assert abs(white - 1.0) > 0.15, white

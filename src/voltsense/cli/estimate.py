@@ -147,9 +147,18 @@ def register(subparsers: Any) -> None:
         f"the forgetting (default {DEFAULTS.drift:g}; docs/estimation.md)",
     )
     parser.add_argument(
-        "--no-prewhiten",
-        action="store_true",
-        help="do not whiten the MA(1) residuals of first differences",
+        "--prewhiten",
+        action=argparse.BooleanOptionalAction,
+        default=DEFAULTS.prewhiten,
+        help="whiten the MA(1) residuals of first differences before RLS "
+        f"(default {'on' if DEFAULTS.prewhiten else 'off'})",
+    )
+    parser.add_argument(
+        "--ma1-intervals",
+        action=argparse.BooleanOptionalAction,
+        default=DEFAULTS.ma1_intervals,
+        help="intervals exact under the MA(1) residuals of first differences "
+        f"(default {'on' if DEFAULTS.ma1_intervals else 'off'}; docs/estimation.md)",
     )
     parser.add_argument(
         "--no-slack-regressor",
@@ -330,7 +339,8 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         tau_max=args.tau_max,
         noise_window=noise_window,
         relative_regularization=args.regularization,
-        prewhiten=not args.no_prewhiten,
+        prewhiten=args.prewhiten,
+        ma1_intervals=args.ma1_intervals,
         drift=args.drift,
     )
     two = seeded.two_stage
@@ -369,6 +379,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             every=every,
             confidence=args.confidence,
             progress=bar.update if bar is not None else None,
+            contiguous=reg.contiguous[n_seed:],
         )
     finally:
         if bar is not None:
@@ -410,6 +421,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             "deadband": list(args.deadband),
             "drift": args.drift,
             "prewhiten_theta": seeded.theta,
+            "residual_correlation": est.residual_correlation,
             "residual_lag1_autocorrelation": seeded.rho1,
             "control_samples_bridged": reg.n_bridged,
         },

@@ -154,9 +154,15 @@ def seed_estimator(
     regularization: float = DEFAULTS.regularization,
     relative_regularization: float = DEFAULTS.relative_regularization,
     prewhiten: bool = DEFAULTS.prewhiten,
+    ma1_intervals: bool = DEFAULTS.ma1_intervals,
     drift: float = DEFAULTS.drift,
 ) -> Seeded:
-    """Seed an RLS estimator on ``reg`` (its rows ``rows``; default all), whitened."""
+    """Seed an RLS estimator on ``reg`` (its rows ``rows``; default all).
+
+    With ``ma1_intervals`` the lag-1 autocorrelation of the seed's LS residuals becomes the
+    estimator's ``residual_correlation`` (exact intervals under MA(1) noise); with
+    ``prewhiten`` the rows are whitened instead (then the correlation is not used).
+    """
     sl = rows if rows is not None else slice(None)
     h, g, contiguous = reg.H[sl], reg.Gamma[sl], reg.contiguous[sl].copy()
     if contiguous.size:
@@ -181,6 +187,9 @@ def seed_estimator(
     if prewhiten:
         white = Prewhitener(ma1_theta(rho1), reg.layout.n_features, reg.layout.n_outputs)
         h, g = white.apply(h, g, contiguous)
+    elif ma1_intervals and np.isfinite(rho1):
+        options["residual_correlation"] = float(np.clip(rho1, -0.5, 0.5))
+        options["contiguous"] = contiguous
     two = seed_from_previous_period(
         h,
         g,

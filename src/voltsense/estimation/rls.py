@@ -105,6 +105,7 @@ _OPTIONS = (
     "feature_scale",
     "covariance_limit",
     "drift",
+    "residual_correlation",
 )
 
 
@@ -148,6 +149,11 @@ class RecursiveLeastSquares:
         for RLS-F): 0 counts the noise alone, 1 makes the covariance equal ``P`` (the
         Kalman-filter view of forgetting). The coefficients do move with the operating
         point, so a small share keeps the intervals calibrated (docs/estimation.md).
+    residual_correlation : float, default 0
+        Lag-1 autocorrelation ``ρ`` of the noise of consecutive rows, in ``[−0.5, 0.5]``
+        (first differences of white sensor noise: −0.5). The estimate's covariance then
+        carries the cross term of consecutive noises exactly (see :meth:`update`'s
+        ``contiguous``), which the white-noise formula gets wrong in both directions.
 
     Raises
     ------
@@ -171,6 +177,7 @@ class RecursiveLeastSquares:
         feature_scale: ArrayLike | None = None,
         covariance_limit: float = DEFAULT_COVARIANCE_LIMIT,
         drift: float = 0.0,
+        residual_correlation: float = 0.0,
         **unknown: Any,
     ) -> None:
         where = "RecursiveLeastSquares"
@@ -219,6 +226,11 @@ class RecursiveLeastSquares:
         drift_share = float(drift)
         if not (math.isfinite(drift_share) and drift_share >= 0.0):
             problems.append(f"{where}: drift={drift!r} must be a finite number >= 0")
+        rho = float(residual_correlation)
+        if not (math.isfinite(rho) and -0.5 <= rho <= 0.5):
+            problems.append(
+                f"{where}: residual_correlation={residual_correlation!r} must lie in [-0.5, 0.5]"
+            )
 
         d = np.ones(n) if feature_scale is None else np.asarray(feature_scale, dtype=float).copy()
         if d.shape != (n,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
@@ -266,6 +278,8 @@ class RecursiveLeastSquares:
         self.noise_window = window
         self.covariance_limit = limit
         self.drift = drift_share
+        self.residual_correlation = rho
+        self._g_prev: NDArray[np.float64] | None = None  # last gain (scaled), for the MA(1) term
         self._d = d
         self._x = np.ascontiguousarray(x * d[:, None])
         self._p = np.ascontiguousarray(p)
@@ -304,9 +318,15 @@ class RecursiveLeastSquares:
         """
         return self._q / np.outer(self._d, self._d)
 
-    def set_estimate_covariance(self, covariance: ArrayLike) -> None:
+    def set_estimate_covariance(
+        self, covariance: ArrayLike, *, last_gain: ArrayLike | None = None
+    ) -> None:
         """Start :attr:`estimate_covariance` at ``covariance`` (original units), e.g. the LS
-        seed's ``(HᵀH)⁻¹`` when the estimator's own ``P₀`` was clipped into bounds."""
+        seed's ``(HᵀH)⁻¹`` when the estimator's own ``P₀`` was clipped into bounds.
+
+        ``last_gain`` (original units): ``Cov(X̃, n_last)/σ²`` of the seed, for the
+        residual-correlation term of the next row (the LS seed's ``(HᵀH)⁻¹ h_lastᵀ``).
+        """
         c = np.asarray(covariance, dtype=float)
         if c.shape != (self.n_features, self.n_features) or not np.all(np.isfinite(c)):
             raise ConfigError(
@@ -314,6 +334,7 @@ class RecursiveLeastSquares:
                 f"{self.n_features}) matrix, got {c.shape}"
             )
         self._q = np.ascontiguousarray(0.5 * (c + c.T) * np.outer(self._d, self._d))
+        self._g_prev = None if last_gain is None else np.asarray(last_gain, float) * self._d
 
     @property
     def scaled_covariance(self) -> NDArray[np.float64]:
@@ -362,7 +383,9 @@ class RecursiveLeastSquares:
         return cast(NDArray[np.float64], np.linalg.eigvalsh(self._p))
 
     # ------------------------------------------------------------------ updating
-    def update(self, h: ArrayLike, gamma: ArrayLike) -> NDArray[np.float64]:
+    def update(
+        self, h: ArrayLike, gamma: ArrayLike, *, contiguous: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
         """Process one sample or a block of samples, in order.
 
         Parameters
@@ -371,6 +394,9 @@ class RecursiveLeastSquares:
             Regressor row(s).
         gamma : array_like, shape (n_outputs,) or (m, n_outputs)
             Output row(s).
+        contiguous : array_like of bool, shape () or (m,), optional
+            Whether each row's noise follows the previous row's (the difference chain is
+            unbroken), for the ``residual_correlation`` term; default True for every row.
 
         Returns
         -------
@@ -397,9 +423,16 @@ class RecursiveLeastSquares:
                 f"({hb.shape[0]}, {self.n_outputs}) to match h, got {g_arr.shape}"
             )
         gb = g_arr.reshape(hb.shape[0], self.n_outputs)
+        cont = (
+            np.ones(hb.shape[0], dtype=bool)
+            if contiguous is None
+            else np.broadcast_to(np.asarray(contiguous, dtype=bool), (hb.shape[0],))
+        )
         if single:
+            if not cont[0]:
+                self._g_prev = None
             return self._run_one(h_arr / self._d, gb[0])
-        return self._run(hb / self._d, gb)
+        return self._run(hb / self._d, gb, cont)
 
     def _run_one(self, hr: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
         """One row, with less per-call overhead than a block of one (same arithmetic)."""
@@ -411,10 +444,12 @@ class RecursiveLeastSquares:
         e = g - hr @ x
         if not (math.isfinite(s) and math.isfinite(float(e @ e))):
             self.n_skipped += 1
+            self._g_prev = None
             return np.full(self.n_outputs, np.nan)
         if not s > 0.0:
             self._repair("non-positive innovation factor")
             self.n_skipped += 1
+            self._g_prev = None
             return np.full(self.n_outputs, np.nan)
         x += k[:, None] * (e * (1.0 / s))
         s_q = self._propagate(hr, k * (1.0 / s))
@@ -449,7 +484,9 @@ class RecursiveLeastSquares:
             self._check_positive_definite()
         return e
 
-    def _run(self, hs: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _run(
+        self, hs: NDArray[np.float64], g: NDArray[np.float64], cont: NDArray[np.bool_]
+    ) -> NDArray[np.float64]:
         rows = hs.shape[0]
         res = np.full((rows, self.n_outputs), np.nan)
         if rows == 0:
@@ -471,13 +508,18 @@ class RecursiveLeastSquares:
         tau_min = self.tau_min
         limit = self.covariance_limit
         trace = float(diag.sum())  # RLS-F: tracked exactly enough for the guard
+        previous = -2
         for i in idx.tolist():
+            if not cont[i] or i != previous + 1:
+                self._g_prev = None  # chain broken (or a row skipped): no noise cross term
+            previous = i
             hr = hs[i]
             k = p @ hr
             s = float(hr @ k) + (mu if is_f else 1.0)
             if not (s > 0.0 and isfinite(s)):
                 self._repair("non-positive innovation factor")
                 self.n_skipped += 1
+                previous = -2
                 trace = float(diag.sum())
                 continue
             e = g[i] - hr @ x
@@ -517,16 +559,26 @@ class RecursiveLeastSquares:
         q = self._q
         w = q @ hr
         hqh = float(hr @ w)
+        var = 1.0 + hqh
         # (I − g hᵀ) Q (I − g hᵀ)ᵀ + g gᵀ = Q − g wᵀ − w gᵀ + (hᵀQh + 1) g gᵀ
         q -= gain[:, None] * w
         q -= w[:, None] * gain
         q += (hqh + 1.0) * (gain[:, None] * gain)
+        if self.residual_correlation and self._g_prev is not None:
+            # MA(1) noise: Cov(X̃_{t−1}, n_t)/σ² = ρ g_{t−1}; it enters e_t and X̃_t.
+            c = self.residual_correlation * self._g_prev
+            hc = float(hr @ c)
+            var -= 2.0 * hc
+            ac = c - gain * hc  # (I − g hᵀ) c
+            q += ac[:, None] * gain
+            q += gain[:, None] * ac
+        self._g_prev = gain.copy()
         if self.drift:
             if self.method == "sf":
                 q.reshape(-1)[:: self.n_features + 1] += self.drift * self.tau_min
             else:
                 q += (self.drift * (1.0 / self.forgetting - 1.0)) * self._p
-        return 1.0 + hqh
+        return max(var, 1e-12)
 
     def _selective_forgetting_exact(self) -> None:
         """Apply the SF eigenvalue map through an eigendecomposition of ``P̄`` (in place)."""
@@ -592,6 +644,8 @@ class RecursiveLeastSquares:
         new.__dict__.update(self.__dict__)
         for name in ("_d", "_x", "_p", "_q", "_buf", "_buf_sum"):
             setattr(new, name, getattr(self, name).copy())
+        if self._g_prev is not None:
+            new._g_prev = self._g_prev.copy()
         if self._s2_init is not None:
             new._s2_init = self._s2_init.copy()
         return new
@@ -614,6 +668,8 @@ class RecursiveLeastSquares:
             "noise_window": self.noise_window,
             "covariance_limit": self.covariance_limit,
             "drift": self.drift,
+            "residual_correlation": self.residual_correlation,
+            "last_gain_scaled": None if self._g_prev is None else self._g_prev.tolist(),
             "feature_scale": self._d.tolist(),
             "coef_scaled": self._x.tolist(),
             "covariance_scaled": self._p.tolist(),
@@ -688,6 +744,7 @@ class RecursiveLeastSquares:
             noise_window=int(state["noise_window"]),
             covariance_limit=float(state["covariance_limit"]),
             drift=float(state.get("drift", 0.0)),
+            residual_correlation=float(state.get("residual_correlation", 0.0)),
             feature_scale=state["feature_scale"],
             **kwargs,
         )
@@ -705,6 +762,8 @@ class RecursiveLeastSquares:
         except ValueError as exc:
             raise ConfigError(f"RLS state: array of the wrong size ({exc})") from exc
         est._q = np.ascontiguousarray(q)
+        g_prev = state.get("last_gain_scaled")
+        est._g_prev = None if g_prev is None else np.asarray(g_prev, dtype=float).reshape(n)
         est._buf = buf
         est._buf_sum = np.array(state["noise_sum"], dtype=float).reshape(m)
         est._buf_pos = int(state["noise_position"])

@@ -103,6 +103,7 @@ def track_coefficients(
     every: pd.Timedelta | str = "30s",
     confidence: float = 0.99,
     progress: Callable[[int], None] | None = None,
+    contiguous: ArrayLike | None = None,
     **unknown: Any,
 ) -> CoefficientSeries:
     """Update ``estimator`` with ``(H, Gamma)`` and snapshot it at every period end.
@@ -124,13 +125,19 @@ def track_coefficients(
         Confidence of the half-widths.
     progress : callable, optional
         Called with the number of rows processed after each period.
+    contiguous : array_like of bool, shape (M,), optional
+        Passed to :meth:`RecursiveLeastSquares.update` (the difference chain's continuity).
 
     Returns
     -------
     CoefficientSeries
     """
     if unknown:
-        reject_unknown("track_coefficients", unknown, ["layout", "every", "confidence", "progress"])
+        reject_unknown(
+            "track_coefficients",
+            unknown,
+            ["layout", "every", "confidence", "progress", "contiguous"],
+        )
     period = pd.Timedelta(every)
     if period <= pd.Timedelta(0):
         raise ConfigError(f"track_coefficients: every={every!r} must be positive")
@@ -149,6 +156,11 @@ def track_coefficients(
             f"{layout.n_outputs} outputs, the estimator {estimator.n_features} × "
             f"{estimator.n_outputs}"
         )
+    chain = None if contiguous is None else np.asarray(contiguous, dtype=bool).reshape(-1)
+    if chain is not None and chain.shape[0] != h.shape[0]:
+        raise InputDataError(
+            f"track_coefficients: {chain.shape[0]} contiguous flags for {h.shape[0]} rows"
+        )
     ends = times.ceil(period)
     codes = ends.asi8
     if codes.size and np.any(np.diff(codes) < 0):
@@ -166,7 +178,7 @@ def track_coefficients(
     for k in range(n_rep):
         a, b = int(bounds[k]), int(bounds[k + 1])
         before = estimator.n_updates
-        estimator.update(h[a:b], g[a:b])
+        estimator.update(h[a:b], g[a:b], contiguous=None if chain is None else chain[a:b])
         counts[k] = estimator.n_updates - before
         coef[k] = estimator.coef
         hw[k] = estimator.half_width(confidence)

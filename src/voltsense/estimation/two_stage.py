@@ -86,6 +86,8 @@ def seed_from_previous_period(
     tau_max: float | None = None,
     noise_window: int = 300,
     drift: float = 0.0,
+    residual_correlation: float = 0.0,
+    contiguous: ArrayLike | None = None,
     feature_scale: Literal["auto"] | ArrayLike = "auto",
     feature_names: Sequence[str] | None = None,
     **unknown: Any,
@@ -107,8 +109,12 @@ def seed_from_previous_period(
         feature scale (``= r·Σ_t h_tj²`` for the RMS scale; a column without any
         excitation gets the median scale). 1e-6 keeps a collinear or unexcited seed
         solvable at negligible bias.
-    forgetting, tau_min, tau_max, noise_window, drift
+    forgetting, tau_min, tau_max, noise_window, drift, residual_correlation
         Passed to :class:`RecursiveLeastSquares`.
+    contiguous : array_like of bool, shape (M,), optional
+        Whether each seed row's noise follows the previous row's (default: all but the
+        first). With ``residual_correlation`` ``ρ`` the seed's covariance is the exact
+        ``(HᵀH)⁻¹ Hᵀ Ω H (HᵀH)⁻¹`` of LS under MA(1) noise (``Ω`` tridiagonal in ``ρ``).
     feature_scale : "auto" or array_like, default "auto"
         ``"auto"``: :func:`feature_scale_from` on ``H``.
     feature_names : sequence of str, optional
@@ -138,6 +144,8 @@ def seed_from_previous_period(
                 "tau_max",
                 "noise_window",
                 "drift",
+                "residual_correlation",
+                "contiguous",
                 "feature_scale",
                 "feature_names",
             ],
@@ -187,8 +195,21 @@ def seed_from_previous_period(
         initial_noise_variance=noise if np.all(np.isfinite(noise)) else None,
         noise_window=noise_window,
         drift=drift,
+        residual_correlation=residual_correlation,
         feature_scale=d,
         **options,
     )
-    est.set_estimate_covariance(ls.covariance)
+    cov = ls.covariance
+    last_gain = None
+    rho = float(residual_correlation)
+    if rho and h.shape[0] > 1:
+        c = np.ones(h.shape[0], dtype=bool) if contiguous is None else np.asarray(contiguous)
+        c = c.astype(bool).copy()
+        c[0] = False
+        k = np.flatnonzero(c)
+        r1 = h[k].T @ h[k - 1]  # Σ h_t h_{t−1}ᵀ over contiguous pairs
+        cov = cov + rho * cov @ (r1 + r1.T) @ cov
+        cov = 0.5 * (cov + cov.T)
+        last_gain = ls.covariance @ h[-1]
+    est.set_estimate_covariance(cov, last_gain=last_gain)
     return TwoStageSeed(estimator=est, seed=ls, feature_scale=d)

@@ -378,15 +378,15 @@ class ControlLoop:
         )
         if reg.n_samples:
             h, g = reg.H, reg.Gamma
+            contiguous = reg.contiguous.copy()
+            contiguous[0] = (
+                self._last_pair_end is not None
+                and int(sec[reg.start_index[0]]) == self._last_pair_end
+            )
             if self.prewhitener is not None:
-                contiguous = reg.contiguous.copy()
-                contiguous[0] = (
-                    self._last_pair_end is not None
-                    and int(sec[reg.start_index[0]]) == self._last_pair_end
-                )
                 h, g = self.prewhitener.apply(h, g, contiguous)
             self._last_pair_end = int(sec[reg.index[-1]])
-            self.estimator.update(h, g)
+            self.estimator.update(h, g, contiguous=contiguous)
         # keep only control samples that can still be inside a future chain
         horizon = int(sec[-1])
         self._control_seconds = [c for c in self._control_seconds if c >= horizon]

@@ -451,7 +451,12 @@ class EstimationSettings:
     )
     prewhiten: bool = _key(
         DEFAULTS.prewhiten,
-        "whiten the MA(1) residuals of first differences (calibrated intervals)",
+        "whiten the MA(1) residuals of first differences before the estimator",
+    )
+    ma1_intervals: bool = _key(
+        DEFAULTS.ma1_intervals,
+        "intervals exact under the MA(1) residuals of first differences (lag-1 correlation "
+        "from the seed)",
     )
     drift: float = _key(
         DEFAULTS.drift,

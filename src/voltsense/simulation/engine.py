@@ -213,6 +213,7 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         noise_window=scenario.control.window_s,
         regularization=est.regularization,
         prewhiten=est.prewhiten,
+        ma1_intervals=est.ma1_intervals,
         drift=est.drift,
     )
     return Prepared(
