@@ -100,13 +100,18 @@ def run(args: argparse.Namespace) -> int:
     import os
 
     from voltsense.simulation.engine import prepare, simulate_many
-    from voltsense.simulation.outputs import comparison_table, write_all, write_run
+    from voltsense.simulation.outputs import (
+        check_outputs,
+        comparison_table,
+        write_all,
+        write_run,
+    )
 
+    outputs = check_outputs(getattr(args, "outputs", "full"))  # demo passes no --outputs
     prep = prepare(args.scenario, overrides=args.overrides)
     names = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
     workers = args.workers if getattr(args, "workers", None) else (os.cpu_count() or 1)
     results = simulate_many(prep, names, workers=workers, progress=_progress(args.quiet))
-    outputs = getattr(args, "outputs", "full")
     if args.controller == "all":
         write_all(args.out, results, outputs=outputs)
         print(comparison_table(results).to_string(index=False, float_format="{:.4g}".format))

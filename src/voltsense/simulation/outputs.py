@@ -130,7 +130,7 @@ def write_run(
     out: Path,
     result: SimulationResult,
     *,
-    outputs: str = "full",
+    outputs: Outputs = "full",
     comparison: pd.DataFrame | None = None,
     comparison_png: Path | None = None,
 ) -> list[Path]:
@@ -180,7 +180,7 @@ def write_all(
     results: Mapping[str, SimulationResult],
     *,
     main: str = "robust",
-    outputs: str = "full",
+    outputs: Outputs = "full",
 ) -> list[Path]:
     """``--controller all``: each run in ``out/<controller>/``, the comparison and the main
     controller's report, figures and metrics at the top of ``out``.

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from voltsense.errors import ConfigError
-from voltsense.simulation.result import OUTPUTS
+from voltsense.simulation.result import OUTPUTS, Outputs
 from voltsense.sweep.spec import SweepSpec, load_spec
 from voltsense.sweep.store import (
     RUNS_FILE,
@@ -111,7 +111,7 @@ def run_sweep(
     *,
     scheduler: str | None = None,
     workers: int | None = None,
-    outputs: str = "light",
+    outputs: Outputs = "light",
     progress: bool = True,
     retry_failed: bool = False,
 ) -> SweepSummary:

@@ -16,6 +16,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from voltsense.simulation.result import Outputs
 from voltsense.sweep.spec import Group, RunRow
 from voltsense.sweep.store import read_record, record_of, write_run_dir
 
@@ -47,7 +48,7 @@ def _failure(row: RunRow, exc: BaseException, *, stage: str, started: str) -> di
     }
 
 
-def run_group(group: Group, out_dir: str, outputs: str) -> list[dict[str, Any]]:
+def run_group(group: Group, out_dir: str, outputs: Outputs) -> list[dict[str, Any]]:
     """Run the controllers of ``group`` that are not finished in ``out_dir``.
 
     Returns the records (``run.json`` content) of every run of the group, finished before or
