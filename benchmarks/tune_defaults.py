@@ -10,8 +10,9 @@ line per candidate. The rule that picks a candidate (:func:`choose`) is written 
 the numbers are seen: fewest days where robust spends more time above the limit than
 non-robust, then fewest days above 60 s, then the least curtailment.
 
-``evaluation`` runs the defaults with the robust, non-robust and oracle controllers on the
-evaluation days (:data:`EVALUATION`: seeds 1-20, never used for tuning) and prints the tables
+``evaluation`` runs the defaults with the robust and non-robust controllers on the evaluation
+days (:data:`EVALUATION`: seeds 1-20, never used for tuning), and the oracle on the first five
+seeds, and prints the tables
 of docs/estimation.md and docs/control.md: voltage and curtailment per controller, the days
 where robust fails (with the reason), and the estimation metrics (median and worst PICP,
 PINAW, RMSE of the paper's four coefficients and the plants' own).
@@ -170,7 +171,11 @@ def _estimation_table(runs: pd.DataFrame) -> pd.DataFrame:
 
 
 def evaluation(out: Path, workers: int | None) -> int:
-    runs = sweep(EVALUATION, ["robust", "nonrobust", "oracle"], {}, out, workers)
+    runs = sweep(EVALUATION, ["robust", "nonrobust"], {}, out, workers)
+    # the oracle (true coefficients, no uncertainty) on the first five seeds: what a perfect
+    # estimate would give on the same days, to tell estimation from the 30-s period
+    oracle_days = {**EVALUATION, "seeds": {"start": EVALUATION["seeds"]["start"], "count": 5}}
+    runs = pd.concat([runs, sweep(oracle_days, ["oracle"], {}, out / "oracle", workers)])
     failed = runs[runs["status"] != "ok"]
     if len(failed):
         print(f"{len(failed)} runs failed:")
@@ -178,6 +183,8 @@ def evaluation(out: Path, workers: int | None) -> int:
     per = {}
     for name in ("robust", "nonrobust", "oracle"):
         r = _by_day(runs, name)
+        if not len(r):
+            continue
         per[name] = {
             "days": len(r),
             "median s above": np.median(r[ABOVE]),
@@ -189,12 +196,16 @@ def evaluation(out: Path, workers: int | None) -> int:
     print(pd.DataFrame(per).T.to_string(float_format=lambda x: f"{x:.3g}"))
     r, n = _by_day(runs, "robust"), _by_day(runs, "nonrobust")
     days = r.index.intersection(n.index)
-    bad = [d for d in days if r.loc[d, ABOVE] > 60 or r.loc[d, ABOVE] > n.loc[d, ABOVE]]
-    print(f"\nrobust worse than nonrobust or above 60 s on {len(bad)} of {len(days)} days:")
+    bad = [d for d in days if r.loc[d, ABOVE] > 60]
+    o = _by_day(runs, "oracle")
+    worse = [d for d in days if r.loc[d, ABOVE] > n.loc[d, ABOVE]]
+    print(f"\nrobust worse than nonrobust on {len(worse)} of {len(days)} days: {worse}")
+    print(f"robust above 60 s on {len(bad)} of {len(days)} days:")
     for d in bad:
+        oracle = f", oracle {o.loc[d, ABOVE]:.0f} s" if d in o.index else ""
         print(
-            f"  {d}: robust {r.loc[d, ABOVE]:.0f} s, nonrobust {n.loc[d, ABOVE]:.0f} s, "
-            f"max {r.loc[d, 'voltage.max_pu']:.4f} pu, no control "
+            f"  {d}: robust {r.loc[d, ABOVE]:.0f} s, nonrobust {n.loc[d, ABOVE]:.0f} s"
+            f"{oracle}, max {r.loc[d, 'voltage.max_pu']:.4f} pu, no control "
             f"{r.loc[d, 'voltage_no_control.seconds_above_max']:.0f} s"
         )
     print("\nestimation (robust runs):")

@@ -58,18 +58,6 @@ class Decoupling:
         cols = np.flatnonzero(fo >= 0)
         return cols, fo[cols]
 
-    def apply(self, features: ArrayLike, vm_out_pu: ArrayLike) -> FloatArray:
-        """``x / |v|`` for the decoupled features of ``features`` (T, n_features) [kW/pu].
-
-        ``vm_out_pu`` (T, n_outputs) are the measured output voltages of the same rows.
-        """
-        x = np.array(features, dtype=float)
-        v = np.asarray(vm_out_pu, dtype=float)
-        cols, outs = self._mask()
-        if cols.size:
-            x[:, cols] = x[:, cols] / v[:, outs]
-        return x
-
     def basis_matrix(
         self, coef_iota: ArrayLike, level_iota: ArrayLike, vm_level_pu: ArrayLike
     ) -> FloatArray:

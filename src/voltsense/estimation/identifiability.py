@@ -60,11 +60,6 @@ class CollinearPair:
     correlation: float
     q_weight: float
 
-    @property
-    def name(self) -> str:
-        """``Kp+0.33Kq`` style label (the bus pair is added by the caller)."""
-        return f"Kp{self.q_weight:+.3g}Kq"
-
 
 def collinear_injections(
     covariance: ArrayLike,
