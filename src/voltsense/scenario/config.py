@@ -395,7 +395,7 @@ class ControlSettings:
         "learned", "tighten the limits by a margin learned from recent voltage changes"
     )
     margin_quantile: float = _key(
-        0.99, "quantile of one-period voltage changes", lo=0, hi=1, lo_open=True, hi_open=True
+        0.995, "quantile of one-period voltage changes", lo=0, hi=1, lo_open=True, hi_open=True
     )
     margin_window_s: int = _key(3600, "history the margin is learned from", lo=1, unit="s")
     margin_max_pu: float = _key(0.01, "largest margin", lo=0, unit="pu")
