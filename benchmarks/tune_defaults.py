@@ -11,8 +11,8 @@ the numbers are seen: fewest days where robust spends more time above the limit 
 non-robust, then fewest days above 60 s, then the least curtailment.
 
 ``evaluation`` runs the defaults with the robust and non-robust controllers on the evaluation
-days (:data:`EVALUATION`: seeds 1-20, never used for tuning), and the oracle on the first five
-seeds, and prints the tables
+days (:data:`EVALUATION`: seeds 1-20, never used for tuning), and with ``--oracle-seeds N``
+the oracle on the first N seeds, and prints the tables
 of docs/estimation.md and docs/control.md: voltage and curtailment per controller, the days
 where robust fails (with the reason), and the estimation metrics (median and worst PICP,
 PINAW, RMSE of the paper's four coefficients and the plants' own).
@@ -170,12 +170,14 @@ def _estimation_table(runs: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).T
 
 
-def evaluation(out: Path, workers: int | None) -> int:
+def evaluation(out: Path, workers: int | None, oracle_seeds: int = 0) -> int:
     runs = sweep(EVALUATION, ["robust", "nonrobust"], {}, out, workers)
-    # the oracle (true coefficients, no uncertainty) on the first five seeds: what a perfect
-    # estimate would give on the same days, to tell estimation from the 30-s period
-    oracle_days = {**EVALUATION, "seeds": {"start": EVALUATION["seeds"]["start"], "count": 5}}
-    runs = pd.concat([runs, sweep(oracle_days, ["oracle"], {}, out / "oracle", workers)])
+    if oracle_seeds:
+        # the oracle (true coefficients, no uncertainty) on the first seeds: what a perfect
+        # estimate would give on the same days, to tell estimation from the 30-s period
+        seeds = {"start": EVALUATION["seeds"]["start"], "count": oracle_seeds}
+        oracle_days = {**EVALUATION, "seeds": seeds}
+        runs = pd.concat([runs, sweep(oracle_days, ["oracle"], {}, out / "oracle", workers)])
     failed = runs[runs["status"] != "ok"]
     if len(failed):
         print(f"{len(failed)} runs failed:")
@@ -218,9 +220,14 @@ def main(argv: list[str]) -> int:
     parser.add_argument("stage", choices=["tuning", "evaluation"])
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument(
+        "--oracle-seeds", type=int, default=0, help="evaluation: also the oracle on N seeds"
+    )
     args = parser.parse_args(argv)
     out = args.out or Path("out") / args.stage
-    return tuning(out, args.workers) if args.stage == "tuning" else evaluation(out, args.workers)
+    if args.stage == "tuning":
+        return tuning(out, args.workers)
+    return evaluation(out, args.workers, args.oracle_seeds)
 
 
 if __name__ == "__main__":

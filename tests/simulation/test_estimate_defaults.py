@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 
 import pandas as pd
-import pytest
 
 from voltsense.cli.main import main
 from voltsense.estimation.defaults import DEFAULTS
@@ -30,12 +29,11 @@ def test_estimate_bridges_the_control_samples_simulate_marks(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["options"]["control_samples_bridged"] == len(cycles)
     assert summary["options"]["deadband"] == [DEFAULTS.deadband_rel, DEFAULTS.deadband_kw]
-    # differenced white noise: the residuals' lag-1 autocorrelation is near -0.5, and the
-    # intervals carry it
+    # differenced white noise: the residuals' lag-1 autocorrelation is near -0.5; by default
+    # the rows are whitened with the MA(1) root of it
+    assert DEFAULTS.prewhiten
     assert -0.6 < summary["options"]["residual_lag1_autocorrelation"] < -0.3
-    assert summary["options"]["residual_correlation"] == pytest.approx(
-        summary["options"]["residual_lag1_autocorrelation"]
-    )
+    assert summary["options"]["prewhiten_theta"] < -0.3
     # the constant-power-factor loads L1 (B03) and L2 (B14): Kp, Kq not separately identifiable
     flagged_buses = {c["wrt_bus"] for c in summary["not_identifiable_separately"]}
     assert flagged_buses == {"B03", "B14"}

@@ -35,13 +35,13 @@ class EstimatorDefaults:
         Leave the sample each control decision was computed from out of the difference
         chain (closed-loop identification, see :func:`build_regressors`).
     prewhiten : bool
-        Whiten the MA(1) residuals of first differences before the estimator (see
-        :mod:`voltsense.estimation.prewhiten`); off: measured too wide where the noise is
-        the only error (``θ`` at its clip), see docs/estimation.md.
+        Whiten the MA(1) residuals of first differences before the estimator (GLS, see
+        :mod:`voltsense.estimation.prewhiten`): on the tuning days it gave better estimates
+        at the same calibration (docs/estimation.md).
     ma1_intervals : bool
-        Carry the lag-1 correlation of consecutive residuals (first differences of white
-        noise) in the estimate's covariance exactly (``RecursiveLeastSquares``,
-        ``residual_correlation``), with ``ρ`` from the seed's residuals.
+        Without prewhitening: carry the lag-1 correlation of consecutive residuals in the
+        estimate's covariance exactly (``RecursiveLeastSquares``, ``residual_correlation``),
+        with ``ρ`` from the seed's residuals.
     drift : float
         Random-walk allowance of the coefficients in the interval covariance, as a share of
         the estimator's forgetting (:class:`RecursiveLeastSquares`, ``drift``).
@@ -59,7 +59,7 @@ class EstimatorDefaults:
     deadband_kw: float = 0.002
     decouple: bool = False
     bridge_control_samples: bool = True
-    prewhiten: bool = False
+    prewhiten: bool = True
     ma1_intervals: bool = True
     drift: float = 0.3
     regularization: float = 1e-6

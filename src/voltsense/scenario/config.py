@@ -455,8 +455,8 @@ class EstimationSettings:
     )
     ma1_intervals: bool = _key(
         DEFAULTS.ma1_intervals,
-        "intervals exact under the MA(1) residuals of first differences (lag-1 correlation "
-        "from the seed)",
+        "without prewhiten: intervals exact under the MA(1) residuals of first differences "
+        "(lag-1 correlation from the seed)",
     )
     drift: float = _key(
         DEFAULTS.drift,
