@@ -361,24 +361,21 @@ class RobustController:
         if bad_plants:
             return None, dropped, "non-finite plant data: " + ", ".join(bad_plants), 0
 
-        def zeroed(arr: FloatArray, columns: NDArray[np.bool_] | None = None) -> FloatArray:
-            out = np.where(node_ok[:, None], arr, 0.0)
-            out = np.where(np.isfinite(out), out, 0.0)
-            if columns is not None:
-                out = np.where(columns[None, :], out, 0.0)
-            return np.asarray(out, dtype=np.float64)
-
-        kp, dkp = zeroed(inputs.kp_pu_per_kw), zeroed(inputs.dkp_pu_per_kw)
-        kq = zeroed(inputs.kq_pu_per_kvar, self._q_control)
-        dkq = zeroed(inputs.dkq_pu_per_kvar, self._q_control)
+        # coefficients of P (all plants) and Q (four-quadrant plants) side by side
+        n_pv = len(self.plants)
+        columns = np.concatenate([np.ones(n_pv, dtype=bool), self._q_control])
+        keep = node_ok[:, None] & columns[None, :]
+        k_all = np.concatenate([inputs.kp_pu_per_kw, inputs.kq_pu_per_kvar], axis=1)
+        dk_all = np.concatenate([inputs.dkp_pu_per_kw, inputs.dkq_pu_per_kvar], axis=1)
+        k_all = np.where(keep & np.isfinite(k_all), k_all, 0.0)
+        dk_all = np.where(keep & np.isfinite(dk_all), dk_all, 0.0)
         # the sign prior shapes the uncertainty sets, so only the protected nodes' rows
         protected = self._protected[:, None]
-        ip = intervals(kp, dkp, sign_prior=self.sign_prior)
-        iq = intervals(kq, dkq, sign_prior=self.sign_prior)
-        conflicts = int(
-            np.count_nonzero(ip.conflicts & protected & node_ok[:, None])
-            + np.count_nonzero(iq.conflicts & protected & node_ok[:, None])
-        )
+        iv = intervals(k_all, dk_all, sign_prior=self.sign_prior)
+        nominal = np.where(protected, iv.nominal, k_all)
+        up = np.where(protected, iv.up, dk_all)
+        down = np.where(protected, iv.down, dk_all)
+        conflicts = int(np.count_nonzero(iv.conflicts & protected & keep))
         if conflicts:
             self.sign_conflict_cycles += 1
             log = logger.warning if self.sign_conflict_cycles == 1 else logger.debug
@@ -393,12 +390,12 @@ class RobustController:
         p_mpp = np.maximum(inputs.p_mpp_kw, 0.0)
         data = CycleData(
             vm_pu=np.where(node_ok, inputs.vm_pu, 1.0),
-            kp=np.where(protected, ip.nominal, kp),
-            kq=np.where(protected, iq.nominal, kq),
-            kp_up=np.where(protected, ip.up, dkp),
-            kp_down=np.where(protected, ip.down, dkp),
-            kq_up=np.where(protected, iq.up, dkq),
-            kq_down=np.where(protected, iq.down, dkq),
+            kp=nominal[:, :n_pv],
+            kq=nominal[:, n_pv:],
+            kp_up=up[:, :n_pv],
+            kp_down=down[:, :n_pv],
+            kq_up=up[:, n_pv:],
+            kq_down=down[:, n_pv:],
             p_meas_kw=np.asarray(inputs.p_meas_kw, dtype=np.float64),
             q_meas_kvar=np.asarray(plant_arrays["q_meas_kvar"], dtype=np.float64),
             p_mpp_kw=p_mpp,
@@ -413,12 +410,12 @@ class RobustController:
         dp = p - data.p_meas_kw
         dq = np.where(self._q_control, q - data.q_meas_kvar, 0.0)
         predicted = predict_voltage(data.vm_pu, data.kp, data.kq, dp, dq)
-        up_p, lo_p = deviations(data.kp_up, data.kp_down, dp)
-        up_q, lo_q = deviations(data.kq_up, data.kq_down, dq)
-        both = np.stack(
-            [np.concatenate([up_p, up_q], axis=1), np.concatenate([lo_p, lo_q], axis=1)]
+        dev_up, dev_lo = deviations(
+            np.concatenate([data.kp_up, data.kq_up], axis=1),
+            np.concatenate([data.kp_down, data.kq_down], axis=1),
+            np.concatenate([dp, dq]),
         )
-        prot_up, prot_lo = protection(both, self.xi[None, :])
+        prot_up, prot_lo = protection(np.stack([dev_up, dev_lo]), self.xi[None, :])
         slack = np.maximum(
             0.0,
             np.maximum(predicted + prot_up - data.v_max_pu, data.v_min_pu - predicted + prot_lo),

@@ -11,19 +11,19 @@ coefficient blocks (``K̂p``, ``K̂q`` and the half-widths), the right-hand side
 linear cost ``c`` are rewritten, so solvers can update their factorisation in place.
 
 Each coefficient's interval is ``[K̂ − down, K̂ + up]`` (:mod:`voltsense.control.uncertainty`:
-symmetric, ``up = down = ΔK``, or cut by the sign prior). The change of an injection is
-split, ``y⁺ ≥ max(Δu, 0)``, ``y⁻ ≥ max(−Δu, 0)``, so that the worst-case push of a term is
-linear: ``up·y⁺ + down·y⁻`` upwards, ``down·y⁺ + up·y⁻`` downwards (at the optimum one of
-``y⁺, y⁻`` is 0 wherever it matters: both only add protection).
+symmetric, ``up = down = ΔK``, or cut by the sign prior). Written with its asymmetry
+``a = (up − down)/2`` and mean half-width ``h = (up + down)/2``, a term's worst-case push is
+linear in ``Δu`` and ``y ≥ |Δu|``: ``a Δu + h y`` upwards and ``−a Δu + h y`` downwards
+(exact at ``y = |Δu|``: ``up·max(Δu, 0) + down·max(−Δu, 0)`` and the mirror image).
 
 Variables ``x`` (in this order): ``p`` [kW] (n_pv), ``q`` [kvar] (one per four-quadrant
-plant), ``yp⁺, yp⁻`` [kW], ``yq⁺, yq⁻`` [kvar], ``z↑, z↓`` [mpu] (per budget node),
-``gp↑, gp↓`` [mpu] (per budget node × plant), ``gq↑, gq↓`` [mpu] (per budget node ×
-four-quadrant plant), ``s`` [mpu] (n_meas), ``s_nom`` [mpu / weight] (per protected node,
-with the nominal floor; in units of ``1/weight`` mpu, ``weight = nominal_penalty/penalty``,
-so that its cost per unit is the robust slack's: the same problem without a huge multiplier
-on ``s_nom ≥ 0``, which made OSQP stall). Voltages are written in milli-pu
-(``VOLT_SCALE = 1000``) so that ``K`` entries (~1e-3 pu/kW) become ~1.
+plant), ``yp`` [kW], ``yq`` [kvar], ``z↑, z↓`` [mpu] (per budget node), ``gp↑, gp↓`` [mpu]
+(per budget node × plant), ``gq↑, gq↓`` [mpu] (per budget node × four-quadrant plant),
+``s`` [mpu] (n_meas), ``s_nom`` [mpu / weight] (per protected node, with the nominal floor;
+in units of ``1/weight`` mpu, ``weight = nominal_penalty/penalty``, so that its cost per
+unit is the robust slack's: the same problem without a huge multiplier on ``s_nom ≥ 0``,
+which made OSQP stall). Voltages are written in milli-pu (``VOLT_SCALE = 1000``) so that
+``K`` entries (~1e-3 pu/kW) become ~1.
 
 Three kinds of node, by their budget ``ξ_i`` against the number of coefficients that can
 move the voltage, ``J = n_pv + n_q`` (a P-only plant's ``Kq`` multiplies ``Δq = 0``):
@@ -31,8 +31,9 @@ move the voltage, ``J = n_pv + n_q`` (a P-only plant's ``Kq`` multiplies ``Δq =
 - ``ξ_i = 0``: no protection;
 - ``0 < ξ_i < J`` (*budget* nodes): Bertsimas–Sim's dual, one ``(z, g)`` per side (upper and
   lower limit), since the worst-case deviations differ by side when ``up ≠ down``;
-- ``ξ_i ≥ J`` (*box* nodes, the default ``ξ = 2 n_pv``): the dual's optimum is ``z = 0``,
-  ``g`` = the deviations, so the protection is written into the voltage row directly.
+- ``ξ_i ≥ J`` (*box* nodes, the default ``ξ = 2 n_pv``): every coefficient at its worst,
+  which for a box is the recentred box: centre ``K̂ + a``, half-width ``h``, so the
+  protection ``Σ h y`` is written into the voltage rows directly (no ``z``, ``g``).
 
 ``y`` exists only if some node is protected.
 
@@ -40,13 +41,12 @@ Rows (DESIGN section 2, errata applied: one protection term per coefficient)::
 
     v + K̂p Δp + K̂q Δq + ξ z↑ + Σ gp↑ + Σ gq↑ − s ≤ v_max                    (budget nodes)
    −v − K̂p Δp − K̂q Δq + ξ z↓ + Σ gp↓ + Σ gq↓ − s ≤ −v_min
-    v + K̂p Δp + K̂q Δq + Σ (up yp⁺ + down yp⁻) + Σ (up yq⁺ + down yq⁻) − s ≤ v_max   (box)
-   −v − K̂p Δp − K̂q Δq + Σ (down yp⁺ + up yp⁻) + Σ (down yq⁺ + up yq⁻) − s ≤ −v_min
-    up yp⁺ + down yp⁻ − z↑ − gp↑ ≤ 0,  down yp⁺ + up yp⁻ − z↓ − gp↓ ≤ 0      (and for q)
+    ±(v + (K̂p + ap) Δp + (K̂q + aq) Δq) + Σ hp yp + Σ hq yq − s ≤ ±v_lim       (box nodes)
+    ap Δp + hp yp − z↑ − gp↑ ≤ 0,   −ap Δp + hp yp − z↓ − gp↓ ≤ 0           (and for q)
     ±(v + K̂p Δp + K̂q Δq) − s_nom/weight ≤ ±v_lim   (nominal floor, protected nodes)
-    Δp − yp⁺ ≤ 0,  −Δp − yp⁻ ≤ 0,  Δq − yq⁺ ≤ 0,  −Δq − yq⁻ ≤ 0
+    ±Δp − yp ≤ 0,  ±Δq − yq ≤ 0
     −p ≤ 0,  p ≤ min(p̂, S),  ±q − ζ p ≤ 0
-    −y ≤ 0, −z ≤ 0, −g ≤ 0, −s ≤ 0, −s_nom ≤ 0
+    −z ≤ 0, −g ≤ 0, −s ≤ 0, −s_nom ≤ 0
     polygon facets cos θ p + sin θ q ≤ S cos(π/N)    or    ‖(p, q)‖ ≤ S (cone)
 
 Objective: ``Σ (p − p̂)² + Σ q² + penalty·Σ s + nominal_penalty·Σ s_nom + ε (Σ y + Σ z +
@@ -92,10 +92,9 @@ INACTIVE_RHS_MPU = 1.0e3
 
 _DYNAMIC_KEYS = (
     "kp_up", "kp_lo", "kq_up", "kq_lo", "kpn_up", "kpn_lo", "kqn_up", "kqn_lo",
-    "box_pp_up", "box_pm_up", "box_qp_up", "box_qm_up",
-    "dp_pp_up", "dp_pm_up", "dq_qp_up", "dq_qm_up",
-    "box_pp_lo", "box_pm_lo", "box_qp_lo", "box_qm_lo",
-    "dp_pp_lo", "dp_pm_lo", "dq_qp_lo", "dq_qm_lo",
+    "box_p_up", "box_p_lo", "box_q_up", "box_q_lo",
+    "dp_p_up", "dp_y_up", "dq_q_up", "dq_y_up",
+    "dp_p_lo", "dp_y_lo", "dq_q_lo", "dq_y_lo",
 )  # fmt: skip
 """Entries of ``A`` rewritten every cycle, in the order :meth:`StandardForm.a_data` builds them."""
 
@@ -204,12 +203,9 @@ class StandardForm:
         # variable offsets
         self.o_p = 0
         self.o_q = self.o_p + n
-        self.o_ypp = self.o_q + nq
-        self.o_ypm = self.o_ypp + ny
-        self.o_yqp = self.o_ypm + ny
-        self.o_yqm = self.o_yqp + nyq
-        o_aux = self.o_ypp
-        self.o_z = {"up": self.o_yqm + nyq}
+        self.o_yp = self.o_q + nq
+        self.o_yq = self.o_yp + ny
+        self.o_z = {"up": self.o_yq + nyq}
         self.o_z["lo"] = self.o_z["up"] + mr
         self.o_gp = {"up": self.o_z["lo"] + mr}
         self.o_gp["lo"] = self.o_gp["up"] + mr * n
@@ -218,8 +214,6 @@ class StandardForm:
         self.o_s = self.o_gq["lo"] + mr * nq
         self.o_sn = self.o_s + m
         self.n_x = self.o_sn + mn
-        # s_nom is stored in units of 1/weight mpu, so that its cost per unit equals the
-        # robust slack's: the same penalty, without a huge multiplier on s_nom >= 0
         self._nominal_unit = penalty / nominal_penalty if nominal_penalty else 1.0
 
         rows: list[IntArray] = []
@@ -255,9 +249,9 @@ class StandardForm:
         grid_n, grid_nj = np.meshgrid(np.arange(mn), jj, indexing="ij")  # (mn, n)
         grid_nq, grid_nk = np.meshgrid(np.arange(mn), kk, indexing="ij")  # (mn, nq)
 
-        # voltage rows: upper then lower. K̂ entries are written per cycle (sign + for "up",
-        # − for "lo"); so are the half-widths of box nodes: on y⁺ the one in the row's
-        # direction (up for "up", down for "lo"), on y⁻ the other
+        # voltage rows: upper then lower. The coefficients are written per cycle (sign + for
+        # "up", − for "lo"): K̂ at budget nodes, the recentred K̂ + a at box nodes, whose
+        # protection h·y sits in the same rows
         self.r_up = new_rows(m)
         self.r_lo = new_rows(m)
         self._pos: dict[str, int] = {}
@@ -269,44 +263,44 @@ class StandardForm:
             add(r_prot[grid_r], self.o_gp[tag] + grid_r * n + grid_rj, 1.0)
             add(r_prot[grid_rq], self.o_gq[tag] + grid_rq * nq + grid_rk, 1.0)
             r_box = r_block[self.box_nodes][:, None]
-            self._pos[f"box_pp_{tag}"] = add(r_box, self.o_ypp + jj[None, :], 0.0)
-            self._pos[f"box_pm_{tag}"] = add(r_box, self.o_ypm + jj[None, :], 0.0)
-            self._pos[f"box_qp_{tag}"] = add(r_box, self.o_yqp + kk[None, :], 0.0)
-            self._pos[f"box_qm_{tag}"] = add(r_box, self.o_yqm + kk[None, :], 0.0)
+            self._pos[f"box_p_{tag}"] = add(r_box, self.o_yp + jj[None, :], 0.0)
+            self._pos[f"box_q_{tag}"] = add(r_box, self.o_yq + kk[None, :], 0.0)
             add(r_block, self.o_s + ii, -1.0)
-        # nominal floor at the protected nodes: ±(v + K̂ Δu) − s_nom <= ±v_lim
+        # nominal floor at the protected nodes: ±(v + K̂ Δu) − s_nom/weight <= ±v_lim
         self.r_nom_up = new_rows(mn)
         self.r_nom_lo = new_rows(mn)
         for r_block, tag in ((self.r_nom_up, "up"), (self.r_nom_lo, "lo")):
             self._pos[f"kpn_{tag}"] = add(r_block[grid_n], self.o_p + grid_nj, 0.0)
             self._pos[f"kqn_{tag}"] = add(r_block[grid_nq], self.o_q + grid_nk, 0.0)
             add(r_block, self.o_sn + np.arange(mn), -self._nominal_unit)
-        # protection rows of budget nodes, per side: dev(y⁺, y⁻) − z − g <= 0
+        # protection rows of budget nodes, per side: ±a Δu + h y − z − g <= 0
+        self.r_prot_p: dict[str, IntArray] = {}
+        self.r_prot_q: dict[str, IntArray] = {}
         for tag in ("up", "lo"):
-            r_p = new_rows(mr * n).reshape(mr, n)
-            self._pos[f"dp_pp_{tag}"] = add(r_p, self.o_ypp + grid_rj, 0.0)
-            self._pos[f"dp_pm_{tag}"] = add(r_p, self.o_ypm + grid_rj, 0.0)
+            r_p = self.r_prot_p[tag] = new_rows(mr * n).reshape(mr, n)
+            self._pos[f"dp_p_{tag}"] = add(r_p, self.o_p + grid_rj, 0.0)
+            self._pos[f"dp_y_{tag}"] = add(r_p, self.o_yp + grid_rj, 0.0)
             add(r_p, self.o_z[tag] + grid_r, -1.0)
             add(r_p, self.o_gp[tag] + grid_r * n + grid_rj, -1.0)
-            r_q = new_rows(mr * nq).reshape(mr, nq)
-            self._pos[f"dq_qp_{tag}"] = add(r_q, self.o_yqp + grid_rk, 0.0)
-            self._pos[f"dq_qm_{tag}"] = add(r_q, self.o_yqm + grid_rk, 0.0)
+            r_q = self.r_prot_q[tag] = new_rows(mr * nq).reshape(mr, nq)
+            self._pos[f"dq_q_{tag}"] = add(r_q, self.o_q + grid_rk, 0.0)
+            self._pos[f"dq_y_{tag}"] = add(r_q, self.o_yq + grid_rk, 0.0)
             add(r_q, self.o_z[tag] + grid_rq, -1.0)
             add(r_q, self.o_gq[tag] + grid_rq * nq + grid_rk, -1.0)
-        # Δp <= yp⁺, −Δp <= yp⁻, Δq <= yq⁺, −Δq <= yq⁻
+        # |Δp| <= yp, |Δq| <= yq
         jy, ky = np.arange(ny), np.arange(nyq)
-        self.r_ypp = new_rows(ny)
-        add(self.r_ypp, self.o_p + jy, 1.0)
-        add(self.r_ypp, self.o_ypp + jy, -1.0)
-        self.r_ypm = new_rows(ny)
-        add(self.r_ypm, self.o_p + jy, -1.0)
-        add(self.r_ypm, self.o_ypm + jy, -1.0)
-        self.r_yqp = new_rows(nyq)
-        add(self.r_yqp, self.o_q + ky, 1.0)
-        add(self.r_yqp, self.o_yqp + ky, -1.0)
-        self.r_yqm = new_rows(nyq)
-        add(self.r_yqm, self.o_q + ky, -1.0)
-        add(self.r_yqm, self.o_yqm + ky, -1.0)
+        self.r_yp_pos = new_rows(ny)
+        add(self.r_yp_pos, self.o_p + jy, 1.0)
+        add(self.r_yp_pos, self.o_yp + jy, -1.0)
+        self.r_yp_neg = new_rows(ny)
+        add(self.r_yp_neg, self.o_p + jy, -1.0)
+        add(self.r_yp_neg, self.o_yp + jy, -1.0)
+        self.r_yq_pos = new_rows(nyq)
+        add(self.r_yq_pos, self.o_q + ky, 1.0)
+        add(self.r_yq_pos, self.o_yq + ky, -1.0)
+        self.r_yq_neg = new_rows(nyq)
+        add(self.r_yq_neg, self.o_q + ky, -1.0)
+        add(self.r_yq_neg, self.o_yq + ky, -1.0)
         # 0 <= p <= min(p̂, S)
         self.r_p_lo = new_rows(n)
         add(self.r_p_lo, self.o_p + jj, -1.0)
@@ -320,8 +314,8 @@ class StandardForm:
         self.r_pf_neg = new_rows(nq)
         add(self.r_pf_neg, self.o_q + kk, -1.0)
         add(self.r_pf_neg, self.o_p + self.q_plants, -zeta_q)
-        # nonnegativity of y, z, g, s, s_nom
-        nonneg_cols = np.arange(o_aux, self.n_x)
+        # nonnegativity of z, g, s, s_nom (y >= |Δu| >= 0 already)
+        nonneg_cols = np.arange(self.o_z["up"], self.n_x)
         self.r_nonneg = new_rows(len(nonneg_cols))
         add(self.r_nonneg, nonneg_cols, -1.0)
         # capability
@@ -348,23 +342,22 @@ class StandardForm:
 
         all_rows = np.concatenate(rows)
         all_cols = np.concatenate(cols)
-        self._vals = np.concatenate(vals)
+        vals_all = np.concatenate(vals)
         order = np.lexsort((all_rows, all_cols))  # CSC order: by column, then row
-        self._perm = order
         key = all_cols[order] * self.n_rows + all_rows[order]
         if np.any(np.diff(key) == 0):  # pragma: no cover - construction bug guard
             raise AssertionError("duplicate entries in the standard form")
         # built from (data, indices, indptr) so explicit zeros stay in the pattern
         indptr = np.searchsorted(all_cols[order], np.arange(self.n_x + 1))
         self.A = sp.csc_matrix(
-            (self._vals[order].copy(), all_rows[order].copy(), indptr),
+            (vals_all[order].copy(), all_rows[order].copy(), indptr),
             shape=(self.n_rows, self.n_x),
         )
         # the per-cycle entries, as positions in A.data (CSC order), in _DYNAMIC_KEYS order
         sizes = {
             "kp": m * n, "kq": m * nq, "kpn": mn * n, "kqn": mn * nq,
-            "box_pp": mb * n, "box_pm": mb * n, "box_qp": mb * nq, "box_qm": mb * nq,
-            "dp_pp": mr * n, "dp_pm": mr * n, "dq_qp": mr * nq, "dq_qm": mr * nq,
+            "box_p": mb * n, "box_q": mb * nq,
+            "dp_p": mr * n, "dp_y": mr * n, "dq_q": mr * nq, "dq_y": mr * nq,
         }  # fmt: skip
         csc_position = np.empty_like(order)
         csc_position[order] = np.arange(order.size)
@@ -383,30 +376,53 @@ class StandardForm:
         # the whole diagonal as the pattern (explicit zeros kept): upper triangular, fixed
         self.P = sp.csc_matrix((diag, np.arange(self.n_x), np.arange(self.n_x + 1)))
         self._c_static = np.zeros(self.n_x)
-        self._c_static[o_aux : self.o_s] = AUX_COST
+        self._c_static[self.o_yp : self.o_s] = AUX_COST
         self._c_static[self.o_s : self.o_s + m] = penalty / VOLT_SCALE
-        if mn:
-            assert nominal_penalty is not None
-            self._c_static[self.o_sn : self.o_sn + mn] = penalty / VOLT_SCALE
+        # s_nom is stored in units of 1/weight mpu: the same cost per unit as s
+        self._c_static[self.o_sn : self.o_sn + mn] = penalty / VOLT_SCALE
 
     # ------------------------------------------------------------------ per cycle
+    def _robust_coefficients(self, d: CycleData) -> tuple[FloatArray, FloatArray]:
+        """Coefficients of the robust voltage rows [pu/kW], [pu/kvar] (all plants): the
+        nominal, recentred by the asymmetry ``a = (up − down)/2`` at box nodes."""
+        kp, kq = d.kp.copy(), d.kq.copy()
+        box = self.box_nodes
+        kp[box] += 0.5 * (d.kp_up[box] - d.kp_down[box])
+        kq[box] += 0.5 * (d.kq_up[box] - d.kq_down[box])
+        return kp, kq
+
     def a_data(self, d: CycleData) -> FloatArray:
         """CSC data of ``A`` for this cycle (same pattern as :attr:`A`)."""
         c = VOLT_SCALE
         q_cols, box, prot, nom = self.q_plants, self.box_nodes, self.prot, self.nom_nodes
-        kp = c * d.kp
-        kq = c * d.kq[:, q_cols]
-        p_up, p_dn = c * d.kp_up, c * d.kp_down
-        q_up, q_dn = c * d.kq_up[:, q_cols], c * d.kq_down[:, q_cols]
-        # on y⁺ (an increase) the row's own direction, on y⁻ (a decrease) the other;
-        # the order is that of _DYNAMIC_KEYS
+        k_rob_p, k_rob_q = self._robust_coefficients(d)
+        kp, kq = c * k_rob_p, c * k_rob_q[:, q_cols]
+        kpn, kqn = c * d.kp[nom], c * d.kq[nom][:, q_cols]
+        ap, hp = 0.5 * c * (d.kp_up - d.kp_down), 0.5 * c * (d.kp_up + d.kp_down)
+        aq = 0.5 * c * (d.kq_up - d.kq_down)[:, q_cols]
+        hq = 0.5 * c * (d.kq_up + d.kq_down)[:, q_cols]
         blocks = (
-            kp, -kp, kq, -kq, kp[nom], -kp[nom], kq[nom], -kq[nom],
-            p_up[box], p_dn[box], q_up[box], q_dn[box],
-            p_up[prot], p_dn[prot], q_up[prot], q_dn[prot],
-            p_dn[box], p_up[box], q_dn[box], q_up[box],
-            p_dn[prot], p_up[prot], q_dn[prot], q_up[prot],
-        )  # fmt: skip
+            kp,
+            -kp,
+            kq,
+            -kq,
+            kpn,
+            -kpn,
+            kqn,
+            -kqn,
+            hp[box],
+            hp[box],
+            hq[box],
+            hq[box],
+            ap[prot],
+            hp[prot],
+            aq[prot],
+            hq[prot],
+            -ap[prot],
+            hp[prot],
+            -aq[prot],
+            hq[prot],
+        )  # fmt: skip  (the order of _DYNAMIC_KEYS)
         out = self._a_static.copy()
         out[self._a_dynamic] = np.concatenate([blk.ravel() for blk in blocks])
         return out
@@ -415,21 +431,33 @@ class StandardForm:
         """Right-hand side ``b`` for this cycle."""
         c = VOLT_SCALE
         q_m = d.q_meas_kvar[self.q_plants]
-        base = d.kp @ d.p_meas_kw + d.kq[:, self.q_plants] @ q_m  # [pu]
+        k_rob_p, k_rob_q = self._robust_coefficients(d)
         b = np.zeros(self.n_rows)
-        up = c * (d.v_max_pu - d.vm_pu + base)
-        lo = c * (d.vm_pu - d.v_min_pu - base)
-        up[~d.active] = INACTIVE_RHS_MPU
-        lo[~d.active] = INACTIVE_RHS_MPU
-        b[self.r_up] = up
-        b[self.r_lo] = lo
+
+        def limits(kp: FloatArray, kq: FloatArray) -> tuple[FloatArray, FloatArray]:
+            base = kp @ d.p_meas_kw + kq[:, self.q_plants] @ q_m  # [pu]
+            up = c * (d.v_max_pu - d.vm_pu + base)
+            lo = c * (d.vm_pu - d.v_min_pu - base)
+            up[~d.active] = INACTIVE_RHS_MPU
+            lo[~d.active] = INACTIVE_RHS_MPU
+            return up, lo
+
+        b[self.r_up], b[self.r_lo] = limits(k_rob_p, k_rob_q)
+        up, lo = limits(d.kp, d.kq)
         b[self.r_nom_up] = up[self.nom_nodes]
         b[self.r_nom_lo] = lo[self.nom_nodes]
+        prot = self.prot
+        ap = 0.5 * c * (d.kp_up - d.kp_down)[prot] * d.p_meas_kw[None, :]
+        aq = 0.5 * c * (d.kq_up - d.kq_down)[prot][:, self.q_plants] * q_m[None, :]
+        b[self.r_prot_p["up"].ravel()] = ap.ravel()
+        b[self.r_prot_p["lo"].ravel()] = -ap.ravel()
+        b[self.r_prot_q["up"].ravel()] = aq.ravel()
+        b[self.r_prot_q["lo"].ravel()] = -aq.ravel()
         if self.has_y:
-            b[self.r_ypp] = d.p_meas_kw
-            b[self.r_ypm] = -d.p_meas_kw
-            b[self.r_yqp] = q_m
-            b[self.r_yqm] = -q_m
+            b[self.r_yp_pos] = d.p_meas_kw
+            b[self.r_yp_neg] = -d.p_meas_kw
+            b[self.r_yq_pos] = q_m
+            b[self.r_yq_neg] = -q_m
         b[self.r_p_hi] = np.minimum(d.p_mpp_kw, self.s_kva)
         b[self.n_rows - len(self._b_static_tail) :] = self._b_static_tail
         return b
