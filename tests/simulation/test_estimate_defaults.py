@@ -46,3 +46,21 @@ def test_estimate_bridges_the_control_samples_simulate_marks(tmp_path):
     # simulate reports the same combinations, scored against the twin
     assert {c["wrt_bus"] for c in result.details["not_identifiable_separately"]} == flagged_buses
     assert any(k.endswith(",B03]") for k in result.details["identifiable_combinations"])
+
+
+def test_scenario_keys_reach_the_robust_controller():
+    from voltsense.simulation.engine import build_loop
+
+    prep = prepare(
+        "desl-2022-07-18",
+        overrides=[
+            "time.start_s=36000",
+            "time.duration_s=600",
+            "control.sign_prior=false",
+            "control.nominal_floor=false",
+        ],
+    )
+    controller = build_loop(prep, "robust").controller
+    assert controller.sign_prior is False and controller.nominal_floor is False
+    default = build_loop(prepare("desl-2022-07-18", overrides=["time.duration_s=600"]), "robust")
+    assert default.controller.sign_prior is True and default.controller.nominal_floor is True

@@ -391,6 +391,16 @@ class ControlSettings:
         unit="s",
     )
     xi: float = _key(2.0, "robust budget (Bertsimas-Sim), 0 to 2 x controllable plants", lo=0)
+    sign_prior: bool = _key(
+        True,
+        "robust: cut the coefficient intervals at 0 (an injection never lowers a voltage in a "
+        "radial feeder; a contradicted interval keeps its plain bounds, counted)",
+    )
+    nominal_floor: bool = _key(
+        True,
+        "robust: the nominal (non-robust) prediction must meet the limits first, so robust "
+        "never predicts a larger violation than nonrobust (docs/control.md)",
+    )
     margin: Literal["learned", "none"] = _key(
         "learned", "tighten the limits by a margin learned from recent voltage changes"
     )

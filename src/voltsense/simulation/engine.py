@@ -240,7 +240,15 @@ def _controller(prep: Prepared, name: str) -> Any:
     capability = "soc" if c.capability == "cone" else "polygon"  # the scenario's words
     qp = {"penalty": c.slack_penalty, "capability": capability, "n_sides": c.polygon_sides}
     if name == "robust":
-        return make_controller(name, prep.plants, n_meas, xi=c.xi, **qp)
+        return make_controller(
+            name,
+            prep.plants,
+            n_meas,
+            xi=c.xi,
+            sign_prior=c.sign_prior,
+            nominal_floor=c.nominal_floor,
+            **qp,
+        )
     if name in ("nonrobust", "oracle"):
         return make_controller(name, prep.plants, n_meas, **qp)
     return make_controller(name, prep.plants, n_meas)
