@@ -41,6 +41,9 @@ OSQP_SETTINGS: dict[str, Any] = {
     "eps_rel": 1e-5,
     "polishing": True,
     "max_iter": 10000,
+    # OSQP's default adapts rho on a timer (a share of the setup time), so the iterates and
+    # the answer depend on the machine's load; a fixed interval makes a solve reproducible
+    "adaptive_rho_interval": 50,
 }
 Formulation = Literal["direct", "cvxpy"]
 SolverName = Literal["clarabel", "osqp"]
