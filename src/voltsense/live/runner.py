@@ -28,6 +28,7 @@ import contextlib
 import logging
 import math
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from functools import partial
@@ -174,8 +175,9 @@ class Runner:
         self._sunspec: list[SunSpecInverterClient] = []
         self._actuator: RoutingActuator | None = None
         self._analogs: dict[int, list[dict[str, float]]] = {}
-        self._checked_configs: dict[int, bool] = {}
-        self._bad_config_frames = 0
+        # per PMU: the last CFG-2 checked and the reason its frames are refused (or None)
+        self._checked_configs: dict[int, tuple[ConfigFrame, str | None]] = {}
+        self._frame_rejects: Counter[str] = Counter()
         self._last_twin: tuple[int, int] | None = None  # (soc, position)
         self._next_cycle: int | None = None
         self._last_row_soc: int | None = None
@@ -190,6 +192,10 @@ class Runner:
         self._window_warned = False
         self._log_errors = 0
         self._started = 0.0
+
+    def _now(self) -> float:
+        """The injected wall clock [s since the Unix epoch]."""
+        return self.clock() / 1e9
 
     # -- measurement mapping -----------------------------------------------------------
 
@@ -297,41 +303,76 @@ class Runner:
             data={"kind": event.kind, "idcode": event.idcode},
         )
 
+    def _config_problem(self, lay: StreamLayout, config: ConfigFrame) -> tuple[str, str] | None:
+        """``(reason, message)`` if frames decoded with ``config`` must not be used.
+
+        A connection may deliver only the IDCODE its site-file entry names, as the one
+        block of its stream, with the phasors of the channel convention.
+        """
+        ids = [block.idcode for block in config.pmus]
+        if config.idcode != lay.idcode or ids != [lay.idcode]:
+            return (
+                "foreign_idcode",
+                f"PMU {lay.name}: its CFG-2 (stream IDCODE {config.idcode}) carries the "
+                f"block(s) of IDCODE {', '.join(map(str, ids)) or 'none'}; this connection may "
+                f"deliver only IDCODE {lay.idcode} (its [[pmu]] entry); its frames are dropped",
+            )
+        block = config.pmus[0]
+        got_v = tuple(p.name for p in block.phasors if p.kind == "voltage")
+        got_i = tuple(p.name for p in block.phasors if p.kind == "current")
+        if got_v != lay.voltage_channels or got_i != lay.current_channels:
+            return (
+                "channel_mismatch",
+                f"PMU {lay.name}: its CFG-2 lists voltage phasors {got_v} and current "
+                f"phasors {got_i}; expected {lay.voltage_channels} and "
+                f"{lay.current_channels}; its frames are dropped",
+            )
+        return None
+
     def _config_ok(self, index: int, config: ConfigFrame) -> bool:
-        key = id(config)
-        ok = self._checked_configs.get(key)
-        if ok is None:
+        """Check a PMU's configuration once per CFG-2 received (a change mid-stream is a
+        new object, checked again); count the frames of a refused one."""
+        cached = self._checked_configs.get(index)
+        if cached is not None and cached[0] is config:
+            reason = cached[1]
+        else:
             lay = self.layouts[index]
-            block = config.pmus[0] if config.pmus else None
-            got_v = tuple(p.name for p in block.phasors if p.kind == "voltage") if block else ()
-            got_i = tuple(p.name for p in block.phasors if p.kind == "current") if block else ()
-            ok = got_v == lay.voltage_channels and got_i == lay.current_channels
-            if not ok:
+            problem = self._config_problem(lay, config)
+            reason = None if problem is None else problem[0]
+            self._checked_configs[index] = (config, reason)
+            if problem is not None:
+                log.error("%s", problem[1])
                 self._event(
-                    time.time(),
+                    self._now(),
                     "error",
-                    f"PMU {lay.name}: its CFG-2 lists voltage phasors {got_v} and current "
-                    f"phasors {got_i}; expected {lay.voltage_channels} and "
-                    f"{lay.current_channels}; its frames are dropped",
+                    problem[1],
                     source=f"pdc.{lay.name}",
+                    data={
+                        "reason": problem[0],
+                        "idcodes": [b.idcode for b in config.pmus],
+                        "stream_idcode": config.idcode,
+                    },
                 )
-            if len(self._checked_configs) > 64:
-                self._checked_configs.clear()
-            self._checked_configs[key] = ok
-        return ok
+        if reason is None:
+            return True
+        self._frame_rejects[reason] += 1
+        return False
 
     def _on_frame(self, index: int, frame: DataFrame, config: ConfigFrame) -> None:
         t_frame = time.perf_counter()
         if not self._config_ok(index, config):
-            self._bad_config_frames += 1
             return
         soc = frame.timestamp.soc
-        for block, sample in zip(config.pmus, frame.pmus, strict=False):
-            if block.analogs and sample.stat.usable:
-                names = [a.name for a in block.analogs]
-                self._analogs.setdefault(soc, []).append(
-                    dict(zip(names, (float(x) for x in sample.analogs), strict=False))
-                )
+        lay = self.layouts[index]
+        block, sample = config.pmus[0], frame.pmus[0]
+        if lay.analogs and block.analogs and sample.stat.usable:
+            values = {
+                a.name: float(x)
+                for a, x in zip(block.analogs, sample.analogs, strict=False)
+                if a.name in lay.analogs
+            }
+            if values:
+                self._analogs.setdefault(soc, []).append(values)
                 if len(self._analogs) > 120:  # seconds no row took (bounded memory)
                     del self._analogs[min(self._analogs)]
         for row in self.aligner.add(frame, config):
@@ -486,7 +527,7 @@ class Runner:
         self._log.set_setpoint_status(ts, delivery.setpoint.plant, delivery.status)
         if delivery.status == "failed":
             self._event(
-                time.time(),
+                self._now(),
                 "warning",
                 f"setpoint for {delivery.setpoint.plant} not delivered after "
                 f"{delivery.attempts} attempts: {delivery.error}",
@@ -498,7 +539,7 @@ class Runner:
     def _resume(self, lg: RunLog) -> None:
         cp = lg.checkpoint(CHECKPOINT)
         if cp is None:
-            self._event(time.time(), "info", "new run: estimator seeded by LS", source="run")
+            self._event(self._now(), "info", "new run: estimator seeded by LS", source="run")
             return
         layout = self.loop.layout
         want = {
@@ -523,7 +564,7 @@ class Runner:
         self.loop.restore(cp.state["loop"])
         self._resumed_from = cp.timestamp
         self._event(
-            time.time(),
+            self._now(),
             "info",
             f"resumed from the checkpoint of {cp.timestamp.isoformat()} "
             f"(cycle {self.loop.counters.cycles})",
@@ -580,10 +621,10 @@ class Runner:
             try:
                 info = await client.connect()
             except VoltsenseError as exc:
-                self._event(time.time(), "warning", str(exc), source=f"sunspec.{client.plant}")
+                self._event(self._now(), "warning", str(exc), source=f"sunspec.{client.plant}")
             else:
                 self._event(
-                    time.time(),
+                    self._now(),
                     "info",
                     f"SunSpec inverter {client.plant}: {info.manufacturer} {info.model} "
                     f"SN {info.serial}, WMax {info.w_max_w:.0f} W",
@@ -637,7 +678,7 @@ class Runner:
             self._cycles_at_start = self.loop.counters.cycles
             self._fallbacks_at_start = self.loop.counters.fallbacks
             self._event(
-                time.time(),
+                self._now(),
                 "info",
                 f"run started: controller {self.controller}, period {self.period_s} s, "
                 f"{len(site.pmus)} PMUs, {len(site.inverters)} inverters",
@@ -694,7 +735,7 @@ class Runner:
                     await ss.close()
         finally:
             if lg is not None:
-                self._event(time.time(), "info", "run stopped", source="run", data=self.counters)
+                self._event(self._now(), "info", "run stopped", source="run", data=self.counters)
                 lg.close()
 
     # -- counters ------------------------------------------------------------------------
@@ -707,14 +748,15 @@ class Runner:
         for c in pdc:
             for reason, n in c.rejected.items():
                 rejected[reason] = rejected.get(reason, 0) + n
-        if self._bad_config_frames:
-            rejected["channel_mismatch"] = self._bad_config_frames
+        for reason, n in self._frame_rejects.items():
+            rejected[reason] = rejected.get(reason, 0) + n
         act = self._actuator.counters if self._actuator is not None else {}
         al = asdict(self.aligner.counters)
         lc = self.loop.counters
         return {
             "frames_received": sum(c.frames_received for c in pdc),
-            "frames_rejected": sum(c.frames_rejected for c in pdc) + self._bad_config_frames,
+            "frames_rejected": sum(c.frames_rejected for c in pdc)
+            + sum(self._frame_rejects.values()),
             "rejected": rejected,
             "reconnects": sum(c.reconnects for c in pdc),
             "connect_failures": sum(c.connect_failures for c in pdc),

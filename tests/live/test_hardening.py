@@ -1,0 +1,106 @@
+"""Issue 15: a hostile or broken PMU, PDC, disk or restart must never steer the controller.
+
+Each test reproduces one attack of the issue on loopback (a tampering proxy in front of one
+of the emulator's PMUs, idle sockets, a full disk, restarts) and checks that the attack is
+rejected, counted and logged, and that control carries on. Emulator and runner share one
+event loop; the emulator runs without sensor errors so that logged values can be compared
+with the twin's true state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from voltsense.live.c37118 import (
+    ConfigFrame,
+    DataFrame,
+    PhasorSample,
+    Timestamp,
+    encode_data,
+)
+from voltsense.live.log import RunLog
+from voltsense.simulation.engine import Prepared, prepare
+
+from .hostile import (
+    FIRST_ANGLE,
+    HARDENING_SET,
+    TamperProxy,
+    emulate_and_run,
+    patch_float,
+    two_sites,
+)
+
+pytestmark = [pytest.mark.live]
+
+V_BASE = 400.0 / math.sqrt(3.0)
+
+
+@pytest.fixture(scope="module")
+def prep() -> Prepared:
+    return prepare(
+        "desl-2022-07-18", overrides=[f"{k}={str(v).lower()}" for k, v in HARDENING_SET.items()]
+    )
+
+
+def _events(path: Path) -> Any:
+    with RunLog(path, readonly=True) as lg:
+        return lg.events()
+
+
+# -- defect 1: a PMU speaks for another PMU's IDCODE -----------------------------------------
+
+
+@pytest.mark.timeout(120)
+def test_a_pmu_cannot_deliver_another_pmus_idcode(prep: Prepared, tmp_path: Path) -> None:
+    """The device on B13's port adds a block for IDCODE 11 (B11's voltage x1.10, stamped
+    1 s ahead so that it comes first): its frames are rejected, B11 is unaffected."""
+    emu_site, run_site, proxy_ports = two_sites(tmp_path, proxied=("B13",))
+    b13 = emu_site.pmus[6]
+    b11_cfg: list[Any] = []
+
+    def forge_config(cfg: ConfigFrame) -> ConfigFrame:
+        (block,) = cfg.pmus
+        fake = dataclasses.replace(
+            block,
+            station_name="B11",
+            idcode=11,
+            phasors=(
+                dataclasses.replace(block.phasors[0], name="V_B11"),
+                dataclasses.replace(block.phasors[0], name="I_B11", kind="current"),
+            ),
+        )
+        forged = ConfigFrame(cfg.idcode, (block, fake), cfg.time_base, cfg.data_rate, cfg.timestamp)
+        b11_cfg[:] = [forged]
+        return forged
+
+    def forge_data(frame: DataFrame, raw: bytes, cfg: ConfigFrame) -> list[bytes]:
+        (sample,) = frame.pmus
+        fake = PhasorSample((sample.phasors[0] * 1.10, 10.0 + 0j), sample.freq_hz)
+        ts = Timestamp(frame.timestamp.soc + 1, frame.timestamp.fracsec)  # ahead of B11
+        return [encode_data(DataFrame(frame.idcode, ts, (sample, fake)), b11_cfg[0])]
+
+    proxy = TamperProxy(
+        b13.port, port=proxy_ports["B13"], on_config=forge_config, on_data=forge_data
+    )
+    counters, _, _ = asyncio.run(emulate_and_run(prep, emu_site, run_site, 9.0, proxies=(proxy,)))
+
+    assert proxy.frames_tampered > 20
+    assert counters["rejected"].get("foreign_idcode", 0) > 20
+    assert counters["reports_duplicate"] == 0
+    errors = _events(run_site.log_path)
+    errors = errors[errors["severity"] == "error"]
+    forged = [d for d in errors["data"] if d and d.get("reason") == "foreign_idcode"]
+    assert forged and forged[0]["idcodes"] == [13, 11]
+    with RunLog(run_site.log_path, readonly=True) as lg:
+        meas = lg.measurements()
+    vm = meas["vm_pu.B11"].dropna()
+    assert len(vm) >= 5
+    # the twin's B11 voltage is about 1.04-1.05 pu at noon; x1.10 would be > 1.14
+    assert vm.max() < 1.07
