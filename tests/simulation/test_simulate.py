@@ -108,7 +108,7 @@ def test_outputs_and_report_are_written(midday, tmp_path):
     assert len(frame) == 1800
     for col in (
         "vm_pu.B11",
-        "vm_meas_pu.B11",
+        "vm_no_control_pu.B11",
         "p_pv_kw.PV1",
         "p_mpp_kw.PV1",
         "p_set_kw.PV1",

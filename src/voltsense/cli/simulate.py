@@ -16,11 +16,14 @@ from voltsense.simulation.result import OUTPUTS
 
 EPILOG = """\
 outputs in --out (--outputs full): metrics.json (DESIGN section 5 keys), details.json,
-timeseries.parquet (1 s: true and measured voltages, injections, setpoints, MPP, estimates with
-half-widths, true coefficients), measurements.parquet (the estimate input format),
+timeseries.parquet (1 s: true voltages with and without control, uncontrollable injections,
+MPP, delivery and setpoints, estimates with half-widths, true coefficients),
+measurements.parquet (what the sensors reported, in the estimate input format),
 cycles.parquet, coefficients.parquet, the paper's figures as PNG and report.html.
 --outputs light: all but the two 1-s files; --outputs metrics: metrics.json, details.json.
-With --controller all: comparison.csv and comparison.png, each controller in its own folder.
+With --controller all: comparison.csv and comparison.png, each controller in its own folder,
+and day.parquet: the 1-s columns every controller shares (slack and no-control voltages,
+uncontrollable injections, MPP), written once instead of in each timeseries.parquet.
 
 examples:
   voltsense simulate                                   robust control, default scenario

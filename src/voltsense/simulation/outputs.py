@@ -4,7 +4,9 @@ How much is written is one of :data:`OUTPUTS`:
 
 * ``"full"``: everything (``metrics.json``, ``details.json``, ``timeseries.parquet`` at 1 s,
   ``measurements.parquet``, ``cycles.parquet``, ``coefficients.parquet``, the figures and
-  ``report.html``);
+  ``report.html``);  what the sensors reported is only in ``measurements.parquet``, and under
+  :func:`write_all` the controller-independent 1-s columns (slack and no-control voltages,
+  uncontrollable injections, MPP) only in the top folder's ``day.parquet``;
 * ``"light"``: everything except the two 1-s files (``timeseries.parquet``,
   ``measurements.parquet``): what a sweep keeps of each run;
 * ``"metrics"``: ``metrics.json`` and ``details.json`` only.
@@ -24,6 +26,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -121,6 +124,18 @@ def write_parquet(frame: pd.DataFrame, path: Path, *, index: bool = True) -> Pat
     return path
 
 
+def _same_day(a: SimulationResult, b: SimulationResult) -> bool:
+    """Whether two runs share their controller-independent series (one scenario and seed)."""
+    if a is b:
+        return True
+    da, db = a.day_series(), b.day_series()
+    return (
+        da.index.equals(db.index)
+        and list(da.columns) == list(db.columns)
+        and bool(np.array_equal(da.to_numpy(), db.to_numpy(), equal_nan=True))
+    )
+
+
 def _write_json(path: Path, obj: Any) -> Path:
     path.write_text(json.dumps(_json_safe(obj), indent=2) + "\n")
     return path
@@ -133,6 +148,7 @@ def write_run(
     outputs: Outputs = "full",
     comparison: pd.DataFrame | None = None,
     comparison_png: Path | None = None,
+    day: bool = True,
 ) -> list[Path]:
     """Write one run's outputs into ``out``; return the files written.
 
@@ -145,6 +161,9 @@ def write_run(
         How much to write (see the module docstring).
     comparison, comparison_png : optional
         The controllers' comparison table and figure, for the report.
+    day : bool, default True
+        Keep the controller-independent columns (:meth:`SimulationResult.day_series`) in
+        ``timeseries.parquet``; :func:`write_all` writes them once, to ``day.parquet``.
     """
     mode = check_outputs(outputs)
     out.mkdir(parents=True, exist_ok=True)
@@ -155,7 +174,8 @@ def write_run(
     if mode == "metrics":
         return written
     if mode == "full":
-        written.append(write_parquet(result.timeseries(), out / "timeseries.parquet"))
+        series = result.timeseries(measured=False, day=day)
+        written.append(write_parquet(series, out / "timeseries.parquet"))
         written.append(
             write_parquet(result.measurements(), out / "measurements.parquet", index=False)
         )
@@ -193,9 +213,12 @@ def write_all(
     csv = out / "comparison.csv"
     table.to_csv(csv, index=False)
     written = [csv]
-    for name, result in results.items():
-        written += write_run(out / name, result, outputs=mode)
     head = results.get(main) or next(iter(results.values()))
+    shared = mode == "full" and all(_same_day(head, r) for r in results.values())
+    if shared:
+        written.append(write_parquet(head.day_series(), out / "day.parquet"))
+    for name, result in results.items():
+        written += write_run(out / name, result, outputs=mode, day=not shared)
     if mode == "metrics":
         return written + write_run(out, head, outputs="metrics")
     png = comparison_figure(table, out / "comparison.png")

@@ -119,26 +119,60 @@ class SimulationResult:
         cols["control_sample"] = control
         return pd.DataFrame(cols)
 
-    def timeseries(self) -> pd.DataFrame:
-        """The 1-s time series as one wide frame (the content of ``timeseries.parquet``).
+    def day_series(self) -> pd.DataFrame:
+        """The 1-s series that do not depend on the controller, indexed by ``timestamp``.
 
-        Estimates, half-widths and true values of the reported coefficients are those of the
-        latest cycle (held between cycles).
+        ``vm_slack_pu``, ``vm_no_control_pu.<bus>`` (every bus, no control), the
+        uncontrollable injections ``p_uncontrolled_kw.<bus>`` / ``q_uncontrolled_kvar.<bus>``
+        at the injection buses, and each plant's MPP ``p_mpp_kw.<plant>``. Every controller
+        of one scenario and seed has the same values (the content of ``day.parquet`` under
+        ``--controller all``).
         """
         cols: dict[str, Any] = {"vm_slack_pu": self.vm_slack_pu}
         for k, bus in enumerate(self.bus_names):
-            cols[f"vm_pu.{bus}"] = self.vm_pu[:, k]
-        for k, bus in enumerate(self.bus_names):
             cols[f"vm_no_control_pu.{bus}"] = self.vm_no_control_pu[:, k]
-        for k, bus in enumerate(self.pmu_buses):
-            cols[f"vm_meas_pu.{bus}"] = self.vm_meas_pu[:, k]
         for k, bus in enumerate(self.injection_buses):
-            cols[f"p_meas_kw.{bus}"] = self.p_meas_kw[:, k]
-            cols[f"q_meas_kvar.{bus}"] = self.q_meas_kvar[:, k]
             cols[f"p_uncontrolled_kw.{bus}"] = self.p_uncontrolled_kw[:, k]
             cols[f"q_uncontrolled_kvar.{bus}"] = self.q_uncontrolled_kvar[:, k]
         for k, name in enumerate(self.plant_names):
             cols[f"p_mpp_kw.{name}"] = self.p_mpp_kw[:, k]
+        frame = pd.DataFrame(cols, index=self.index)
+        frame.index.name = "timestamp"
+        return frame
+
+    def timeseries(self, *, measured: bool = True, day: bool = True) -> pd.DataFrame:
+        """The 1-s time series as one wide frame.
+
+        Estimates, half-widths and true values of the reported coefficients are those of the
+        latest cycle (held between cycles).
+
+        Parameters
+        ----------
+        measured : bool, default True
+            Include what the sensors reported (``vm_meas_pu.*``, ``p_meas_kw.*``,
+            ``q_meas_kvar.*``): the content of :meth:`measurements`, which the written
+            ``timeseries.parquet`` leaves to ``measurements.parquet``.
+        day : bool, default True
+            Include the columns that do not depend on the controller (:meth:`day_series`:
+            slack voltage, no-control voltages, uncontrollable injections, MPP), which
+            ``--controller all`` writes once, to ``day.parquet``.
+        """
+        cols: dict[str, Any] = {}
+        shared = self.day_series() if day else None
+        if shared is not None:
+            cols["vm_slack_pu"] = shared["vm_slack_pu"].to_numpy()
+        for k, bus in enumerate(self.bus_names):
+            cols[f"vm_pu.{bus}"] = self.vm_pu[:, k]
+        if shared is not None:
+            for name in shared.columns[1:]:
+                cols[name] = shared[name].to_numpy()
+        if measured:
+            for k, bus in enumerate(self.pmu_buses):
+                cols[f"vm_meas_pu.{bus}"] = self.vm_meas_pu[:, k]
+            for k, bus in enumerate(self.injection_buses):
+                cols[f"p_meas_kw.{bus}"] = self.p_meas_kw[:, k]
+                cols[f"q_meas_kvar.{bus}"] = self.q_meas_kvar[:, k]
+        for k, name in enumerate(self.plant_names):
             cols[f"p_pv_kw.{name}"] = self.p_pv_kw[:, k]
             cols[f"q_pv_kvar.{name}"] = self.q_pv_kvar[:, k]
             cols[f"p_set_kw.{name}"] = self.p_set_kw[:, k]
