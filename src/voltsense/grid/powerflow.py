@@ -23,6 +23,7 @@ import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
 from voltsense.errors import InputDataError
+from voltsense.grid.threads import single_threaded
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +32,9 @@ ComplexArray = NDArray[np.complex128]
 
 # Above this many non-slack buses the sparse LU replaces the dense inverse.
 DENSE_LIMIT = 400
+# Above this much work per call (snapshots x buses²) BLAS is pinned to one thread: the
+# products are too small to gain from threads, which only oversubscribe a loaded machine.
+SMALL_WORK = 20_000
 
 
 @dataclass(frozen=True)
@@ -99,19 +103,26 @@ class PowerFlowResult:
         return np.sum(self.p_kw, axis=-1)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _Factor:
-    """The operating-point-independent part of the Z-bus iteration."""
+    """The operating-point-independent part of the Z-bus iteration.
 
-    dense_z: ComplexArray | None
+    ``dense_zt`` is ``Z_LL`` transposed, so that a time-first block of currents ``(c, n_l)``
+    maps to voltages with one matrix product ``I @ Z_LLᵀ``; ``ybus_t`` (dense ``Yᵀ``, small
+    feeders only) serves the mismatch check the same way.
+    """
+
+    dense_zt: ComplexArray | None
     lu: spla.SuperLU | None
     w_unit: ComplexArray  # no-load voltage of the non-slack buses for V_0 = 1
+    ybus_t: ComplexArray | None = None
 
-    def solve(self, rhs: ComplexArray) -> ComplexArray:
-        if self.dense_z is not None:
-            return self.dense_z @ rhs
+    def solve_rows(self, rhs: ComplexArray) -> ComplexArray:
+        """``(Z_LL rhsᵀ)ᵀ`` for a time-first block ``rhs`` shaped ``(c, n_l)``."""
+        if self.dense_zt is not None:
+            return rhs @ self.dense_zt
         assert self.lu is not None
-        return self.lu.solve(rhs)
+        return np.ascontiguousarray(self.lu.solve(np.ascontiguousarray(rhs.T)).T)
 
 
 def factorise(ybus: sp.csr_matrix) -> _Factor:
@@ -122,9 +133,14 @@ def factorise(ybus: sp.csr_matrix) -> _Factor:
     n_l = y_ll.shape[0]
     if n_l <= DENSE_LIMIT:
         z = np.linalg.inv(y_ll.toarray())
-        return _Factor(dense_z=z, lu=None, w_unit=-(z @ y_l0))
+        return _Factor(
+            dense_zt=np.ascontiguousarray(z.T),
+            lu=None,
+            w_unit=-(z @ y_l0),
+            ybus_t=np.ascontiguousarray(y.toarray().T),
+        )
     lu = spla.splu(sp.csc_matrix(y_ll))
-    return _Factor(dense_z=None, lu=lu, w_unit=-lu.solve(y_l0.astype(complex)))
+    return _Factor(dense_zt=None, lu=lu, w_unit=-lu.solve(y_l0.astype(complex)))
 
 
 def _validate(name: str, a: FloatArray, n_bus: int) -> FloatArray:
@@ -186,6 +202,91 @@ def _ds_dv(ybus_dense: ComplexArray, v: ComplexArray) -> tuple[ComplexArray, Com
     return d_va, d_vm
 
 
+def _chunk_rows(n_l: int) -> int:
+    """Snapshots per block: the block's working arrays (about ten complex ``(c, n_l)``
+    arrays) stay within a typical 1 MiB L2 cache, so the cost per snapshot does not grow
+    with the batch (issue 13: 2.7x slower per snapshot on a day than on 300 snapshots)."""
+    return int(min(4096, max(64, (1 << 20) // (160 * max(n_l, 1)))))
+
+
+def _fixed_point(
+    factor: _Factor,
+    s_l: ComplexArray,
+    v0: ComplexArray,
+    out: ComplexArray,
+    iterations: NDArray[np.int64],
+    converged: NDArray[np.bool_],
+    *,
+    tolerance_pu: float,
+    max_iterations: int,
+) -> None:
+    """Z-bus fixed point for one time-first block ``s_l`` ``(c, n_l)``; results into ``out``.
+
+    Each snapshot stops at its own convergence (the block shrinks to the unfinished rows),
+    so a snapshot's iterates do not depend on its neighbours in the batch. A step above
+    10 pu or not finite (NaN fails both comparisons) ends a snapshot unconverged.
+    """
+    w = v0[:, None] * factor.w_unit[None, :]
+    v = w
+    s_a, w_a = s_l, w
+    rows: NDArray[np.int64] | None = None  # None: every row of the block is still active
+    for it in range(1, max_iterations + 1):
+        v_new = factor.solve_rows(np.conj(s_a / v))
+        v_new += w_a
+        step = np.abs(v_new - v).max(axis=1)
+        keep = step >= tolerance_pu
+        keep &= step <= 10.0
+        if keep.all():
+            v = v_new
+            continue
+        done = step < tolerance_pu
+        if rows is None:
+            out[...] = v_new
+            iterations[...] = it
+            converged[done] = True
+            rows = np.flatnonzero(keep)
+        else:
+            out[rows] = v_new
+            finished = rows[~keep]
+            iterations[finished] = it
+            converged[rows[done]] = True
+            rows = rows[keep]
+        if rows.size == 0:
+            return
+        v, s_a, w_a = v_new[keep], s_a[keep], w_a[keep]
+    if rows is None:
+        out[...] = v
+        iterations[...] = max_iterations
+    else:
+        out[rows] = v
+        iterations[rows] = max_iterations
+
+
+def _snapshot_outputs(
+    factor: _Factor,
+    ybus: sp.csr_matrix,
+    v: ComplexArray,
+    p: FloatArray,
+    q: FloatArray,
+    s_scale: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Magnitudes, angles, mismatch and slack injection of a block of solved voltages."""
+    i_bus = v @ factor.ybus_t if factor.ybus_t is not None else (ybus @ v.T).T
+    s_calc = v * np.conj(i_bus)
+    s_calc *= s_scale
+    if v.shape[1] > 1:
+        mismatch = np.max(np.abs(s_calc[:, 1:] - (p[:, 1:] + 1j * q[:, 1:])), axis=1)
+    else:
+        mismatch = np.zeros(v.shape[0])
+    return (
+        np.abs(v),
+        np.rad2deg(np.angle(v)),
+        mismatch,
+        s_calc[:, 0].real.copy(),
+        s_calc[:, 0].imag.copy(),
+    )
+
+
 def solve_batch(
     ybus: sp.csr_matrix,
     factor: _Factor,
@@ -200,7 +301,10 @@ def solve_batch(
 ) -> PowerFlowResult:
     """Solve power flows for injections shaped ``(n_bus,)`` or ``(T, n_bus)``.
 
-    See :meth:`voltsense.grid.network.Network.power_flow` for the parameters.
+    See :meth:`voltsense.grid.network.Network.power_flow` for the parameters. The batch is
+    solved time-first in cache-sized blocks (:func:`_chunk_rows`), each block's fixed point
+    and outputs computed before the next, with BLAS pinned to one thread for large blocks
+    (:func:`voltsense.grid.threads.single_threaded`).
     """
     n_bus = ybus.shape[0]
     p = _validate("p_kw", p_kw, n_bus)
@@ -208,78 +312,77 @@ def solve_batch(
     if p.shape != q.shape:
         raise InputDataError(f"p_kw {p.shape} and q_kvar {q.shape} must have the same shape")
     single = p.ndim == 1
-    p2 = np.atleast_2d(p)
-    q2 = np.atleast_2d(q)
+    p2 = p.reshape(1, -1) if single else p
+    q2 = q.reshape(1, -1) if single else q
     n_t = p2.shape[0]
     vm0 = np.asarray(vm_slack_pu, dtype=float)
     if vm0.ndim == 0:
         vm0 = np.full(n_t, float(vm0))
     if vm0.shape != (n_t,):
         raise InputDataError(f"vm_slack_pu must be a scalar or shaped ({n_t},), got {vm0.shape}")
-    if not np.all(np.isfinite(vm0)) or np.any(vm0 <= 0):
+    if not (np.isfinite(vm0).all() and (vm0 > 0).all()):
         bad = np.flatnonzero(~np.isfinite(vm0) | (vm0 <= 0))[:10]
         raise InputDataError(
             f"vm_slack_pu must be finite and positive; bad at snapshots {bad.tolist()}"
         )
 
     s_scale = 1000.0 * s_base_mva
-    s_l = ((p2[:, 1:] + 1j * q2[:, 1:]) / s_scale).T  # (n_l, T)
+    n_l = n_bus - 1
     v0 = vm0 * np.exp(1j * np.deg2rad(va_slack_degree))  # (T,)
-    w = factor.w_unit[:, None] * v0[None, :]
-    v = w.copy()
-    iterations = np.zeros(n_t, dtype=np.int64)
-    active = np.arange(n_t)
-    converged = np.zeros(n_t, dtype=bool)
-    with np.errstate(all="ignore"):
-        for _ in range(max_iterations):
-            va = v[:, active]
-            v_new = factor.solve(np.conj(s_l[:, active] / va)) + w[:, active]
-            step = np.max(np.abs(v_new - va), axis=0)
-            v[:, active] = v_new
-            iterations[active] += 1
-            done = step < tolerance_pu
-            blown = ~np.isfinite(step) | (step > 10.0)
-            converged[active[done]] = True
-            active = active[~done & ~blown]
-            if active.size == 0:
-                break
-
     full_v = np.empty((n_t, n_bus), dtype=complex)
     full_v[:, 0] = v0
-    full_v[:, 1:] = v.T
-
-    hard = np.flatnonzero(~converged)
-    if hard.size:
-        y_dense = ybus.toarray()
-        for t in hard:
-            s_t = np.concatenate([[0.0], s_l[:, t]])
-            start = np.concatenate([[v0[t]], w[:, t]])
-            v_t, ok, it = _newton(y_dense, s_t, start, tol=1e-12, max_iter=40)
-            iterations[t] += it
-            if ok:
-                full_v[t] = v_t
-                converged[t] = True
-        n_bad = int((~converged).sum())
-        if n_bad:
-            log.warning("power flow: %d of %d snapshots did not converge", n_bad, n_t)
-
-    i_bus = (ybus @ full_v.T).T
-    s_calc = full_v * np.conj(i_bus) * s_scale
-    s_spec = p2 + 1j * q2
-    mismatch = np.abs(s_calc[:, 1:] - s_spec[:, 1:])
-    max_mismatch = np.max(mismatch, axis=1) if n_bus > 1 else np.zeros(n_t)
+    iterations = np.zeros(n_t, dtype=np.int64)
+    converged = np.zeros(n_t, dtype=bool)
+    vm = np.empty((n_t, n_bus))
+    va = np.empty((n_t, n_bus))
+    max_mismatch = np.empty(n_t)
     p_out = p2.copy()
     q_out = q2.copy()
-    p_out[:, 0] = s_calc[:, 0].real
-    q_out[:, 0] = s_calc[:, 0].imag
+    chunk = _chunk_rows(n_l)
+    with np.errstate(all="ignore"), single_threaded(n_t * n_l * n_l > SMALL_WORK):
+        for c0 in range(0, n_t, chunk):
+            sl = slice(c0, min(c0 + chunk, n_t))
+            if n_l:
+                s_l = (p2[sl, 1:] + 1j * q2[sl, 1:]) / s_scale
+                _fixed_point(
+                    factor,
+                    s_l,
+                    v0[sl],
+                    full_v[sl, 1:],
+                    iterations[sl],
+                    converged[sl],
+                    tolerance_pu=tolerance_pu,
+                    max_iterations=max_iterations,
+                )
+            else:
+                converged[sl] = True
+            vm[sl], va[sl], max_mismatch[sl], p_out[sl, 0], q_out[sl, 0] = _snapshot_outputs(
+                factor, ybus, full_v[sl], p2[sl], q2[sl], s_scale
+            )
 
-    vm = np.abs(full_v)
-    va = np.rad2deg(np.angle(full_v))
-    vm[~converged] = np.nan
-    va[~converged] = np.nan
-    max_mismatch[~converged] = np.nan
-    p_out[~converged, 0] = np.nan
-    q_out[~converged, 0] = np.nan
+        hard = np.flatnonzero(~converged)
+        if hard.size:
+            y_dense = ybus.toarray()
+            for t in hard:
+                s_t = np.concatenate([[0.0], (p2[t, 1:] + 1j * q2[t, 1:]) / s_scale])
+                start = np.concatenate([[v0[t]], factor.w_unit * v0[t]])
+                v_t, ok, it = _newton(y_dense, s_t, start, tol=1e-12, max_iter=40)
+                iterations[t] += it
+                if ok:
+                    full_v[t] = v_t
+                    converged[t] = True
+                    rows = slice(t, t + 1)
+                    vm[rows], va[rows], max_mismatch[rows], p_out[rows, 0], q_out[rows, 0] = (
+                        _snapshot_outputs(factor, ybus, full_v[rows], p2[rows], q2[rows], s_scale)
+                    )
+            n_bad = int((~converged).sum())
+            if n_bad:
+                log.warning("power flow: %d of %d snapshots did not converge", n_bad, n_t)
+                vm[~converged] = np.nan
+                va[~converged] = np.nan
+                max_mismatch[~converged] = np.nan
+                p_out[~converged, 0] = np.nan
+                q_out[~converged, 0] = np.nan
 
     if single:
         return PowerFlowResult(
