@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+import pandas as pd
 import pytest
 
 from voltsense.live.c37118 import (
@@ -104,3 +104,38 @@ def test_a_pmu_cannot_deliver_another_pmus_idcode(prep: Prepared, tmp_path: Path
     assert len(vm) >= 5
     # the twin's B11 voltage is about 1.04-1.05 pu at noon; x1.10 would be > 1.14
     assert vm.max() < 1.07
+
+
+# -- defect 2: one frame kills a PMU stream for the whole session ----------------------------
+
+
+def _cycles(path: Path) -> Any:
+    with RunLog(path, readonly=True) as lg:
+        return lg.cycles()
+
+
+@pytest.mark.timeout(120)
+def test_an_infinite_angle_costs_one_frame_not_the_stream(prep: Prepared, tmp_path: Path) -> None:
+    """One data frame of B13 with angle +inf: one counted rejection, the stream goes on, no
+    cycle falls back as stale after it."""
+    emu_site, run_site, proxy_ports = two_sites(tmp_path, proxied=("B13",))
+    attacked: list[int] = []
+
+    def poison(frame: DataFrame, raw: bytes, cfg: ConfigFrame) -> list[bytes]:
+        if not attacked and frame.timestamp.soc % 2 == 0 and frame.timestamp.fracsec == 500_000:
+            attacked.append(frame.timestamp.soc)
+            return [patch_float(raw, FIRST_ANGLE, math.inf)]
+        return [raw]
+
+    proxy = TamperProxy(emu_site.pmus[6].port, port=proxy_ports["B13"], on_data=poison)
+    counters, _, _ = asyncio.run(emulate_and_run(prep, emu_site, run_site, 10.0, proxies=(proxy,)))
+
+    assert len(attacked) == 1
+    assert counters["frames_rejected"] == 1
+    assert counters["rejected"] == {"bad_field": 1}
+    assert counters["pdc_task_restarts"] == 0
+    cycles = _cycles(run_site.log_path)
+    after = cycles[cycles["timestamp"] > pd.Timestamp(attacked[0], unit="s", tz="UTC")]
+    assert len(after) >= 3
+    reasons = [d["reason"] for d in after["detail"]]
+    assert "stale" not in reasons, reasons

@@ -390,3 +390,52 @@ def test_reads_a_pyc37_pmu() -> None:
     ks = [f.pmus[0].digitals[0] for f in frames]
     assert ks == sorted(ks) and len(set(ks)) == len(ks)  # in order, none twice
     assert client.counters.frames_rejected == 0
+
+
+def test_a_task_that_dies_is_restarted_counted_and_reported(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Issue 15, defect 2: an unexpected error in the reader task used to end the stream
+    silently; now the task is restarted, counted, and a ``crashed`` event is raised."""
+    original = PdcClient._on_data
+    calls = {"n": 0}
+
+    def explode_once(self: PdcClient, frame: DataFrame, config: ConfigFrame) -> None:
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise RuntimeError("a bug")
+        original(self, frame, config)
+
+    monkeypatch.setattr(PdcClient, "_on_data", explode_once)
+
+    async def scenario() -> None:
+        async with pmu() as server:
+            client, frames, events = make_client(server.port)
+            async with client:
+                await until(lambda: len(frames) >= 20, timeout=8.0)
+            c = client.counters
+            assert c.task_restarts == 1
+            assert [e.kind for e in events].count("crashed") == 1
+            assert c.reconnects == 1  # the restarted reader connected again
+
+    run(scenario())
+
+
+def test_a_connection_closed_before_the_cfg2_counts_as_refused() -> None:
+    """A PMU that accepts and closes at once (full) is ``refused``, not a reconnect."""
+
+    async def scenario() -> None:
+        async def close_at_once(r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
+            w.close()
+
+        server = await asyncio.start_server(close_at_once, "127.0.0.1", 0)
+        port = server.sockets[0].getsockname()[1]
+        client, _, events = make_client(port)
+        async with client:
+            await until(lambda: client.counters.connections_refused >= 3)
+        server.close()
+        c = client.counters
+        assert c.reconnects == 0
+        assert "refused" in [e.kind for e in events]
+
+    run(scenario())

@@ -25,7 +25,7 @@ import contextlib
 import logging
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -50,7 +50,16 @@ __all__ = ["PdcClient", "PdcCounters", "PdcEvent"]
 
 logger = logging.getLogger(__name__)
 
-EventKind = Literal["connected", "connect_failed", "disconnected", "config", "stale", "recovered"]
+EventKind = Literal[
+    "connected",
+    "connect_failed",
+    "refused",
+    "disconnected",
+    "config",
+    "stale",
+    "recovered",
+    "crashed",
+]
 
 
 @dataclass(frozen=True)
@@ -60,8 +69,10 @@ class PdcEvent:
     Attributes
     ----------
     kind : str
-        ``connected``, ``connect_failed``, ``disconnected``, ``config`` (a CFG-2 was
-        received), ``stale`` (no data frame for ``stale_after_s``) or ``recovered``.
+        ``connected``, ``connect_failed``, ``refused`` (the PMU closed the connection
+        before sending a CFG-2: busy, or not a PMU), ``disconnected``, ``config`` (a CFG-2
+        was received), ``stale`` (no data frame for ``stale_after_s``), ``recovered`` or
+        ``crashed`` (a task of the client died of an unexpected error and was restarted).
     idcode : int
         IDCODE of the stream.
     time_ns : int
@@ -90,17 +101,21 @@ class PdcCounters:
         Drops by reason: the stream-level reasons of the reassembler (``bad_sync``,
         ``bad_crc``, ``bad_size``... one per run of garbage) and the frame-level ones
         (``unknown_idcode``, ``config_mismatch``, ``config_missing``, ``bad_field``,
-        ``unexpected_frame``).
+        ``unexpected_frame``, ``decode_error`` for anything else a decoder raised).
     reconnects : int
-        Successful connections after the first one.
+        Connections that delivered a CFG-2, after the first one.
     connect_failures : int
         Failed connection attempts.
+    connections_refused : int
+        Connections the PMU accepted and closed before sending a CFG-2.
     bytes_discarded : int
         Bytes that were not part of any valid frame.
     stale_events : int
         Times the stream went silent.
     callback_errors : int
         Exceptions raised by ``on_frame`` (logged, then ignored).
+    task_restarts : int
+        Times a task of the client died of an unexpected error and was restarted.
     """
 
     frames_received: int
@@ -111,6 +126,8 @@ class PdcCounters:
     bytes_discarded: int = 0
     stale_events: int = 0
     callback_errors: int = 0
+    connections_refused: int = 0
+    task_restarts: int = 0
 
 
 class _Retry(Exception):
@@ -211,8 +228,10 @@ class PdcClient:
         self.connected = False
         self._frames = 0
         self._rejected: Counter[str] = Counter()
-        self._connects = 0
+        self._connects = 0  # connections that delivered a CFG-2
         self._connect_failures = 0
+        self._refused = 0
+        self._task_restarts = 0
         self._bytes_discarded = 0
         self._stale_events = 0
         self._callback_errors = 0
@@ -243,6 +262,8 @@ class PdcClient:
             bytes_discarded=self._bytes_discarded,
             stale_events=self._stale_events,
             callback_errors=self._callback_errors,
+            connections_refused=self._refused,
+            task_restarts=self._task_restarts,
         )
 
     async def start(self) -> None:
@@ -251,8 +272,12 @@ class PdcClient:
             return
         self._stopping.clear()
         self._last_data = asyncio.get_running_loop().time()
-        self._task = asyncio.create_task(self._run(), name=f"pdc-{self.idcode}")
-        self._watchdog = asyncio.create_task(self._watch(), name=f"pdc-{self.idcode}-watchdog")
+        self._task = asyncio.create_task(
+            self._supervise("reader", self._run), name=f"pdc-{self.idcode}"
+        )
+        self._watchdog = asyncio.create_task(
+            self._supervise("watchdog", self._watch), name=f"pdc-{self.idcode}-watchdog"
+        )
 
     async def stop(self) -> None:
         """Turn transmission off (best effort), close the connection, stop the tasks."""
@@ -265,8 +290,12 @@ class PdcClient:
         for task in (self._task, self._watchdog):
             if task is not None:
                 task.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
+                try:
                     await task
+                except asyncio.CancelledError:
+                    pass
+                except Exception:  # the supervisor catches everything; say so if not
+                    logger.exception("PDC IDCODE %d: task ended with an error", self.idcode)
         self._task = self._watchdog = None
 
     async def wait_config(self, timeout: float) -> ConfigFrame:
@@ -306,6 +335,33 @@ class PdcClient:
         self._rejected[reason] += 1
         logger.debug("PDC IDCODE %d: rejected (%s): %s", self.idcode, reason, detail)
 
+    async def _supervise(self, name: str, body: Callable[[], Awaitable[None]]) -> None:
+        """Run ``body`` until stopped; if it dies of any error, count, log, restart it."""
+        while not self._stopping.is_set():
+            try:
+                await body()
+                return
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:
+                self._task_restarts += 1
+                logger.error(
+                    "PDC %s:%d IDCODE %d: the %s task died (%s: %s); restarting it",
+                    self.host,
+                    self.port,
+                    self.idcode,
+                    name,
+                    type(exc).__name__,
+                    exc,
+                    exc_info=True,
+                )
+                self.connected = False
+                writer, self._writer = self._writer, None
+                if writer is not None:
+                    writer.transport.abort()
+                self._event("crashed", f"{name}: {type(exc).__name__}: {exc}")
+                await self._sleep_backoff(min(self._task_restarts, 4))
+
     async def _run(self) -> None:
         failures = 0
         while not self._stopping.is_set():
@@ -319,17 +375,25 @@ class PdcClient:
                 failures += 1
                 await self._sleep_backoff(failures)
                 continue
-            self._connects += 1
             self._writer = writer
             self.connected = True
             self._event("connected", f"{self.host}:{self.port}")
             healthy = False
+            self._session_config = None
             try:
                 healthy = await self._session(reader, writer)
             except (TimeoutError, OSError, asyncio.IncompleteReadError, _Retry) as exc:
-                self._event("disconnected", f"{type(exc).__name__}: {exc}")
+                if self._session_config is None and not isinstance(exc, TimeoutError | _Retry):
+                    self._refused += 1
+                    self._event("refused", f"closed before a CFG-2: {type(exc).__name__}: {exc}")
+                else:
+                    self._event("disconnected", f"{type(exc).__name__}: {exc}")
             else:
-                self._event("disconnected", "closed by the PMU")
+                if self._session_config is None:
+                    self._refused += 1
+                    self._event("refused", "closed by the PMU before it sent a CFG-2")
+                else:
+                    self._event("disconnected", "closed by the PMU")
             finally:
                 self.connected = False
                 self._writer = None
@@ -367,6 +431,7 @@ class PdcClient:
             if not chunk:
                 return False
             self._feed(reassembler, chunk, before_config=True)
+        self._connects += 1
         writer.write(self._command(Command.TURN_ON))
         await writer.drain()
         self._last_data = loop.time()
@@ -418,12 +483,18 @@ class PdcClient:
                 if exc.reason == "config_mismatch":
                     self._resend_cfg = True
                 return
+            except Exception as exc:  # a decoder bug must cost one frame, not the stream
+                self._reject("decode_error", f"{type(exc).__name__}: {exc}")
+                return
             self._on_data(frame, config)
         elif ftype == FrameType.CFG2:
             try:
                 cfg = decode_config(raw)
             except FrameError as exc:
                 self._reject(exc.reason, exc)
+                return
+            except Exception as exc:
+                self._reject("decode_error", f"{type(exc).__name__}: {exc}")
                 return
             if cfg.idcode != self.idcode:
                 self._reject("unknown_idcode", f"CFG-2 of IDCODE {cfg.idcode}")
@@ -442,6 +513,8 @@ class PdcClient:
                 self.header = decode_header(raw)
             except FrameError as exc:
                 self._reject(exc.reason, exc)
+            except Exception as exc:
+                self._reject("decode_error", f"{type(exc).__name__}: {exc}")
         else:
             self._reject("unexpected_frame", f"frame type {ftype} from a PMU")
 

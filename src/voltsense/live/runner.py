@@ -293,7 +293,11 @@ class Runner:
 
     def _on_pdc_event(self, name: str, event: PdcEvent) -> None:
         severity: Severity = (
-            "warning" if event.kind in ("stale", "disconnected", "connect_failed") else "info"
+            "error"
+            if event.kind == "crashed"
+            else "warning"
+            if event.kind in ("stale", "disconnected", "connect_failed", "refused")
+            else "info"
         )
         self._event(
             event.time_ns / 1e9,
@@ -760,6 +764,8 @@ class Runner:
             "rejected": rejected,
             "reconnects": sum(c.reconnects for c in pdc),
             "connect_failures": sum(c.connect_failures for c in pdc),
+            "connections_refused": sum(c.connections_refused for c in pdc),
+            "pdc_task_restarts": sum(c.task_restarts for c in pdc),
             "stale_events": sum(c.stale_events for c in pdc),
             "callback_errors": sum(c.callback_errors for c in pdc),
             "rows": self._rows,

@@ -23,6 +23,7 @@ import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from voltsense.live.c37118.common import (
     SUPPORTED_VERSIONS,
@@ -39,6 +40,7 @@ __all__ = ["DataFrame", "PhasorSample", "data_frame_size", "decode_data", "encod
 
 _ABSENT = -32768
 _NAN = math.nan
+_TWO_PI = 2.0 * math.pi
 _DEFAULT_STAT = Stat()
 
 
@@ -292,6 +294,26 @@ def encode_data(frame: DataFrame, config: ConfigFrame) -> bytes:
     return body + crc_ccitt(body).to_bytes(2, "big")
 
 
+def _polar(magnitude: float, angle: float, pl: _PmuLayout, k: int) -> complex:
+    """A float polar phasor; NaN in either field is absent data (NaN + NaN j).
+
+    Raises
+    ------
+    FrameError
+        ``bad_field`` for a negative or infinite magnitude or an infinite angle, or one
+        beyond ±2π: values no PMU sends, which would otherwise flip or poison the phasor.
+    """
+    if magnitude != magnitude or angle != angle:
+        return complex(_NAN, _NAN)
+    if not (0.0 <= magnitude < math.inf and -_TWO_PI <= angle <= _TWO_PI):
+        raise FrameError(
+            "bad_field",
+            f"PMU {pl.name!r} phasor {k // 2}: magnitude {magnitude!r}, angle {angle!r} rad; "
+            "allowed: a magnitude >= 0 and finite, an angle within ±2π",
+        )
+    return cmath.rect(magnitude, angle)
+
+
 def decode_data(buf: bytes | bytearray | memoryview, config: ConfigFrame) -> DataFrame:
     """Decode a data frame with its configuration.
 
@@ -332,6 +354,17 @@ def decode_data(buf: bytes | bytearray | memoryview, config: ConfigFrame) -> Dat
         raise FrameError(
             "bad_field", f"FRACSEC {ts.fracsec} is not below TIME_BASE {config.time_base}"
         )
+    try:
+        pmus = _decode_blocks(vals, layout)
+    except FrameError:
+        raise
+    except (ValueError, OverflowError, ArithmeticError) as exc:  # never escapes undecoded
+        raise FrameError("bad_field", f"a value cannot be decoded: {exc}") from None
+    return DataFrame(idcode, ts, tuple(pmus), buf[1] & 0x0F)
+
+
+def _decode_blocks(vals: tuple[Any, ...], layout: _Layout) -> list[PhasorSample]:
+    """The PMU blocks of an unpacked data frame."""
     i = 6
     pmus = []
     rect = cmath.rect
@@ -341,7 +374,9 @@ def decode_data(buf: bytes | bytearray | memoryview, config: ConfigFrame) -> Dat
         n_ph = pl.n_ph
         if pl.ph_float:
             if pl.polar:
-                ph = tuple(rect(vals[j], vals[j + 1]) for j in range(i, i + 2 * n_ph, 2))
+                ph = tuple(
+                    _polar(vals[j], vals[j + 1], pl, j - i) for j in range(i, i + 2 * n_ph, 2)
+                )
             else:
                 ph = tuple(complex(vals[j], vals[j + 1]) for j in range(i, i + 2 * n_ph, 2))
         else:
@@ -379,7 +414,7 @@ def decode_data(buf: bytes | bytearray | memoryview, config: ConfigFrame) -> Dat
         dg = tuple(vals[i : i + pl.n_dg])
         i += pl.n_dg
         pmus.append(PhasorSample(ph, freq, rocof, an, dg, stat))
-    return DataFrame(idcode, ts, tuple(pmus), buf[1] & 0x0F)
+    return pmus
 
 
 def samples_of(frame: DataFrame, config: ConfigFrame) -> Sequence[tuple[int, PhasorSample]]:
