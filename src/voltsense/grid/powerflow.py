@@ -328,7 +328,7 @@ def solve_batch(
 
     s_scale = 1000.0 * s_base_mva
     n_l = n_bus - 1
-    v0 = vm0 * np.exp(1j * np.deg2rad(va_slack_degree))  # (T,)
+    v0: ComplexArray = np.asarray(vm0 * np.exp(1j * np.deg2rad(va_slack_degree)), complex)
     full_v = np.empty((n_t, n_bus), dtype=complex)
     full_v[:, 0] = v0
     iterations = np.zeros(n_t, dtype=np.int64)
