@@ -343,7 +343,7 @@ def solve_batch(
         for c0 in range(0, n_t, chunk):
             sl = slice(c0, min(c0 + chunk, n_t))
             if n_l:
-                s_l = (p2[sl, 1:] + 1j * q2[sl, 1:]) / s_scale
+                s_l: ComplexArray = np.asarray((p2[sl, 1:] + 1j * q2[sl, 1:]) / s_scale, complex)
                 _fixed_point(
                     factor,
                     s_l,
