@@ -139,3 +139,74 @@ def test_an_infinite_angle_costs_one_frame_not_the_stream(prep: Prepared, tmp_pa
     assert len(after) >= 3
     reasons = [d["reason"] for d in after["detail"]]
     assert "stale" not in reasons, reasons
+
+
+# -- defect 6: 16 idle TCP connections per PMU port lock the controller out ----------------
+
+
+def _sample(_: pd.Timestamp) -> PhasorSample:
+    return PhasorSample((V_BASE + 0j,), 50.0)
+
+
+@pytest.mark.timeout(60)
+def test_sixteen_idle_sockets_do_not_lock_the_pdc_out() -> None:
+    """16 idle connections on a PMU port: the PDC client still gets its frames at once
+    (idle clients that never sent a command are evicted), and a client that sends no
+    command is closed after the handshake timeout; every one is counted."""
+    from voltsense.live.pdc_client import PdcClient
+    from voltsense.live.pmu_server import PmuServer
+
+    async def scenario() -> tuple[Any, Any, int]:
+        server = PmuServer(idcode=1, station_name="B01", voltage_channels=["V_B01"], source=_sample)
+        async with server:
+            idle = [await asyncio.open_connection("127.0.0.1", server.port) for _ in range(16)]
+            await asyncio.sleep(0.3)
+            frames: list[DataFrame] = []
+            client = PdcClient(
+                host="127.0.0.1",
+                port=server.port,
+                idcode=1,
+                on_frame=lambda f, c: frames.append(f),
+                backoff_initial_s=0.1,
+                backoff_max_s=0.5,
+            )
+            async with client:
+                loop = asyncio.get_running_loop()
+                end = loop.time() + 3.0
+                while len(frames) < 10 and loop.time() < end:
+                    await asyncio.sleep(0.05)
+            for _, w in idle:
+                w.close()
+            return client.counters, server.counters, len(frames)
+
+    pdc, srv, n_frames = asyncio.run(asyncio.wait_for(scenario(), 30))
+    assert n_frames >= 10
+    assert pdc.connections_refused == 0 and pdc.reconnects == 0
+    # the per-host limit (8) evicted the 8 oldest idle sockets, the client one more
+    assert srv.clients_evicted == 9
+    assert srv.clients_refused == 0
+
+
+@pytest.mark.timeout(60)
+def test_a_client_that_never_sends_a_command_is_closed_after_the_handshake_timeout() -> None:
+    from voltsense.live.pmu_server import PmuServer
+
+    async def scenario() -> tuple[Any, bytes]:
+        server = PmuServer(
+            idcode=1,
+            station_name="B01",
+            voltage_channels=["V_B01"],
+            source=_sample,
+            handshake_timeout_s=0.5,
+        )
+        async with server:
+            reader, writer = await asyncio.open_connection("127.0.0.1", server.port)
+            writer.write(b"\x00" * 40)  # garbage is no command
+            data = await asyncio.wait_for(reader.read(100), 5.0)  # b"": closed by the PMU
+            writer.close()
+            return server.counters, data
+
+    counters, data = asyncio.run(asyncio.wait_for(scenario(), 30))
+    assert data == b""
+    assert counters.clients_timed_out == 1
+    assert counters.bytes_discarded == 40

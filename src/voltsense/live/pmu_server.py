@@ -180,6 +180,14 @@ class PmuServerCounters:
         Reporting instants skipped because the event loop was late.
     clients_dropped : int
         Clients disconnected because they did not read their data (send buffer full).
+    clients_refused : int
+        Connections closed at once: the server (or the client's host) was full of clients
+        that had all sent a command, so none could be evicted.
+    clients_evicted : int
+        Clients that had never sent a valid command, closed to make room for a new one.
+    clients_timed_out : int
+        Clients closed because they sent no valid command within ``handshake_timeout_s``
+        of connecting, or, not streaming, nothing for ``idle_timeout_s``.
     """
 
     frames_sent: int
@@ -193,16 +201,22 @@ class PmuServerCounters:
     source_errors: int
     ticks_missed: int
     clients_dropped: int
+    clients_refused: int = 0
+    clients_evicted: int = 0
+    clients_timed_out: int = 0
 
 
 class _Client:
-    __slots__ = ("peer", "streaming", "writer")
+    __slots__ = ("commanded", "connected_at", "host", "peer", "streaming", "writer")
 
-    def __init__(self, writer: asyncio.StreamWriter) -> None:
+    def __init__(self, writer: asyncio.StreamWriter, now: float) -> None:
         self.writer = writer
         self.streaming = False
+        self.commanded = False  # sent at least one valid command frame
+        self.connected_at = now
         peer = writer.get_extra_info("peername")
         self.peer = f"{peer[0]}:{peer[1]}" if isinstance(peer, tuple) else str(peer)
+        self.host = str(peer[0]) if isinstance(peer, tuple) else str(peer)
 
 
 class PmuServer:
@@ -227,7 +241,15 @@ class PmuServer:
     header_text : str, optional
         Text of the header frame.
     max_clients : int
-        Connections beyond this are closed at once.
+        Most clients served at once. A new connection beyond it (or beyond
+        ``max_clients_per_host``) evicts the oldest client that never sent a valid command;
+        if every client did, the new connection is refused (closed at once, counted).
+    max_clients_per_host : int
+        Most clients from one IP address.
+    handshake_timeout_s : float
+        A client that sends no valid command this long after connecting is closed [s].
+    idle_timeout_s : float
+        A client that does not stream and sends nothing this long is closed [s].
     strict_idcode : bool
         Ignore (and count) commands addressed to another IDCODE. Off by default because
         some PDCs (pyc37, for one) put their own ID there.
@@ -256,6 +278,9 @@ class PmuServer:
         port: int = 0,
         header_text: str | None = None,
         max_clients: int = 16,
+        max_clients_per_host: int = 8,
+        handshake_timeout_s: float = 5.0,
+        idle_timeout_s: float = 60.0,
         strict_idcode: bool = False,
         clock: Callable[[], int] = time.time_ns,
         max_send_buffer: int = 1 << 20,
@@ -285,6 +310,21 @@ class PmuServer:
                 raise ConfigError(problems, source="PmuServer config")
         if not 0 <= port <= 65535:
             raise ConfigError(f"PmuServer: port {port} outside 0..65535")
+        limits = []
+        for name, value in (
+            ("max_clients", max_clients),
+            ("max_clients_per_host", max_clients_per_host),
+        ):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                limits.append(f"{name}={value!r}; allowed: an integer >= 1")
+        for name, t in (
+            ("handshake_timeout_s", handshake_timeout_s),
+            ("idle_timeout_s", idle_timeout_s),
+        ):
+            if not (isinstance(t, int | float) and 0 < t < float("inf")):
+                limits.append(f"{name}={t!r}; allowed: a number > 0 [s]")
+        if limits:
+            raise ConfigError(limits, source="PmuServer")
         self.config = config
         self.source = source
         self.host = host
@@ -295,6 +335,9 @@ class PmuServer:
             else f"voltsense PMU emulator {config.pmus[0].station_name} IDCODE {config.idcode}"
         )
         self.max_clients = max_clients
+        self.max_clients_per_host = max_clients_per_host
+        self.handshake_timeout_s = float(handshake_timeout_s)
+        self.idle_timeout_s = float(idle_timeout_s)
         self.strict_idcode = strict_idcode
         self.clock = clock
         self.max_send_buffer = max_send_buffer
@@ -314,6 +357,9 @@ class PmuServer:
                 "source_errors",
                 "ticks_missed",
                 "clients_dropped",
+                "clients_refused",
+                "clients_evicted",
+                "clients_timed_out",
             ),
             0,
         )
@@ -383,21 +429,57 @@ class PmuServer:
 
     # -- clients -----------------------------------------------------------------------
 
+    def _admit(self, client: _Client) -> bool:
+        """Make room for ``client`` (evicting clients that never sent a command) or say no."""
+        for limit, pool in (
+            (self.max_clients_per_host, [c for c in self._clients if c.host == client.host]),
+            (self.max_clients, list(self._clients)),
+        ):
+            if len(pool) < limit:
+                continue
+            idle = sorted((c for c in pool if not c.commanded), key=lambda c: c.connected_at)
+            if len(pool) - len(idle) >= limit:
+                return False
+            for victim in idle[: len(pool) - limit + 1]:
+                self._n["clients_evicted"] += 1
+                logger.warning(
+                    "PMU %d: evicting %s (no command since it connected) for %s",
+                    self.idcode,
+                    victim.peer,
+                    client.peer,
+                )
+                self._clients.discard(victim)
+                victim.streaming = False
+                victim.writer.transport.abort()
+        return True
+
     async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         task = asyncio.current_task()
         if task is not None:
             self._handlers.add(task)
-        client = _Client(writer)
+        client = _Client(writer, asyncio.get_running_loop().time())
         self._n["connections"] += 1
         try:
-            if len(self._clients) >= self.max_clients:
+            if not self._admit(client):
+                self._n["clients_refused"] += 1
                 logger.warning(
-                    "PMU %d: refusing %s, %d clients", self.idcode, client.peer, len(self._clients)
+                    "PMU %d: refusing %s, %d clients (every one sent a command)",
+                    self.idcode,
+                    client.peer,
+                    len(self._clients),
                 )
                 return
             self._clients.add(client)
             logger.info("PMU %d: client %s connected", self.idcode, client.peer)
             await self._serve(client, reader)
+        except TimeoutError:
+            self._n["clients_timed_out"] += 1
+            logger.warning(
+                "PMU %d: closing %s: %s",
+                self.idcode,
+                client.peer,
+                "no valid command in time" if not client.commanded else "idle",
+            )
         except (ConnectionError, asyncio.IncompleteReadError, OSError) as exc:
             logger.info("PMU %d: client %s lost: %s", self.idcode, client.peer, exc)
         except asyncio.CancelledError:
@@ -411,10 +493,20 @@ class PmuServer:
                 self._handlers.discard(task)
             logger.info("PMU %d: client %s gone", self.idcode, client.peer)
 
+    def _read_timeout(self, client: _Client) -> float | None:
+        """How long the next read may wait: the handshake deadline until a valid command
+        came, the idle timeout while not streaming, no limit while streaming."""
+        if not client.commanded:
+            left = (
+                client.connected_at + self.handshake_timeout_s - asyncio.get_running_loop().time()
+            )
+            return max(left, 0.0)
+        return None if client.streaming else self.idle_timeout_s
+
     async def _serve(self, client: _Client, reader: asyncio.StreamReader) -> None:
         reassembler = FrameReassembler(max_frame_size=4096)
         while True:
-            chunk = await reader.read(4096)
+            chunk = await asyncio.wait_for(reader.read(4096), self._read_timeout(client))
             if not chunk:
                 return
             before = reassembler.counters
@@ -442,6 +534,7 @@ class PmuServer:
             logger.info("PMU %d: command for IDCODE %d ignored", self.idcode, cmd.idcode)
             return
         self._n["commands_received"] += 1
+        client.commanded = True
         self._answer(client, cmd)
 
     def _answer(self, client: _Client, cmd: CommandFrame) -> None:
