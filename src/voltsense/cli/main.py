@@ -25,6 +25,8 @@ SUBCOMMANDS: tuple[str, ...] = (
     "powerflow",
     "emulate",
     "run",
+    "dashboard",
+    "log",
 )
 
 DESCRIPTION = """\
@@ -42,6 +44,8 @@ examples:
   voltsense scenario show                the complete default scenario as TOML
   voltsense estimate data.csv --out est  coefficients with intervals from your measurements
   voltsense powerflow                    one power flow and its coefficients as a table
+  voltsense dashboard --log run.sqlite   the live web page of a run (loopback, read-only)
+  voltsense log show run.sqlite --json   the latest state of a run log, as JSON
 
 Run 'voltsense COMMAND --help' for the options of a command.
 """
