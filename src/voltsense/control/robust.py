@@ -153,6 +153,13 @@ class RobustController:
         See :data:`DEFAULT_NOMINAL_WEIGHT` (> 1).
     name : str
         Name reported by the controller (``"robust"``, ``"nonrobust"``, ``"oracle"``).
+    shortcut : bool
+        Skip the solver when no plant needs to move: if every plant at its cap
+        ``min(p̂, S)`` with ``q = 0`` meets every enforced (robust and nominal) limit, that
+        point is the optimum (the objective's minimum, up to the ``ε`` cost of the
+        auxiliary variables) and is returned as such (issue 13: on the default day most
+        daytime cycles, each a ~1 ms interior-point solve otherwise). The solver would
+        return the same point within its tolerance (the cap after :meth:`_snap_to_mpp`).
     """
 
     local_settings: LocalSettings | None = None
@@ -173,6 +180,7 @@ class RobustController:
         nominal_floor: bool = True,
         nominal_weight: float = DEFAULT_NOMINAL_WEIGHT,
         name: str = "robust",
+        shortcut: bool = True,
     ) -> None:
         where = f"controller {name!r}"
         self.plants = tuple(plants)
@@ -238,6 +246,9 @@ class RobustController:
         self.sign_prior = bool(sign_prior)
         self.nominal_floor = bool(nominal_floor) and bool(np.any(self.xi > 0))
         self.nominal_weight = float(nominal_weight)
+        self.shortcut = bool(shortcut)
+        self.shortcut_cycles = 0
+        """Cycles so far answered without the solver (see ``shortcut``)."""
         self.sign_conflict_cycles = 0
         """Cycles so far in which some coefficient contradicted the sign prior."""
         self._protected = self.xi > 0
@@ -296,12 +307,33 @@ class RobustController:
         if data is None:
             logger.warning("controller %s: invalid input: %s", self.name, problem)
             return self._no_solution(inputs, "invalid_input", problem, start, dropped)
+        if self.shortcut:
+            p0, q0 = self._project(data.p_mpp_kw, np.zeros(len(self.plants)), data.p_mpp_kw)
+            ev0 = self._evaluate(data, p0, q0)
+            if ev0.slack.max(initial=0.0) <= 0.0 and ev0.nominal_slack.max(initial=0.0) <= 0.0:
+                self.shortcut_cycles += 1
+                return self._setpoints(
+                    data, p0, q0, ev0, start, dropped, conflicts, "no limit binds"
+                )
         result: BackendResult = self._backend.solve(data)
         if not result.ok:
             logger.warning("controller %s: solver failed: %s", self.name, result.message)
             return self._no_solution(inputs, "solver_failed", result.message, start, dropped)
         p, q = self._project(result.p_kw, result.q_kvar, data.p_mpp_kw)
         p, q, ev = self._snap_to_mpp(data, p, q, self._evaluate(data, p, q))
+        return self._setpoints(data, p, q, ev, start, dropped, conflicts, result.message)
+
+    def _setpoints(
+        self,
+        data: CycleData,
+        p: FloatArray,
+        q: FloatArray,
+        ev: _Evaluation,
+        start: float,
+        dropped: tuple[int, ...],
+        conflicts: int,
+        message: str,
+    ) -> Setpoints:
         predicted = ev.predicted.copy()
         predicted[~data.active] = np.nan
         status: Status = "optimal_with_slack" if ev.slack.max() > self.slack_tol_pu else "optimal"
@@ -314,7 +346,7 @@ class RobustController:
             protection_pu=ev.protection_upper,
             solve_ms=(time.perf_counter() - start) * 1e3,
             dropped_nodes=dropped,
-            message=result.message,
+            message=message,
             protection_lower_pu=ev.protection_lower,
             nominal_slack_pu=ev.nominal_slack,
             sign_conflicts=conflicts,
