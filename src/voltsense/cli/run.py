@@ -68,6 +68,15 @@ def register(subparsers: Any) -> None:
         metavar="SECONDS",
         help="a cycle whose newest complete measurement is older falls back (default: %(default)s)",
     )
+    parser.add_argument(
+        "--dashboard",
+        nargs="?",
+        const="127.0.0.1:8050",
+        default=None,
+        metavar="HOST:PORT",
+        help="serve the live dashboard beside the run (default address: %(const)s; see "
+        "'voltsense dashboard --help')",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log connections too")
     parser.set_defaults(func=run)
 
@@ -85,14 +94,20 @@ def run(args: argparse.Namespace) -> int:
     site = load_site(args.site)
     prep = prepare(site.scenario, overrides=[*site.override_items, *args.overrides])
     runner = Runner(prep, site, controller=args.controller, stale_after_s=args.stale_after)
-    counters = asyncio.run(_run(runner, args.duration))
+    counters = asyncio.run(_run(runner, args.duration, dashboard=args.dashboard))
     print(json.dumps(counters), flush=True)
     return 0
 
 
-async def _run(runner: Any, duration: float | None) -> dict[str, Any]:
+async def _run(runner: Any, duration: float | None, *, dashboard: str | None) -> dict[str, Any]:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
+    server = None
+    if dashboard is not None:  # a read-only web page in its own thread (voltsense.dashboard)
+        from voltsense.dashboard.server import start_beside
+
+        server = start_beside(runner, bind=dashboard)
+        print(f"voltsense run: dashboard on {server.url}", file=sys.stderr, flush=True)
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
 
@@ -109,4 +124,6 @@ async def _run(runner: Any, duration: float | None) -> dict[str, Any]:
     finally:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.remove_signal_handler(sig)
+        if server is not None:
+            server.stop()
     return result

@@ -16,7 +16,7 @@ import threading
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import uvicorn
 
@@ -30,7 +30,10 @@ from voltsense.dashboard.security import (
 )
 from voltsense.errors import ConfigError
 
-__all__ = ["DashboardServer", "loop_counters", "start_in_background"]
+if TYPE_CHECKING:
+    from voltsense.live.runner import Runner
+
+__all__ = ["DashboardServer", "loop_counters", "start_beside", "start_in_background"]
 
 _log = logging.getLogger(__name__)
 
@@ -201,3 +204,20 @@ def start_in_background(
     return DashboardServer(
         log_path, bind=parsed, token=token, limits=limits, counters=counters
     ).start()
+
+
+def start_beside(
+    runner: Runner, *, bind: str, token_env: str = DEFAULT_TOKEN_ENV
+) -> DashboardServer:
+    """Start a dashboard beside a live :class:`~voltsense.live.runner.Runner` (``run
+    --dashboard``); call it from the run's asyncio loop. The limits are the run's own and
+    the counters are the runner's, read on its loop (:func:`loop_counters`)."""
+    control = runner.prep.scenario.control
+    limits = Limits(float(control.v_min_pu), float(control.v_max_pu), "this run's scenario")
+    return start_in_background(
+        runner.site.log_path,
+        bind=bind,
+        token_env=token_env,
+        limits=limits,
+        counters=loop_counters(asyncio.get_running_loop(), lambda: runner.counters),
+    )
