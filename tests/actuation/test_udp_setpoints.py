@@ -11,7 +11,7 @@ from typing import Any, cast
 import pytest
 
 from voltsense.actuation.base import Actuator, Setpoint
-from voltsense.actuation.messages import SetpointMessage, encode_message
+from voltsense.actuation.messages import SetpointMessage, decode_message, encode_message
 from voltsense.actuation.udp import SequenceCounter, SetpointReceiver, UdpSetpointSender
 from voltsense.errors import ConfigError
 
@@ -90,7 +90,13 @@ def test_no_ack_unless_requested() -> None:
 )
 def test_rejections_are_counted_and_never_applied(datagram: bytes, reason: str) -> None:
     r, got = _receiver()
-    assert r.handle_datagram(datagram) is None
+    reply = r.handle_datagram(datagram)
+    if reason in ("unknown_plant", "stale"):  # signed, refused: a signed NACK says why
+        assert reply is not None
+        nack = decode_message(reply, KEY)
+        assert (nack.kind, nack.reason, nack.sequence) == ("nack", reason, 5)
+    else:  # unverified datagrams (and a signed ack sent to a receiver) get no answer
+        assert reply is None
     assert got == []
     counters = r.counters
     assert counters[f"rejected_{reason}"] == 1
@@ -101,10 +107,12 @@ def test_rejections_are_counted_and_never_applied(datagram: bytes, reason: str) 
 def test_replay_and_old_sequence_numbers_are_rejected_per_sender_and_plant() -> None:
     r, got = _receiver()
     first = encode_message(_msg(100), KEY)
-    assert r.handle_datagram(first) is not None
-    assert r.handle_datagram(first) is None  # exact replay
-    assert r.handle_datagram(encode_message(_msg(99), KEY)) is None  # older
-    assert r.handle_datagram(encode_message(_msg(100, p=1.0), KEY)) is None  # same seq
+    assert _kind(r.handle_datagram(first)) == ("ack", "")
+    # refused with a signed NACK that names the reason and the last accepted number
+    assert _kind(r.handle_datagram(first)) == ("nack", "replayed")  # exact replay
+    assert _kind(r.handle_datagram(encode_message(_msg(99), KEY))) == ("nack", "replayed")
+    reply = r.handle_datagram(encode_message(_msg(100, p=1.0), KEY))  # same seq
+    assert reply is not None and decode_message(reply, KEY).valid_until_ns == 100
     assert r.counters["rejected_replayed"] == 3
     # other plant and other sender have their own sequence streams
     assert r.handle_datagram(encode_message(_msg(50, plant="PV2"), KEY)) is not None
@@ -119,8 +127,15 @@ def test_callback_failure_is_counted_not_acked_not_raised() -> None:
         raise RuntimeError("twin not ready")
 
     r = SetpointReceiver(key=KEY, plants={"PV1"}, on_setpoint=boom, clock=FakeClock())
-    assert r.handle_datagram(encode_message(_msg(1), KEY)) is None
+    assert _kind(r.handle_datagram(encode_message(_msg(1), KEY))) == ("nack", "apply_failed")
     assert r.counters["rejected_apply_failed"] == 1
+
+
+def _kind(reply: bytes | None) -> tuple[str, str] | None:
+    if reply is None:
+        return None
+    msg = decode_message(reply, KEY)
+    return msg.kind, msg.reason
 
 
 def test_receiver_options_are_checked() -> None:

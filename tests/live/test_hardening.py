@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -210,3 +211,91 @@ def test_a_client_that_never_sends_a_command_is_closed_after_the_handshake_timeo
     assert data == b""
     assert counters.clients_timed_out == 1
     assert counters.bytes_discarded == 40
+
+
+# -- defect 5: restarts move the UDP sequence ahead, a new log then locks the sender out ---
+
+KEY_BYTES = bytes.fromhex("6465736c2d6d6963726f677269642d6c6f6f706261636b2d64656d6f2d6b6579")
+
+
+async def _deliver(receiver_addr: tuple[str, int], **sender: Any) -> list[Any]:
+    from voltsense.actuation.base import Setpoint
+    from voltsense.actuation.udp import UdpSetpointSender
+
+    tx = UdpSetpointSender(
+        {"PV1": receiver_addr}, key=KEY_BYTES, timeout_s=0.2, retries=2, validity_s=30.0, **sender
+    )
+    await tx.start()
+    try:
+        out = []
+        for p_kw in (10.0, 9.0):
+            out += await tx.send_and_wait([Setpoint("PV1", p_kw)])
+        return [*out, tx.counters]
+    finally:
+        await tx.close()
+
+
+@pytest.mark.timeout(60)
+def test_three_restarts_then_a_fresh_sequence_file_are_accepted(tmp_path: Path) -> None:
+    """Three restarts on the same state file, then a fresh one (a new log path, as the
+    checkpoint-mismatch error suggests): every setpoint is acknowledged."""
+    from voltsense.actuation.udp import SequenceCounter, SetpointReceiver
+
+    async def scenario() -> tuple[list[Any], dict[str, int]]:
+        got: list[Any] = []
+        rx = SetpointReceiver(key=KEY_BYTES, plants={"PV1"}, on_setpoint=got.append)
+        addr = await rx.start()
+        results = []
+        try:
+            for _ in range(3):
+                await asyncio.sleep(0.3)  # a restart takes longer than the 0.25-s reserve
+                seq = SequenceCounter(tmp_path / "run.sqlite.seq")
+                results += await _deliver(addr, sequence=seq)
+            # restarts do not push the stored mark ahead of the clock
+            lead_s = (SequenceCounter(tmp_path / "run.sqlite.seq").last - time.time_ns()) / 1e9
+            results.append({"lead_s": lead_s})
+            seq = SequenceCounter(tmp_path / "fresh.sqlite.seq")
+            results += await _deliver(addr, sequence=seq)
+        finally:
+            await rx.close()
+        return results, rx.counters
+
+    results, rx = asyncio.run(asyncio.wait_for(scenario(), 40))
+    deliveries = [r for r in results if not isinstance(r, dict)]
+    assert [d.status for d in deliveries] == ["acked"] * 8
+    assert rx["setpoints_accepted"] == 8
+    (lead,) = [r["lead_s"] for r in results if isinstance(r, dict) and "lead_s" in r]
+    assert lead < 0.3
+    # restarted within milliseconds, the fresh sender may be behind the last accepted
+    # number by the 0.25-s reserve: one signed NACK, one resynchronisation, no timeout
+    assert rx["rejected_replayed"] <= 1
+
+
+@pytest.mark.timeout(60)
+def test_a_replay_refusal_is_a_signed_nack_and_the_sender_resynchronises() -> None:
+    """A receiver that accepted a number 0.8 s ahead (a sender with a fast clock, within
+    max_future_s) refuses the next sender's numbers as replayed: it says so in a signed
+    NACK with its last number, the sender jumps past it and is acknowledged; a sender 10 s
+    behind is told ``stale`` and fails at once instead of timing out."""
+    from voltsense.actuation.udp import SetpointReceiver
+
+    async def scenario() -> tuple[list[Any], list[Any], dict[str, int]]:
+        rx = SetpointReceiver(key=KEY_BYTES, plants={"PV1"}, on_setpoint=lambda sp: None)
+        addr = await rx.start()
+        try:
+            await _deliver(addr, clock=lambda: time.time_ns() + 800_000_000)
+            fine = await _deliver(addr)
+            late = await _deliver(addr, clock=lambda: time.time_ns() - 10_000_000_000)
+        finally:
+            await rx.close()
+        return fine, late, rx.counters
+
+    fine, late, rx = asyncio.run(asyncio.wait_for(scenario(), 40))
+    *deliveries, counters = fine
+    assert [d.status for d in deliveries] == ["acked", "acked"]
+    assert counters["nacked_replayed"] >= 1 and counters["resyncs"] >= 1
+    *deliveries, counters = late
+    assert [d.status for d in deliveries] == ["failed", "failed"]
+    assert all(d.attempts == 1 and "stale" in (d.error or "") for d in deliveries)
+    assert counters["nacked_stale"] == 2 and counters["timeouts"] == 0
+    assert rx["nacks_sent"] >= 3

@@ -13,8 +13,9 @@ from __future__ import annotations
 import ipaddress
 import logging
 import math
+import time
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
@@ -26,6 +27,7 @@ __all__ = [
     "Actuator",
     "Delivery",
     "DeliveryStatus",
+    "RateLimitedLog",
     "RoutingActuator",
     "Setpoint",
     "check_bind_host",
@@ -148,6 +150,60 @@ class Actuator(Protocol):
         ...
 
 
+class RateLimitedLog:
+    """Log lines per key with a budget: the first ``burst``, then one per ``interval_s``.
+
+    What is held back is counted (:attr:`suppressed`) and announced with the next line
+    that goes out, so a flood of rejected datagrams costs a few lines, never a disk.
+
+    Parameters
+    ----------
+    logger : logging.Logger
+        Where the lines go.
+    burst : int
+        Lines per key logged without delay.
+    interval_s : float
+        Least time between two further lines of the same key [s].
+    clock : callable
+        Monotonic clock [s].
+    """
+
+    def __init__(
+        self,
+        logger: logging.Logger,
+        *,
+        burst: int = 5,
+        interval_s: float = 10.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._logger = logger
+        self._burst = burst
+        self._interval_s = interval_s
+        self._clock = clock
+        self._sent: Counter[str] = Counter()
+        self._last: dict[str, float] = {}
+        self._held: Counter[str] = Counter()
+        #: Lines not logged, by key.
+        self.suppressed: Counter[str] = Counter()
+
+    def log(self, level: int, key: str, message: str, *args: object) -> bool:
+        """Log ``message % args`` unless ``key`` is over budget; True if it was logged."""
+        now = self._clock()
+        if self._sent[key] >= self._burst and now - self._last.get(key, -math.inf) < (
+            self._interval_s
+        ):
+            self._held[key] += 1
+            self.suppressed[key] += 1
+            return False
+        held = self._held.pop(key, 0)
+        if held:
+            message += f" ({held} similar lines suppressed)"
+        self._sent[key] += 1
+        self._last[key] = now
+        self._logger.log(level, message, *args)
+        return True
+
+
 class RoutingActuator:
     """Dispatch each setpoint to the actuator of its plant.
 
@@ -159,7 +215,9 @@ class RoutingActuator:
     Notes
     -----
     Setpoints for a plant without a route are dropped, logged and counted as
-    ``unknown_plant``. ``counters`` sums the counters of the distinct actuators.
+    ``unknown_plant``. An actuator whose ``send`` raises is logged and counted
+    (``send_failures``); the other actuators still get their setpoints. ``counters`` sums
+    the counters of the distinct actuators.
     """
 
     def __init__(self, routes: Mapping[str, Actuator]) -> None:
@@ -168,6 +226,7 @@ class RoutingActuator:
                 raise TypeError(f"route for plant {plant!r} is not an Actuator: {actuator!r}")
         self._routes = dict(routes)
         self._unknown = 0
+        self._send_errors = 0
 
     @property
     def plants(self) -> tuple[str, ...]:
@@ -189,7 +248,13 @@ class RoutingActuator:
                 continue
             groups.setdefault(id(actuator), (actuator, []))[1].append(sp)
         for actuator, group in groups.values():
-            actuator.send(group)
+            try:
+                actuator.send(group)
+            except Exception:  # one actuator's failure must not stop the others' setpoints
+                self._send_errors += 1
+                _log.exception(
+                    "sending setpoints for %s failed", ", ".join(sp.plant for sp in group)
+                )
 
     @property
     def counters(self) -> dict[str, int]:
@@ -201,6 +266,7 @@ class RoutingActuator:
                 seen.add(id(actuator))
                 total.update(actuator.counters)
         total["unknown_plant"] += self._unknown
+        total["send_failures"] += self._send_errors
         return dict(total)
 
 

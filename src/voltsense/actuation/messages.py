@@ -8,10 +8,10 @@ offset  size  field              meaning
 ======  ====  =================  ==========================================================
 0       4     ``magic``          ASCII ``VSSP`` (voltsense setpoint)
 4       1     ``version``        format version, ``1``
-5       1     ``kind``           ``1`` setpoint, ``2`` acknowledgement
+5       1     ``kind``           ``1`` setpoint, ``2`` acknowledgement, ``3`` refusal (NACK)
 6       2     ``flags``          bit 0: acknowledgement requested; other bits 0
 8       4     ``sender_id``      uint32, identifies the controller (unique per controller)
-12      4     ``reserved``       must be 0
+12      4     ``reserved``       0; in a NACK the code of the reason (see below)
 16      8     ``sequence``       uint64, strictly increasing per sender (time-based, ns)
 24      8     ``timestamp_ns``   uint64, sender's clock when signed [ns since Unix epoch, UTC]
 32      8     ``valid_until_ns`` uint64, the setpoint expires then [ns, Unix, UTC]; 0 = never
@@ -27,6 +27,14 @@ An acknowledgement has the same layout: ``kind = 2``, the ``sender_id``, ``seque
 ``plant`` of the setpoint it acknowledges, the values the receiver accepted, its own clock
 in ``timestamp_ns``, ``valid_until_ns = 0``, and a tag under the same key (so that an
 acknowledgement cannot be forged either).
+
+A NACK (``kind = 3``) answers a setpoint that was correctly signed but refused, when the
+sender asked for an acknowledgement: same fields as an acknowledgement, the reason's code
+in ``reserved`` (:data:`NACK_REASONS`: 1 ``stale``, 2 ``replayed``, 3 ``unknown_plant``,
+4 ``apply_failed``, 5 ``invalid``, 6 ``sequence_ahead``) and, in ``valid_until_ns``, the
+last sequence number the receiver accepted from this sender for this plant (0: none), so
+that a sender whose numbers were refused as replayed can resynchronise. Datagrams that do
+not verify (malformed, unsigned, forged) are never answered.
 
 :func:`decode_message` checks, in this order, and raises :class:`MessageRejected` with the
 first reason that applies: ``"unsigned"`` (exactly the 72-byte body with no tag, or an
@@ -54,6 +62,7 @@ __all__ = [
     "MAGIC",
     "MESSAGE_SIZE",
     "MIN_KEY_BYTES",
+    "NACK_REASONS",
     "PLANT_NAME_BYTES",
     "TAG_SIZE",
     "VERSION",
@@ -81,10 +90,19 @@ _UINT32_MAX = 2**32 - 1
 _UINT64_MAX = 2**64 - 1
 _ZERO_TAG = bytes(TAG_SIZE)
 
-MessageKind = Literal["setpoint", "ack"]
+MessageKind = Literal["setpoint", "ack", "nack"]
 RejectReason = Literal["malformed", "unsigned", "forged", "invalid"]
+#: Reasons a NACK can carry, by code (index + 1).
+NACK_REASONS: tuple[str, ...] = (
+    "stale",
+    "replayed",
+    "unknown_plant",
+    "apply_failed",
+    "invalid",
+    "sequence_ahead",
+)
 
-_KIND_NAMES: dict[int, MessageKind] = {1: "setpoint", 2: "ack"}
+_KIND_NAMES: dict[int, MessageKind] = {1: "setpoint", 2: "ack", 3: "nack"}
 _KIND_CODES: dict[str, int] = {v: k for k, v in _KIND_NAMES.items()}
 
 
@@ -129,6 +147,8 @@ class SetpointMessage:
         Reactive power [kvar], generator sign, finite.
     ack_requested : bool
         Whether the sender asks for an acknowledgement.
+    reason : str
+        Why a NACK refused the setpoint (one of :data:`NACK_REASONS`); ``""`` otherwise.
     """
 
     kind: MessageKind
@@ -140,11 +160,16 @@ class SetpointMessage:
     p_kw: float
     q_kvar: float
     ack_requested: bool = False
+    reason: str = ""
 
     def __post_init__(self) -> None:
         problems = []
         if self.kind not in _KIND_CODES:
-            problems.append(f"kind={self.kind!r}; allowed: 'setpoint', 'ack'")
+            problems.append(f"kind={self.kind!r}; allowed: 'setpoint', 'ack', 'nack'")
+        if (self.kind == "nack") != (self.reason != ""):
+            problems.append(f"reason={self.reason!r}: a NACK needs one, other kinds none")
+        elif self.reason and self.reason not in NACK_REASONS:
+            problems.append(f"reason={self.reason!r}; allowed: {', '.join(NACK_REASONS)}")
         for name, upper in (
             ("sender_id", _UINT32_MAX),
             ("sequence", _UINT64_MAX),
@@ -218,7 +243,7 @@ def encode_message(message: SetpointMessage, key: bytes) -> bytes:
         _KIND_CODES[message.kind],
         flags,
         message.sender_id,
-        0,
+        NACK_REASONS.index(message.reason) + 1 if message.reason else 0,
         message.sequence,
         message.timestamp_ns,
         message.valid_until_ns,
@@ -266,9 +291,16 @@ def decode_message(data: bytes, key: bytes) -> SetpointMessage:
         body
     )
     if kind not in _KIND_NAMES:
-        raise MessageRejected("invalid", f"kind {kind}; allowed: 1 (setpoint), 2 (ack)")
-    if reserved != 0 or flags & ~_FLAG_ACK_REQUESTED:
-        raise MessageRejected("invalid", "reserved field or flag bits set")
+        raise MessageRejected("invalid", f"kind {kind}; allowed: 1 (setpoint), 2 (ack), 3 (nack)")
+    reason = ""
+    if _KIND_NAMES[kind] == "nack":
+        if not 1 <= reserved <= len(NACK_REASONS):
+            raise MessageRejected("invalid", f"NACK reason code {reserved} is unknown")
+        reason = NACK_REASONS[reserved - 1]
+    elif reserved != 0:
+        raise MessageRejected("invalid", "reserved field set")
+    if flags & ~_FLAG_ACK_REQUESTED:
+        raise MessageRejected("invalid", "reserved flag bits set")
     stripped = plant_raw.rstrip(b"\x00")
     if not stripped or b"\x00" in stripped or not stripped.isascii():
         raise MessageRejected("invalid", f"plant field {plant_raw!r} is not NUL-padded ASCII")
@@ -287,4 +319,5 @@ def decode_message(data: bytes, key: bytes) -> SetpointMessage:
         p_kw=p_kw,
         q_kvar=q_kvar,
         ack_requested=bool(flags & _FLAG_ACK_REQUESTED),
+        reason=reason,
     )

@@ -6,22 +6,33 @@ Receiver (:class:`SetpointReceiver`): verifies each datagram and rejects, counts
 with one reason, never applying it, when it is malformed or short, unsigned, forged (the
 HMAC-SHA256 tag does not verify), invalid, for an unknown plant, stale (signed more than
 ``max_age_s`` ago or more than ``max_future_s`` ahead of the receiver's clock, or past its
-validity time) or replayed (sequence number not above the last accepted one of the same
-sender and plant). Accepted setpoints go to the ``on_setpoint`` callback; if the sender
-asked for it, a signed acknowledgement goes back to the datagram's source address.
+validity time), replayed (sequence number not above the last accepted one of the same
+sender and plant) or ``sequence_ahead`` (a sequence number more than ``max_future_s``
+ahead of the receiver's clock: sequence numbers are nanosecond times, and accepting one far
+ahead would lock out every restarted sender until the clock caught up). Accepted setpoints
+go to the ``on_setpoint`` callback; if the sender asked for it, a signed acknowledgement
+goes back to the datagram's source address, and a refused but correctly signed setpoint
+gets a signed NACK with the reason (and the last accepted sequence number), so that the
+sender can tell a replay from a lost datagram and resynchronise.
 
 Sender (:class:`UdpSetpointSender`): an :class:`~voltsense.actuation.base.Actuator`.
 ``send`` signs and transmits at once; with acknowledgements on, each transmission waits
 ``timeout_s`` for the acknowledgement and is retried up to ``retries`` times, every retry a
 fresh datagram with a new sequence number (so that it is not rejected as a replay), before
 the delivery is declared failed. Sequence numbers come from a :class:`SequenceCounter`:
-``max(last + 1, time.time_ns())`` with a persisted high-water mark, so a restarted sender
-never reuses one, even if the wall clock stepped back.
+``max(last + 1, time.time_ns())`` with a persisted high-water mark a quarter of a second
+ahead, so a restarted sender never reuses one, even if the wall clock stepped back, and
+never runs ahead of the clock by more than that either (a mark far ahead used to move
+every restart further ahead, and a sender with a fresh state file was then refused as
+``replayed``). A NACK ``replayed`` makes the sender jump past the receiver's last accepted
+number (if that lies within ``resync_max_s`` of its clock) and send again at once; other
+NACKs end the delivery as failed with the reason, counted as ``nacked_<reason>``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import os
 import time
@@ -30,8 +41,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from voltsense.actuation.base import Delivery, DeliveryStatus, Setpoint, check_bind_host
+from voltsense.actuation.base import (
+    Delivery,
+    DeliveryStatus,
+    RateLimitedLog,
+    Setpoint,
+    check_bind_host,
+)
 from voltsense.actuation.messages import (
+    NACK_REASONS,
     MessageRejected,
     SetpointMessage,
     check_key,
@@ -57,17 +75,21 @@ RECEIVER_REJECT_REASONS: tuple[str, ...] = (
     "unknown_plant",
     "stale",
     "replayed",
+    "sequence_ahead",
     "apply_failed",
 )
+#: Rejections that come after the tag verified: these are answered with a signed NACK.
+_NACKED = frozenset(NACK_REASONS)
 
 _UINT32_MAX = 2**32 - 1
 
 
 class _Rejected(Exception):
-    def __init__(self, reason: str, detail: str) -> None:
+    def __init__(self, reason: str, detail: str, msg: SetpointMessage | None = None) -> None:
         super().__init__(reason, detail)
         self.reason = reason
         self.detail = detail
+        self.msg = msg
 
 
 class SequenceCounter:
@@ -77,8 +99,15 @@ class SequenceCounter:
     track wall time. With a ``path``, a high-water mark ``reserve_s`` ahead of the last
     number is written (atomically, fsynced) before any number beyond the previous mark is
     handed out, and a new counter starts above the stored mark: a restart never reuses a
-    number even if the clock went backwards, and the file is written at most about once
-    per ``reserve_s``.
+    number even if the clock went backwards. Keep ``reserve_s`` below the receivers'
+    ``max_future_s``: a restarted counter starts at most that far ahead of the clock, so
+    restarts do not push the numbers ahead of time (the file is written at most about
+    once per ``reserve_s``).
+
+    A mark that cannot be written (a full disk) is logged and counted
+    (:attr:`persist_errors`); numbers are handed out all the same, time-based: the
+    receivers' replay check does not depend on this file, and a setpoint must not wait
+    for a disk.
 
     Parameters
     ----------
@@ -94,7 +123,7 @@ class SequenceCounter:
         self,
         path: str | os.PathLike[str] | None = None,
         *,
-        reserve_s: float = 60.0,
+        reserve_s: float = 0.25,
         clock: Callable[[], int] = time.time_ns,
     ) -> None:
         if not reserve_s > 0:
@@ -104,8 +133,14 @@ class SequenceCounter:
         self._clock = clock
         self._last = 0
         self._mark = 0
+        #: Marks that could not be written.
+        self.persist_errors = 0
+        self._warn = RateLimitedLog(_log, burst=3, interval_s=60.0)
         if self._path is not None and self._path.exists():
-            text = self._path.read_text(encoding="ascii", errors="replace").strip()
+            try:
+                text = self._path.read_text(encoding="ascii", errors="replace").strip()
+            except OSError as exc:
+                text = f"<{exc.strerror}>"
             try:
                 stored = int(text)
                 if stored < 0:
@@ -126,23 +161,52 @@ class SequenceCounter:
         """The last number handed out (or the stored mark after a restart)."""
         return self._last
 
+    def advance_past(self, value: int) -> None:
+        """Make every later number larger than ``value`` (a receiver's resynchronisation)."""
+        self._last = max(self._last, int(value))
+
+    def rewind_to_clock(self) -> None:
+        """Go back to time-based numbers after a receiver refused ours as too far ahead of
+        its clock (``sequence_ahead``): it never accepted such numbers, so none is reused
+        that it holds; the stored mark is rewritten at the next number."""
+        self._last = min(self._last, self._clock())
+        self._mark = 0
+
     def next(self) -> int:
         """Return the next sequence number."""
         value = max(self._last + 1, self._clock())
         if self._path is not None and value > self._mark:
-            self._mark = value + self._reserve_ns
-            _write_atomically(self._path, f"{self._mark}\n")
+            mark = value + self._reserve_ns
+            try:
+                _write_atomically(self._path, f"{mark}\n")
+            except OSError as exc:
+                self.persist_errors += 1
+                self._warn.log(
+                    logging.ERROR,
+                    "persist",
+                    "cannot write the sequence state %s (%s); sequence numbers stay "
+                    "time-based until it can be written again",
+                    self._path,
+                    exc.strerror or exc,
+                )
+            else:
+                self._mark = mark
         self._last = value
         return value
 
 
 def _write_atomically(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="ascii") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="ascii") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     try:
         fd = os.open(path.parent, os.O_RDONLY)
     except OSError:  # pragma: no cover - platforms without directory fds
@@ -221,10 +285,12 @@ class SetpointReceiver:
         self._max_future_ns = int(max_future_s * 1e9)
         self._clock = clock
         self._last_seq: dict[tuple[int, str], int] = {}
+        self._warn = RateLimitedLog(_log)
         self._counts: dict[str, int] = dict.fromkeys(
             (
                 "setpoints_accepted",
                 "acks_sent",
+                "nacks_sent",
                 "ack_errors",
                 *(f"rejected_{r}" for r in RECEIVER_REJECT_REASONS),
             ),
@@ -271,22 +337,29 @@ class SetpointReceiver:
         if ack is not None and self._transport is not None:
             try:
                 self._transport.sendto(ack, addr)
-                self._counts["acks_sent"] += 1
+                self._counts["acks_sent" if ack[5] == 2 else "nacks_sent"] += 1  # kind byte
             except OSError as exc:  # pragma: no cover - depends on the OS
                 self._counts["ack_errors"] += 1
                 _log.warning("could not send acknowledgement to %s: %s", addr, exc)
 
     # -- logic (no socket, testable directly) ---------------------------------------
     def handle_datagram(self, data: bytes) -> bytes | None:
-        """Process one datagram; return the acknowledgement to send back, if any.
+        """Process one datagram; return the reply to send back, if any.
 
-        Never raises on bad input: every rejection is counted and logged.
+        The reply is a signed acknowledgement of an accepted setpoint, or a signed NACK
+        with the reason of a refused one, when the sender asked for it. Datagrams whose
+        tag does not verify get no reply. Never raises on bad input: every rejection is
+        counted and logged (rate-limited).
         """
         try:
             msg = self._verify(data)
         except _Rejected as exc:
             self._counts[f"rejected_{exc.reason}"] += 1
-            _log.warning("setpoint rejected (%s): %s", exc.reason, exc.detail)
+            self._warn.log(
+                logging.WARNING, exc.reason, "setpoint rejected (%s): %s", exc.reason, exc.detail
+            )
+            if exc.msg is not None and exc.msg.ack_requested and exc.reason in _NACKED:
+                return self._reply(exc.msg, "nack", exc.reason)
             return None
         setpoint = Setpoint(
             plant=msg.plant,
@@ -300,21 +373,26 @@ class SetpointReceiver:
         except Exception:  # the callback is the owner's code: count, never crash
             self._counts["rejected_apply_failed"] += 1
             _log.exception("on_setpoint failed for %s; not acknowledged", setpoint)
-            return None
+            return self._reply(msg, "nack", "apply_failed") if msg.ack_requested else None
         self._counts["setpoints_accepted"] += 1
         if not msg.ack_requested:
             return None
-        ack = SetpointMessage(
-            kind="ack",
+        return self._reply(msg, "ack", "")
+
+    def _reply(self, msg: SetpointMessage, kind: str, reason: str) -> bytes:
+        last = self._last_seq.get((msg.sender_id, msg.plant), 0)
+        reply = SetpointMessage(
+            kind="ack" if kind == "ack" else "nack",
             sender_id=msg.sender_id,
             sequence=msg.sequence,
             timestamp_ns=self._clock(),
-            valid_until_ns=0,
+            valid_until_ns=0 if kind == "ack" else last,
             plant=msg.plant,
             p_kw=msg.p_kw,
             q_kvar=msg.q_kvar,
+            reason=reason,
         )
-        return encode_message(ack, self._key)
+        return encode_message(reply, self._key)
 
     def _verify(self, data: bytes) -> SetpointMessage:
         try:
@@ -325,20 +403,28 @@ class SetpointReceiver:
             raise _Rejected("invalid", f"kind {msg.kind!r} sent to a receiver")
         if msg.plant not in self._plants:
             served = ", ".join(sorted(self._plants))
-            raise _Rejected("unknown_plant", f"plant {msg.plant!r}; served: {served}")
+            raise _Rejected("unknown_plant", f"plant {msg.plant!r}; served: {served}", msg)
         now = self._clock()
         if msg.timestamp_ns < now - self._max_age_ns:
-            raise _Rejected("stale", f"signed {(now - msg.timestamp_ns) / 1e9:.3f} s ago")
+            raise _Rejected("stale", f"signed {(now - msg.timestamp_ns) / 1e9:.3f} s ago", msg)
         if msg.timestamp_ns > now + self._max_future_ns:
             lead = (msg.timestamp_ns - now) / 1e9
-            raise _Rejected("stale", f"signed {lead:.3f} s in the future")
+            raise _Rejected("stale", f"signed {lead:.3f} s in the future", msg)
         if msg.valid_until_ns and msg.valid_until_ns < now:
-            raise _Rejected("stale", f"expired {(now - msg.valid_until_ns) / 1e9:.3f} s ago")
+            raise _Rejected("stale", f"expired {(now - msg.valid_until_ns) / 1e9:.3f} s ago", msg)
         stream = (msg.sender_id, msg.plant)
         last = self._last_seq.get(stream)
         if last is not None and msg.sequence <= last:
             raise _Rejected(
-                "replayed", f"sequence {msg.sequence} <= last accepted {last} for {stream}"
+                "replayed", f"sequence {msg.sequence} <= last accepted {last} for {stream}", msg
+            )
+        if msg.sequence > now + self._max_future_ns:
+            lead = (msg.sequence - now) / 1e9
+            raise _Rejected(
+                "sequence_ahead",
+                f"sequence {msg.sequence} is {lead:.3f} s ahead of this clock (sequence "
+                "numbers are nanosecond times)",
+                msg,
             )
         return msg
 
@@ -387,6 +473,9 @@ class UdpSetpointSender:
         Called with every :class:`~voltsense.actuation.base.Delivery` outcome.
     clock : callable returning int
         Nanosecond wall clock for timestamps (default :func:`time.time_ns`).
+    resync_max_s : float
+        A NACK ``replayed`` moves the sequence past the receiver's last accepted number
+        only if that number is at most this far ahead of the clock [s].
     """
 
     def __init__(
@@ -402,6 +491,7 @@ class UdpSetpointSender:
         sequence: SequenceCounter | None = None,
         on_delivery: Callable[[Delivery], None] | None = None,
         clock: Callable[[], int] = time.time_ns,
+        resync_max_s: float = 5.0,
     ) -> None:
         problems = []
         if not targets:
@@ -426,6 +516,8 @@ class UdpSetpointSender:
         self._sequence = sequence if sequence is not None else SequenceCounter(clock=clock)
         self._on_delivery = on_delivery
         self._clock = clock
+        self._resync_max_ns = int(resync_max_s * 1e9)
+        self._warn = RateLimitedLog(_log)
         self._transport: asyncio.DatagramTransport | None = None
         self._pending: dict[str, _Pending] = {}
         self._by_seq: dict[int, str] = {}
@@ -443,6 +535,9 @@ class UdpSetpointSender:
                 "acks_rejected",
                 "acks_unmatched",
                 "unknown_plant",
+                "nacks_received",
+                "resyncs",
+                *(f"nacked_{r}" for r in NACK_REASONS),
             ),
             0,
         )
@@ -502,8 +597,11 @@ class UdpSetpointSender:
 
     @property
     def counters(self) -> dict[str, int]:
-        """``setpoints_sent``, ``setpoints_acked``, ``setpoints_failed``, ``retries``..."""
-        return dict(self._counts)
+        """``setpoints_sent``, ``setpoints_acked``, ``setpoints_failed``, ``retries``,
+        ``nacks_received`` and ``nacked_<reason>``, ``resyncs``, ``sequence_persist_errors``..."""
+        out = dict(self._counts)
+        out["sequence_persist_errors"] = self._sequence.persist_errors
+        return out
 
     # -- internals -----------------------------------------------------------------
     def _transmit(self, plant: str) -> None:
@@ -535,7 +633,9 @@ class UdpSetpointSender:
             self._transport.sendto(data, self._targets[plant])
         except OSError as exc:
             self._counts["send_errors"] += 1
-            _log.warning("sending setpoint for %s failed: %s", plant, exc)
+            self._warn.log(
+                logging.WARNING, "send", "sending setpoint for %s failed: %s", plant, exc
+            )
         self._counts["datagrams_sent"] += 1
         if not self._ack:
             self._finish(plant, "sent")
@@ -597,14 +697,29 @@ class UdpSetpointSender:
             msg = decode_message(data, self._key)
         except MessageRejected as exc:
             self._counts["acks_rejected"] += 1
-            _log.warning("bad datagram on the setpoint sender socket from %s: %s", addr, exc)
+            self._warn.log(
+                logging.WARNING,
+                "bad",
+                "bad datagram on the setpoint sender socket from %s: %s",
+                addr,
+                exc,
+            )
             return
-        if msg.kind != "ack" or msg.sender_id != self._sender_id:
+        if msg.kind not in ("ack", "nack") or msg.sender_id != self._sender_id:
             self._counts["acks_rejected"] += 1
-            _log.warning("unexpected %s datagram from %s ignored", msg.kind, addr)
+            self._warn.log(
+                logging.WARNING,
+                "unexpected",
+                "unexpected %s datagram from %s ignored",
+                msg.kind,
+                addr,
+            )
+            return
+        plant = self._by_seq.get(msg.sequence)
+        if msg.kind == "nack":
+            self._on_nack(msg, plant)
             return
         self._counts["acks_received"] += 1
-        plant = self._by_seq.get(msg.sequence)
         if plant is None or plant != msg.plant:
             self._counts["acks_unmatched"] += 1
             return
@@ -612,3 +727,38 @@ class UdpSetpointSender:
         sent = pending.sent_at.get(msg.sequence)
         rtt = None if sent is None else time.perf_counter() - sent
         self._finish(plant, "acked", rtt_s=rtt)
+
+    def _on_nack(self, msg: SetpointMessage, plant: str | None) -> None:
+        """A signed refusal: resynchronise on ``replayed``, else fail the delivery now."""
+        self._counts["nacks_received"] += 1
+        self._counts[f"nacked_{msg.reason}"] += 1
+        if plant is None or plant != msg.plant:
+            self._counts["acks_unmatched"] += 1
+            return
+        self._warn.log(
+            logging.WARNING,
+            f"nack-{msg.reason}",
+            "setpoint for %s (sequence %d) refused by the inverter: %s",
+            plant,
+            msg.sequence,
+            msg.reason,
+        )
+        pending = self._pending[plant]
+        now = self._clock()
+        hint = msg.valid_until_ns  # the receiver's last accepted sequence number
+        resync = False
+        if pending.attempts <= self._retries:  # a resynchronisation spends a retry
+            if msg.reason == "replayed" and hint - now <= self._resync_max_ns:
+                self._sequence.advance_past(hint)
+                resync = True
+            elif msg.reason == "sequence_ahead" and msg.sequence > now:
+                self._sequence.rewind_to_clock()  # our numbers ran ahead of our clock
+                resync = True
+        if resync:
+            self._counts["resyncs"] += 1
+            self._counts["retries"] += 1
+            if pending.timer is not None:
+                pending.timer.cancel()
+            self._transmit(plant)
+            return
+        self._finish(plant, "failed", error=f"refused by the inverter ({msg.reason})")

@@ -784,6 +784,16 @@ class Runner:
             "setpoints_superseded": int(act.get("setpoints_superseded", 0)),
             "retries": int(act.get("retries", 0)),
             "timeouts": int(act.get("timeouts", 0)),
+            "setpoints_nacked": int(act.get("nacks_received", 0)),
+            "nacked": {
+                k.removeprefix("nacked_"): int(v)
+                for k, v in act.items()
+                if k.startswith("nacked_") and v
+            },
+            "sequence_resyncs": int(act.get("resyncs", 0)),
+            "sequence_persist_errors": int(act.get("sequence_persist_errors", 0)),
+            "ack_socket_rejected": int(act.get("acks_rejected", 0)),
+            "send_failures": int(act.get("send_failures", 0)),
             "cycle_ms_p50": _percentile(self._cycle_ms, 50),
             "frame_to_wire_ms_p50": _percentile(self._latency_ms, 50),
             "frame_to_wire_ms_p99": _percentile(self._latency_ms, 99),
