@@ -86,6 +86,10 @@ class ClarabelBackend:
         # gap would stop early; an absolute gap of 1e-9 kW² puts p within ~1e-4 kW
         settings.tol_gap_abs = 1e-9
         settings.tol_gap_rel = 1e-10
+        # iterative refinement of each KKT solve halves the speed (~25 interior-point
+        # iterations, each refined up to 10 times) for answers that move by ~5e-6 kW on the
+        # default day, well inside the solver's ~1e-4 kW accuracy (issue 13, docs/performance.md)
+        settings.iterative_refinement_enable = False
         self._settings = settings
         self._cones: list[Any] = [clarabel.NonnegativeConeT(form.n_linear)]
         self._cones += [clarabel.SecondOrderConeT(k) for k in form.cone_sizes]
