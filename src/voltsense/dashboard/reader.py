@@ -139,6 +139,9 @@ class LogReader:
         self._scenario: str | None = None
         self._controller: str | None = None
         self._error: str | None = None
+        self._count_cursor = -1
+        self._n_cycles = 0
+        self._reasons: dict[str, int] = {}
 
     # -- connection ------------------------------------------------------------------------
     def _connect(self) -> sqlite3.Connection | None:
@@ -235,15 +238,24 @@ class LogReader:
             cut = newest_cycle - self.window_ns
             for t in [t for t in self._cycles if t < cut]:
                 del self._cycles[t]
-            row = con.execute(
-                "SELECT json_extract(state, '$.plants'), json_extract(state, '$.outputs'), "
-                "json_extract(state, '$.scenario'), json_extract(state, '$.controller') "
-                "FROM checkpoints WHERE name = 'loop'"
-            ).fetchone()
-            if row is not None:
-                self._plants = json.loads(row[0]) if row[0] else []
-                self._outputs = [o.split(".", 1)[-1] for o in json.loads(row[1] or "[]")]
-                self._scenario, self._controller = row[2], row[3]
+            # Totals over the whole log, counted once per cycle (cycles come in time order).
+            for t_ns, status, detail in con.execute(
+                "SELECT t_ns, status, detail FROM cycles WHERE t_ns > ? ORDER BY t_ns",
+                (self._count_cursor,),
+            ).fetchall():
+                d = _loads(detail)
+                self._n_cycles += 1
+                if bool(d.get("fallback", status == "fallback")):
+                    reason = str(d.get("reason") or "unknown")
+                    self._reasons[reason] = self._reasons.get(reason, 0) + 1
+                self._count_cursor = t_ns
+            row = con.execute("SELECT state FROM checkpoints WHERE name = 'loop'").fetchone()
+            cp = _loads(row[0]) if row is not None else {}
+            self._plants = [str(p) for p in cp.get("plants", [])]
+            self._outputs = [str(o).split(".", 1)[-1] for o in cp.get("outputs", [])]
+            scenario, controller = cp.get("scenario"), cp.get("controller")
+            self._scenario = None if scenario is None else str(scenario)
+            self._controller = None if controller is None else str(controller)
             changed = True
         return changed
 
@@ -497,36 +509,27 @@ class LogReader:
         }
         if con is None:
             return doc
-        cycles, fallbacks = con.execute(
-            "SELECT COUNT(*), COALESCE(SUM(json_extract(detail, '$.fallback')), 0) FROM cycles"
-        ).fetchone()
-        reasons = dict(
-            con.execute(
-                "SELECT json_extract(detail, '$.reason'), COUNT(*) FROM cycles "
-                "WHERE json_extract(detail, '$.fallback') GROUP BY 1"
-            ).fetchall()
-        )
         sent, acked = con.execute(
             "SELECT COUNT(*), COALESCE(SUM(status = 'acked'), 0) FROM setpoints"
         ).fetchone()
         doc.update(
-            cycles=int(cycles),
-            fallbacks=int(fallbacks),
-            fallback_reasons={str(k or "unknown"): int(v) for k, v in reasons.items()},
+            cycles=self._n_cycles,
+            fallbacks=sum(self._reasons.values()),
+            fallback_reasons=dict(sorted(self._reasons.items())),
             setpoints_sent=int(sent),
             setpoints_acked=int(acked),
         )
         # Frame counters live in the running process; the log has them as of the end of
         # each session ("run stopped" event).
         row = con.execute(
-            "SELECT t_ns, json_extract(data, '$.frames_received'), "
-            "json_extract(data, '$.frames_rejected') FROM events "
+            "SELECT t_ns, data FROM events "
             "WHERE source = 'run' AND message = 'run stopped' ORDER BY event_id DESC LIMIT 1"
         ).fetchone()
         if row is not None:
+            data = _loads(row[1])
             doc.update(
-                frames_received=row[1],
-                frames_rejected=row[2],
+                frames_received=data.get("frames_received"),
+                frames_rejected=data.get("frames_rejected"),
                 frames_as_of=iso(row[0]),
             )
         return doc
@@ -579,15 +582,20 @@ class LogReader:
             return self._meas_cursor, self._cycle_cursor
 
 
+def _loads(text: str | None) -> dict[str, Any]:
+    """A JSON object of the log (NaN and Infinity allowed, as the writer writes them), or
+    ``{}`` for anything else."""
+    try:
+        value = json.loads(text) if text else {}
+    except (json.JSONDecodeError, TypeError):
+        return {}
+    return value if isinstance(value, dict) else {}
+
+
 def _cycle_row(
     t_ns: int, cycle: int, duration_ms: float | None, status: str, detail: str | None
 ) -> dict[str, Any]:
-    try:
-        d = json.loads(detail) if detail else {}
-    except json.JSONDecodeError:
-        d = {}
-    if not isinstance(d, dict):
-        d = {}
+    d = _loads(detail)
     return {
         "t_ns": int(t_ns),
         "cycle": int(cycle),

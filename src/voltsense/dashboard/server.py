@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import signal
 import socket
 import threading
 from collections.abc import Callable, Mapping
@@ -124,6 +125,11 @@ class DashboardServer:
 
     def serve(self) -> None:
         """Serve in the calling thread until SIGINT/SIGTERM (uvicorn handles the signals)."""
+        if threading.current_thread() is threading.main_thread():
+            # uvicorn re-raises the signal that stopped it once it has shut down; with these
+            # handlers in place a requested stop is a clean exit (status 0).
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: None)
         try:
             self._server.run(sockets=[self._sock])
         finally:
