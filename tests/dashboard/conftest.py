@@ -36,9 +36,11 @@ LIMITS = Limits(0.96, 1.04, "test")
 
 
 def chromium_path() -> str | None:
-    """Debian's chromium binary, or ``None`` (``VOLTSENSE_CHROMIUM`` names another)."""
+    """Debian's chromium binary, or ``None`` (``VOLTSENSE_CHROMIUM`` names another, and
+    then only that one is looked at)."""
     env = os.environ.get("VOLTSENSE_CHROMIUM")
-    for candidate in (env, "/usr/lib/chromium/chromium", shutil.which("chromium")):
+    candidates = [env] if env else ["/usr/lib/chromium/chromium", shutil.which("chromium")]
+    for candidate in candidates:
         if candidate and Path(candidate).is_file() and os.access(candidate, os.X_OK):
             return candidate
     return None
