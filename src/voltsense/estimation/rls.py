@@ -498,38 +498,81 @@ class RecursiveLeastSquares:
             logger.debug("RLS: skipped %d rows with NaN/inf", n_bad)
         idx = np.flatnonzero(good)
         innov = np.full(rows, np.nan)  # innovation factor s of each used row
-        p, x = self._p, self._x
-        diag = p.reshape(-1)[:: self.n_features + 1]  # a view on P's diagonal
+        p, x, q = self._p, self._x, self._q
+        n = self.n_features
+        diag = p.reshape(-1)[:: n + 1]  # a view on P's diagonal
+        q_diag = q.reshape(-1)[:: n + 1]
         sqrt, isfinite = math.sqrt, math.isfinite
+        dot, multiply, subtract, add = np.dot, np.multiply, np.subtract, np.add
         is_f = self.method == "f"
         mu = self.forgetting
         inv_mu = 1.0 / mu
         keep = 1.0 - self.tau_min / self.tau_max if not is_f else 1.0
         tau_min = self.tau_min
         limit = self.covariance_limit
+        rho = self.residual_correlation
+        drift = self.drift
+        drift_sf = drift * tau_min if not is_f else 0.0
+        drift_f = drift * (1.0 / mu - 1.0) if is_f else 0.0
+        s_add = mu if is_f else 1.0
+        # Scratch arrays for the outer products: the arithmetic is that of the plain
+        # expressions (one product, then one in-place add or subtract, element by element),
+        # without a new temporary per operation (issue 13: RLS was ~20 µs per row).
+        outer = np.empty((n, n))
+        step = np.empty_like(x)
         trace = float(diag.sum())  # RLS-F: tracked exactly enough for the guard
         previous = -2
+        g_prev = self._g_prev
         for i in idx.tolist():
             if not cont[i] or i != previous + 1:
-                self._g_prev = None  # chain broken (or a row skipped): no noise cross term
+                g_prev = None  # chain broken (or a row skipped): no noise cross term
             previous = i
             hr = hs[i]
-            k = p @ hr
-            s = float(hr @ k) + (mu if is_f else 1.0)
+            k = dot(p, hr)
+            s = float(dot(hr, k)) + s_add
             if not (s > 0.0 and isfinite(s)):
+                self._g_prev = g_prev
                 self._repair("non-positive innovation factor")
                 self.n_skipped += 1
                 previous = -2
                 trace = float(diag.sum())
                 continue
-            e = g[i] - hr @ x
+            e = g[i] - dot(hr, x)
             res[i] = e
-            x += k[:, None] * (e * (1.0 / s))
-            innov[i] = self._propagate(hr, k * (1.0 / s))
+            inv_s = 1.0 / s
+            multiply(k[:, None], e * inv_s, out=step)
+            x += step
+            # Joseph update of the estimate's covariance (see _propagate, same arithmetic)
+            gain = k * inv_s
+            w = dot(q, hr)
+            hqh = float(dot(hr, w))
+            var = 1.0 + hqh
+            multiply(gain[:, None], w, out=outer)
+            subtract(q, outer, out=q)
+            multiply(w[:, None], gain, out=outer)
+            subtract(q, outer, out=q)
+            multiply(gain[:, None], gain, out=outer)
+            outer *= hqh + 1.0
+            add(q, outer, out=q)
+            if rho and g_prev is not None:
+                c = rho * g_prev
+                hc = float(dot(hr, c))
+                var -= 2.0 * hc
+                ac = c - gain * hc
+                q += ac[:, None] * gain
+                q += gain[:, None] * ac
+            g_prev = gain
+            if drift:
+                if is_f:
+                    q += drift_f * p
+                else:
+                    q_diag += drift_sf
+            innov[i] = max(var, 1e-12)
             u = k * (1.0 / sqrt(s))
-            p -= u[:, None] * u
+            multiply(u[:, None], u, out=outer)
+            subtract(p, outer, out=p)
             if is_f:
-                trace -= float(u @ u)
+                trace -= float(dot(u, u))
                 if trace * inv_mu <= limit:
                     p *= inv_mu
                     trace *= inv_mu
@@ -539,7 +582,9 @@ class RecursiveLeastSquares:
                 p *= keep
                 diag += tau_min
             else:
+                self._g_prev = g_prev
                 self._selective_forgetting_exact()
+        self._g_prev = g_prev
         used = np.isfinite(innov)
         n_used = int(used.sum())
         self.n_updates += n_used
