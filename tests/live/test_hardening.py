@@ -299,3 +299,51 @@ def test_a_replay_refusal_is_a_signed_nack_and_the_sender_resynchronises() -> No
     assert all(d.attempts == 1 and "stale" in (d.error or "") for d in deliveries)
     assert counters["nacked_stale"] == 2 and counters["timeouts"] == 0
     assert rx["nacks_sent"] >= 3
+
+
+# -- defect 4: a full disk made the log unrecoverable and broke actuation ------------------
+
+
+@pytest.mark.timeout(180)
+def test_a_full_disk_does_not_stop_control_and_the_log_recovers(tmp_path: Path) -> None:
+    """The log (and the UDP sequence file) on a 1-MB tmpfs that fills up at the start and
+    for 7 s (so that the first rows and their channel names are in failed commits): setpoints
+    keep being sent and acknowledged, commit failures are counted, and once space returns
+    the log is written again (an event says so) and is sound."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    if shutil.which("unshare") is None or shutil.which("mount") is None:
+        pytest.skip("needs unshare(1) and mount(8) for a private tmpfs")
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    root = Path(__file__).resolve().parents[2]
+    script = Path(__file__).with_name("disk_full_child.py")
+    probe = subprocess.run(
+        ["unshare", "-rm", "sh", "-c", f"mount -t tmpfs -o size=1m tmpfs {disk}"],
+        capture_output=True,
+    )
+    if probe.returncode != 0:
+        pytest.skip(f"cannot mount a private tmpfs: {probe.stderr.decode()[-200:]}")
+    cmd = (
+        f"mount -t tmpfs -o size=1m tmpfs {disk} && "
+        f"exec {sys.executable} {script} {root} {disk} {tmp_path}"
+    )
+    proc = subprocess.run(
+        ["unshare", "-rm", "sh", "-c", cmd], capture_output=True, text=True, timeout=150
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    counters, marks, lg = result["counters"], result["marks"], result["log"]
+    # while the disk was full: commits failed (counted), setpoints still went out and were
+    # acknowledged by the twin's inverters
+    assert marks["log_errors_at_free"] > 0
+    assert marks["accepted_at_free"] - marks["accepted_at_full"] >= 4
+    # after: the log is written again, sound, with the cycles after the space came back
+    assert lg["integrity"] == "ok"
+    assert lg["cycles_after_free"] >= 2
+    assert lg["last_measurement"] > marks["free_at"] + 2
+    assert lg["recovered_events"] >= 1
+    assert counters["send_failures"] == 0

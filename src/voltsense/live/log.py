@@ -41,6 +41,7 @@ block the writer.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import logging
@@ -71,6 +72,7 @@ __all__ = [
     "RunLog",
     "Severity",
     "decode_state",
+    "encode_json",
     "encode_state",
 ]
 
@@ -139,6 +141,10 @@ CREATE TABLE checkpoints (name TEXT PRIMARY KEY, t_ns INTEGER NOT NULL, state TE
 """
 
 
+#: Buffered statements whose oldest rows may be dropped when the buffer overflows.
+_DROPPABLE = ("INSERT OR REPLACE INTO measurements", "INSERT OR REPLACE INTO estimates")
+
+
 class LogBusyError(VoltsenseError):
     """Another process is writing to this log."""
 
@@ -187,6 +193,31 @@ def encode_state(state: Mapping[str, Any]) -> str:
     Floats are written with ``repr`` (exact round trip); NaN and infinities are allowed.
     """
     return json.dumps(dict(state), default=_json_default, allow_nan=True, sort_keys=True)
+
+
+def _finite(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by ``None`` (JSON ``null``)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, np.floating):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        out = _json_default(obj)
+        out["__ndarray__"] = _finite(out["__ndarray__"])
+        return out
+    return obj
+
+
+def encode_json(data: Mapping[str, Any]) -> str:
+    """Strict JSON text of an event's data or a cycle's detail: NaN and infinities become
+    ``null`` (SQLite's ``json_extract`` and every JSON reader accept the result); numpy
+    arrays and timestamps as in :func:`encode_state` (a float array comes back with NaN
+    where ``null`` was)."""
+    return json.dumps(_finite(dict(data)), default=_json_default, allow_nan=False, sort_keys=True)
 
 
 def decode_state(text: str) -> dict[str, Any]:
@@ -247,6 +278,9 @@ class RunLog:
         SQLite ``synchronous`` for the writer (see the module docstring).
     busy_timeout_s : float
         How long a statement waits for a lock held by another connection [s].
+    max_pending_rows : int
+        Most rows kept buffered while commits fail (a full disk); beyond, the oldest
+        measurement and estimate rows are dropped and counted (:attr:`rows_dropped`).
 
     Raises
     ------
@@ -263,6 +297,7 @@ class RunLog:
         readonly: bool = False,
         synchronous: Synchronous = "full",
         busy_timeout_s: float = 5.0,
+        max_pending_rows: int = 200_000,
     ) -> None:
         if synchronous not in ("full", "normal"):
             raise ConfigError(
@@ -274,6 +309,9 @@ class RunLog:
         self._ops: list[tuple[str, list[tuple[Any, ...]]]] = []
         self._channels: dict[str, int] = {}
         self.session_id: int | None = None
+        self.max_pending_rows = int(max_pending_rows)
+        #: Rows dropped from the buffer because commits kept failing.
+        self.rows_dropped = 0
         if readonly:
             if not self.path.exists():
                 raise VoltsenseError(f"log {self.path} does not exist")
@@ -283,12 +321,27 @@ class RunLog:
             self._check_schema(create=False)
             self._load_channels()
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._acquire_lock()
+        if self.path.is_dir():
+            raise VoltsenseError(
+                f"log {self.path} is a directory; set [log] path to a file in the site file"
+            )
         try:
-            self._con = sqlite3.connect(self.path, isolation_level=None, timeout=busy_timeout_s)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._acquire_lock()
+        except OSError as exc:
+            raise VoltsenseError(
+                f"log {self.path}: cannot open it for writing ({exc.strerror or exc}); set "
+                "[log] path in the site file to a writable place"
+            ) from None
+        try:
             try:
+                self._con = sqlite3.connect(self.path, isolation_level=None, timeout=busy_timeout_s)
                 mode = self._con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            except sqlite3.OperationalError as exc:
+                raise VoltsenseError(
+                    f"log {self.path}: cannot open it for writing ({exc}); set [log] path "
+                    "in the site file to a writable place"
+                ) from None
             except sqlite3.DatabaseError as exc:
                 self._con.close()
                 raise VoltsenseError(f"log {self.path} is not a SQLite database: {exc}") from None
@@ -296,9 +349,13 @@ class RunLog:
                 _log.warning("log %s: journal_mode is %s, not WAL", self.path, mode)
             self._con.execute(f"PRAGMA synchronous={synchronous.upper()}")
             self._con.execute("PRAGMA foreign_keys=ON")
-            self._check_schema(create=True)
-            self._load_channels()
-            self._start_session()
+            try:
+                self._check_schema(create=True)
+                self._load_channels()
+                self._start_session()
+            except sqlite3.OperationalError as exc:  # e.g. a full disk, a read-only file
+                self._con.close()
+                raise VoltsenseError(f"log {self.path}: cannot write to it ({exc})") from None
         except BaseException:
             self._release_lock()
             raise
@@ -573,7 +630,7 @@ class RunLog:
                     int(cycle),
                     _nullable(duration_ms),
                     status,
-                    None if detail is None else encode_state(detail),
+                    None if detail is None else encode_json(detail),
                 )
             ],
         )
@@ -601,7 +658,7 @@ class RunLog:
                     severity,
                     source,
                     message,
-                    None if data is None else encode_state(data),
+                    None if data is None else encode_json(data),
                 )
             ],
         )
@@ -636,12 +693,35 @@ class RunLog:
                 n += len(rows)
             self._con.execute("COMMIT")
         except BaseException:
-            if self._con.in_transaction:
-                self._con.execute("ROLLBACK")
-            self._load_channels()
+            with contextlib.suppress(sqlite3.Error):
+                if self._con.in_transaction:
+                    self._con.execute("ROLLBACK")
+            # The buffer, channel inserts included, is kept for the next attempt, and so is
+            # the channel map that matches it (reloading it from the file used to hand out
+            # the buffered ids a second time: every later commit then failed on
+            # "UNIQUE constraint failed: channels.channel_id"). Bounded: see _trim.
+            self._trim()
             raise
         self._ops = []
         return n
+
+    def _trim(self) -> None:
+        """Keep the buffer within ``max_pending_rows`` while commits fail (a full disk):
+        drop the oldest measurement and estimate rows, never channels, cycles, setpoints,
+        events or checkpoints; count what was dropped in :attr:`rows_dropped`."""
+        excess = self.pending - self.max_pending_rows
+        if excess <= 0:
+            return
+        for sql, rows in self._ops:
+            if excess <= 0:
+                break
+            if not sql.startswith(_DROPPABLE):
+                continue
+            n = min(excess, len(rows))
+            del rows[:n]
+            self.rows_dropped += n
+            excess -= n
+        self._ops = [(sql, rows) for sql, rows in self._ops if rows]
 
     # -- reading -------------------------------------------------------------------------
     def measurements(

@@ -42,6 +42,7 @@ from voltsense._options import check_choice
 from voltsense.actuation.base import (
     Actuator,
     Delivery,
+    RateLimitedLog,
     RoutingActuator,
     Setpoint,
     is_loopback_host,
@@ -191,6 +192,8 @@ class Runner:
         self._resumed_from: pd.Timestamp | None = None
         self._window_warned = False
         self._log_errors = 0
+        self._log_failing = 0  # commits failed since the last good one
+        self._warn = RateLimitedLog(log)
         self._started = 0.0
 
     def _now(self) -> float:
@@ -415,14 +418,46 @@ class Runner:
             self._commit()
 
     def _commit(self) -> None:
-        """Commit what is buffered; a failure is counted and retried at the next commit."""
-        if self._log is None:
+        """Commit what is buffered; a failure is counted, logged (rate-limited) and retried
+        at the next commit (every second), while control goes on without the log."""
+        lg = self._log
+        if lg is None:
             return
         try:
-            self._log.commit()
-        except Exception:
+            self._commit()
+        except Exception as exc:
             self._log_errors += 1
-            log.exception("committing to the run log failed; retried at the next commit")
+            self._log_failing += 1
+            self._warn.log(
+                logging.ERROR,
+                "log-commit",
+                "the run log %s cannot be written (%s): control goes on without it; "
+                "%d commits failed so far, retried every second, %d buffered rows dropped",
+                lg.path,
+                exc,
+                self._log_errors,
+                lg.rows_dropped,
+            )
+            return
+        if self._log_failing:
+            failed, self._log_failing = self._log_failing, 0
+            if not self._warn.log(
+                logging.WARNING,
+                "log-recovered",
+                "the run log is written again after %d failed commits",
+                failed,
+            ):
+                return  # a flapping disk: counted in log_errors, not one event each time
+            self._event(
+                self._now(),
+                "warning",
+                f"the run log is written again after {failed} failed commits; "
+                f"{lg.rows_dropped} buffered rows were dropped meanwhile",
+                source="log",
+                data={"failed_commits": failed, "rows_dropped": lg.rows_dropped},
+            )
+            with contextlib.suppress(Exception):
+                lg.commit()
 
     def _cycle(self, second: int, t_frame: float | None) -> None:
         """Run the loop's cycle at ``second``, send, log, checkpoint, commit."""
@@ -522,7 +557,7 @@ class Runner:
             },
             timestamp=ts,
         )
-        lg.commit()
+        self._commit()
 
     def _on_delivery(self, delivery: Delivery) -> None:
         ts = self._sent_at.pop(id(delivery.setpoint), None)
@@ -689,7 +724,7 @@ class Runner:
                 source="run",
                 data={"session": lg.session_id, "scenario": self.prep.scenario.name},
             )
-            lg.commit()
+            self._commit()
             await self._start_actuation()
             for k, (entry, lay) in enumerate(zip(site.pmus, self.layouts, strict=True)):
                 client = PdcClient(
@@ -740,7 +775,11 @@ class Runner:
         finally:
             if lg is not None:
                 self._event(self._now(), "info", "run stopped", source="run", data=self.counters)
-                lg.close()
+                try:
+                    lg.close()
+                except Exception as exc:  # a full disk at the end: say so, still report
+                    self._log_errors += 1
+                    log.error("the run log %s could not be closed cleanly: %s", lg.path, exc)
 
     # -- counters ------------------------------------------------------------------------
 
@@ -798,6 +837,7 @@ class Runner:
             "frame_to_wire_ms_p50": _percentile(self._latency_ms, 50),
             "frame_to_wire_ms_p99": _percentile(self._latency_ms, 99),
             "log_errors": self._log_errors,
+            "log_rows_dropped": 0 if self._log is None else self._log.rows_dropped,
             "resumed_from": None if self._resumed_from is None else self._resumed_from.isoformat(),
             "log": str(self.site.log_path),
         }
