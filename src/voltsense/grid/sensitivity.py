@@ -13,7 +13,9 @@ memory stays bounded.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -24,6 +26,54 @@ from voltsense.grid.powerflow import PowerFlowResult
 FloatArray = NDArray[np.float64]
 
 _CHUNK = 2048
+
+# Dense copies of admittance matrices, by the sparse matrix's identity: the simulated loop
+# asks for one snapshot's coefficients every cycle (issue 13: the conversion was a tenth of
+# the call). An entry dies with its matrix.
+_DENSE: dict[int, tuple[Any, np.ndarray]] = {}
+
+
+def _dense(ybus: sp.spmatrix) -> np.ndarray:
+    key = id(ybus)
+    hit = _DENSE.get(key)
+    if hit is not None and hit[0]() is ybus:
+        return hit[1]
+    dense = np.asarray(ybus.toarray())
+    dense.flags.writeable = False
+    try:
+        ref = weakref.ref(ybus, lambda _, key=key: _DENSE.pop(key, None))
+    except TypeError:  # not weak-referenceable: no caching
+        return dense
+    _DENSE[key] = (ref, dense)
+    return dense
+
+
+def _one_snapshot(y: np.ndarray, v: np.ndarray, to_kw: float) -> Sensitivities:
+    """The coefficients of one converged snapshot: the arithmetic of the batched path."""
+    n_bus = v.size
+    n_l = n_bus - 1
+    i_bus = y @ v
+    v_norm = v / np.abs(v)
+    d_vm = v[:, None] * np.conj(y * v_norm[None, :])
+    diag = np.arange(n_bus)
+    d_vm[diag, diag] += np.conj(i_bus) * v_norm
+    d_va = -1j * v[:, None] * np.conj(y * v[None, :])
+    d_va[diag, diag] += 1j * v * np.conj(i_bus)
+    jac = np.empty((2 * n_l, 2 * n_l))
+    jac[:n_l, :n_l] = d_va.real[1:, 1:]
+    jac[:n_l, n_l:] = d_vm.real[1:, 1:]
+    jac[n_l:, :n_l] = d_va.imag[1:, 1:]
+    jac[n_l:, n_l:] = d_vm.imag[1:, 1:]
+    rhs_v0 = np.concatenate([d_vm.real[1:, 0], d_vm.imag[1:, 0]])
+    inv = np.linalg.inv(jac)
+    kp = np.zeros((n_bus, n_bus))
+    kq = np.zeros((n_bus, n_bus))
+    kv0 = np.zeros(n_bus)
+    kv0[0] = 1.0
+    kp[1:, 1:] = inv[n_l:, :n_l] * to_kw
+    kq[1:, 1:] = inv[n_l:, n_l:] * to_kw
+    kv0[1:] = -(inv[n_l:, :] @ rhs_v0)
+    return Sensitivities(kp_pu_per_kw=kp, kq_pu_per_kvar=kq, kv0_pu_per_pu=kv0)
 
 
 @dataclass(frozen=True)
@@ -49,15 +99,19 @@ def sensitivities(
     ybus: sp.csr_matrix, result: PowerFlowResult, *, s_base_mva: float
 ) -> Sensitivities:
     """Coefficients at the operating points of ``result`` (NaN where it did not converge)."""
+    to_kw = 1.0 / (1000.0 * s_base_mva)
+    if not result.batched and np.ndim(result.vm_pu) == 1:
+        v_one = np.asarray(result.v_pu)
+        if v_one.size > 1 and np.isfinite(v_one).all():
+            return _one_snapshot(_dense(ybus), v_one, to_kw)
     v_all = np.atleast_2d(result.v_pu)
     n_t, n_bus = v_all.shape
     n_l = n_bus - 1
-    y = ybus.toarray()
+    y = _dense(ybus)
     kp = np.zeros((n_t, n_bus, n_bus))
     kq = np.zeros((n_t, n_bus, n_bus))
     kv0 = np.zeros((n_t, n_bus))
     kv0[:, 0] = 1.0
-    to_kw = 1.0 / (1000.0 * s_base_mva)
     ok: NDArray[np.bool_] = np.asarray(np.isfinite(v_all).all(axis=1))
     for start in range(0, n_t, _CHUNK):
         sl = slice(start, min(start + _CHUNK, n_t))
