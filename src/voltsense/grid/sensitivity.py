@@ -40,8 +40,12 @@ def _dense(ybus: sp.spmatrix) -> np.ndarray:
         return hit[1]
     dense = np.asarray(ybus.toarray())
     dense.flags.writeable = False
+
+    def forget(_: Any) -> None:
+        _DENSE.pop(key, None)
+
     try:
-        ref = weakref.ref(ybus, lambda _, key=key: _DENSE.pop(key, None))
+        ref = weakref.ref(ybus, forget)
     except TypeError:  # not weak-referenceable: no caching
         return dense
     _DENSE[key] = (ref, dense)
