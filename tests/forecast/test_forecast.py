@@ -107,3 +107,37 @@ def test_persistence_mpp_on_a_clear_day_is_close(noon: Noon) -> None:
     assert f.p_mpp_kw.shape == (30, 2)
     assert np.allclose(f.ghi, day.ghi[future], rtol=1e-9)  # clear sky: index 1 persists
     assert np.allclose(f.p_mpp_kw, day.p_mpp_kw[future], rtol=2e-3)
+
+
+def test_numpy_chain_is_bit_for_bit_pvlib(noon: Noon) -> None:
+    """The forecast's plain-numpy PV chain (issue 13) equals ``plant_mpp`` exactly: on
+    slices of the day (its geometry terms cached per day), on a copy that is no slice, with
+    clouds, gaps and a wind series."""
+    from voltsense.forecast.pv_fast import plant_mpp_fast
+    from voltsense.scenario.pv import plant_mpp
+
+    s, day = noon
+    rng = np.random.default_rng(3)
+    n = len(day.geometry)
+    ghi = day.ghi * rng.uniform(0.0, 1.4, n)
+    ghi[rng.integers(0, n, 40)] = NAN
+    temp = day.temp_air + rng.normal(0, 2, n)
+    wind = rng.uniform(0, 6, n)
+    for start in range(0, n - 30, 170):
+        sl = slice(start, start + 30)
+        geometry = day.geometry.take(sl)
+        args = (ghi[sl], temp[sl])
+        kwargs = {"plants": s.controllable_pv, "albedo": s.weather.albedo}
+        want = plant_mpp(*args, geometry=geometry, wind_speed=wind[sl], **kwargs).p_mpp_kw
+        got = plant_mpp_fast(*args, geometry=geometry, wind_speed=wind[sl], **kwargs)
+        assert got is not None and np.array_equal(got, want, equal_nan=True)
+        copied = day.geometry.take(np.arange(start, start + 30))  # not a view of the day
+        got = plant_mpp_fast(*args, geometry=copied, wind_speed=1.0, **kwargs)
+        want = plant_mpp(*args, geometry=copied, wind_speed=1.0, **kwargs).p_mpp_kw
+        assert got is not None and np.array_equal(got, want, equal_nan=True)
+    assert (
+        plant_mpp_fast(
+            ghi[:3], temp[:2], geometry=day.geometry.take(slice(0, 3)), plants=s.controllable_pv
+        )
+        is None
+    )

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from voltsense.forecast.persistence import persist_ghi, persist_temp_air
+from voltsense.forecast.pv_fast import plant_mpp_fast
 from voltsense.scenario.config import PVPlantSettings
 from voltsense.scenario.pv import plant_mpp
 from voltsense.scenario.weather import SolarGeometry
@@ -47,6 +48,13 @@ def forecast_mpp(
     albedo : float
         Ground albedo [1].
     """
+    # the same chain in plain numpy, bit for bit, with the geometry terms computed once per
+    # day (issue 13); pvlib itself for anything it does not cover
+    fast = plant_mpp_fast(
+        ghi, temp_air, geometry=geometry, plants=plants, wind_speed=wind_speed, albedo=albedo
+    )
+    if fast is not None:
+        return fast
     out = plant_mpp(
         ghi, temp_air, geometry=geometry, plants=plants, wind_speed=wind_speed, albedo=albedo
     )
