@@ -30,6 +30,61 @@ def coefficient_name(kind: str, bus: str, wrt_bus: str) -> str:
     return f"K{kind}[{bus},{wrt_bus}]"
 
 
+def coefficient_frame(
+    timestamps: pd.DatetimeIndex,
+    *,
+    output_buses: tuple[str, ...] | list[str],
+    p_buses: tuple[str, ...] | list[str],
+    q_buses: tuple[str, ...] | list[str],
+    kp: FloatArray,
+    dkp: FloatArray,
+    kp_true: FloatArray,
+    kq: FloatArray,
+    dkq: FloatArray,
+    kq_true: FloatArray,
+) -> pd.DataFrame:
+    """Long-form estimates vs truth, one row per (cycle, coefficient), built vectorised.
+
+    ``kp``, ``dkp``, ``kp_true`` are ``(n_cycles, n_out, n_p)`` (``kq``… ``(n_cycles, n_out,
+    n_q)``): estimate, half-width and the twin's coefficient of each cycle. Rows run cycle by
+    cycle, the ``p`` block before the ``q`` block, each output by output and then injection
+    by injection, with the columns ``timestamp, name, kind, bus, wrt_bus, coef, half_width,
+    true`` (issue 13: the same frame a loop of dicts built in ~0.6 s for a day).
+    """
+    n_c = len(timestamps)
+    labels: list[tuple[str, str, str]] = [
+        (kind, bus, wrt)
+        for kind, wrt_buses in (("p", p_buses), ("q", q_buses))
+        for bus in output_buses
+        for wrt in wrt_buses
+    ]
+    block = len(labels)
+
+    def values(p: FloatArray, q: FloatArray) -> FloatArray:
+        both = np.concatenate(
+            [np.asarray(p, float).reshape(n_c, -1), np.asarray(q, float).reshape(n_c, -1)],
+            axis=1,
+        )
+        return both.reshape(-1)
+
+    def column(k: int) -> NDArray[np.object_]:
+        return np.tile(np.array([lab[k] for lab in labels], dtype=object), n_c)
+
+    names = np.array([coefficient_name(*lab) for lab in labels], dtype=object)
+    return pd.DataFrame(
+        {
+            "timestamp": timestamps.repeat(block),
+            "name": np.tile(names, n_c),
+            "kind": column(0),
+            "bus": column(1),
+            "wrt_bus": column(2),
+            "coef": values(kp, kq),
+            "half_width": values(dkp, dkq),
+            "true": values(kp_true, kq_true),
+        }
+    )
+
+
 @dataclass(frozen=True, eq=False)
 class SimulationResult:
     """Everything a simulated day produced. Arrays are time-first, 1 s per row.
