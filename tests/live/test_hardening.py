@@ -347,3 +347,72 @@ def test_a_full_disk_does_not_stop_control_and_the_log_recovers(tmp_path: Path) 
     assert lg["last_measurement"] > marks["free_at"] + 2
     assert lg["recovered_events"] >= 1
     assert counters["send_failures"] == 0
+
+
+# -- defect 3: no plausibility bounds ---------------------------------------------------------
+
+
+def _scale_b13(factor: float, start_after_s: float, seconds: float, hits: list[int]) -> Any:
+    """A data hook that multiplies B13's voltage by ``factor`` for ``seconds``, starting
+    ``start_after_s`` after the first frame."""
+    first: list[int] = []
+
+    def hook(frame: DataFrame, raw: bytes, cfg: ConfigFrame) -> list[bytes]:
+        soc = frame.timestamp.soc
+        if not first:
+            first.append(soc)
+        if first[0] + start_after_s <= soc < first[0] + start_after_s + seconds:
+            hits.append(soc)
+            (sample,) = frame.pmus
+            bad = PhasorSample(
+                tuple(z * factor for z in sample.phasors),
+                sample.freq_hz,
+                sample.rocof_hz_per_s,
+                sample.analogs,
+                sample.digitals,
+                sample.stat,
+            )
+            return [encode_data(DataFrame(frame.idcode, frame.timestamp, (bad,)), cfg)]
+        return [raw]
+
+    return hook
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize(("factor", "seconds"), [(1e30, 6.0), (10.0, 2.0)])
+def test_absurd_voltages_are_rejected_and_do_not_reach_the_estimator(
+    prep: Prepared, tmp_path: Path, factor: float, seconds: float
+) -> None:
+    """|V| x1e30 at B13 for 6 s (and x10 for 2 s): rejected as implausible before the
+    window; the estimates stay put and no cycle fails after it."""
+    emu_site, run_site, proxy_ports = two_sites(tmp_path, proxied=("B13",))
+    hits: list[int] = []
+    proxy = TamperProxy(
+        emu_site.pmus[6].port,
+        port=proxy_ports["B13"],
+        on_data=_scale_b13(factor, 5.0, seconds, hits),
+    )
+    counters, _, _ = asyncio.run(emulate_and_run(prep, emu_site, run_site, 20.0, proxies=(proxy,)))
+
+    assert len(hits) >= 10 * seconds - 2
+    assert counters["rejected"].get("implausible", 0) == len(hits)
+    assert "solver_failed" not in counters["fallback_reasons"]
+    assert counters["checkpoints_refused"] == 0
+    with RunLog(run_site.log_path, readonly=True) as lg:
+        est = lg.estimates()
+        cycles = lg.cycles()
+        meas = lg.measurements()
+        events = lg.events(min_severity="error")
+    attack = pd.Timestamp(hits[0], unit="s", tz="UTC")
+    after = cycles[cycles["timestamp"] > attack]
+    assert len(after) >= 4
+    # without B13 the rows are incomplete: stale fallbacks while it lasts, nothing else
+    assert {d["reason"] for d in after["detail"]} <= {"", "stale"}
+    over = cycles[cycles["timestamp"] > pd.Timestamp(hits[-1] + 4, unit="s", tz="UTC")]
+    assert len(over) >= 2 and {d["reason"] for d in over["detail"]} == {""}
+    # the estimates and half-widths after the attack are those of a grid, not of 1e30 V
+    late = est[est["timestamp"] > attack]
+    assert late["coef"].abs().max() < 0.01
+    assert late["half_width"].abs().max() < 0.01
+    assert meas["vm_pu.B13"].max() < 1.2
+    assert events["message"].str.contains("implausible").any()

@@ -77,6 +77,12 @@ def register(subparsers: Any) -> None:
         help="serve the live dashboard beside the run (default address: %(const)s; see "
         "'voltsense dashboard --help')",
     )
+    parser.add_argument(
+        "--reset-estimator",
+        action="store_true",
+        help="resume from the log's checkpoint but seed the estimator again (the way out "
+        "of a checkpoint refused as implausible)",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log connections too")
     parser.set_defaults(func=run)
 
@@ -93,7 +99,13 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration={args.duration}; allowed: a number of seconds > 0")
     site = load_site(args.site)
     prep = prepare(site.scenario, overrides=[*site.override_items, *args.overrides])
-    runner = Runner(prep, site, controller=args.controller, stale_after_s=args.stale_after)
+    runner = Runner(
+        prep,
+        site,
+        controller=args.controller,
+        stale_after_s=args.stale_after,
+        reset_estimator=args.reset_estimator,
+    )
     counters = asyncio.run(_run(runner, args.duration, dashboard=args.dashboard))
     print(json.dumps(counters), flush=True)
     return 0

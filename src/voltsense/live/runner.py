@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import time
@@ -50,6 +51,7 @@ from voltsense.actuation.base import (
 from voltsense.actuation.sunspec import SunSpecInverterClient
 from voltsense.actuation.udp import SequenceCounter, UdpSetpointSender
 from voltsense.errors import ConfigError, VoltsenseError
+from voltsense.estimation import RecursiveLeastSquares
 from voltsense.live.aligner import Aligner, MeasurementRow, PmuLayout
 from voltsense.live.c37118 import ConfigFrame, DataFrame
 from voltsense.live.channels import (
@@ -64,6 +66,12 @@ from voltsense.live.channels import (
 )
 from voltsense.live.log import RunLog, Severity
 from voltsense.live.pdc_client import PdcClient, PdcEvent
+from voltsense.live.plausibility import (
+    ReportScreen,
+    StepGate,
+    estimate_problem,
+    estimator_state_problem,
+)
 from voltsense.live.site import SiteConfig, check_site_against
 from voltsense.loop import ControlLoop, CycleRecord
 from voltsense.simulation.engine import Prepared, build_loop
@@ -108,6 +116,9 @@ class Runner:
         Longest wait between reconnection attempts to a PMU [s].
     clock : callable
         Wall clock, integer ns since the Unix epoch.
+    reset_estimator : bool
+        On resume, take everything from the log's checkpoint except the estimator, which
+        starts again from its seed (the way out of an implausible checkpoint).
     """
 
     def __init__(
@@ -121,6 +132,7 @@ class Runner:
         pmu_stale_after_s: float = 3.0,
         backoff_max_s: float = 5.0,
         clock: Callable[[], int] = time.time_ns,
+        reset_estimator: bool = False,
     ) -> None:
         check_choice("run", "controller", controller, LIVE_CONTROLLERS)
         problems = []
@@ -169,6 +181,26 @@ class Runner:
             clock=clock,
         )
         self._columns()
+        self.reset_estimator = bool(reset_estimator)
+        self.limits = site.limits
+        self._bases = {b: phase_voltage_base_v(network, b) for b in network.bus_names}
+        self._screens: dict[int, ReportScreen] = {}
+        self._gate = StepGate(
+            len(prep.pmu_buses),
+            max_step_pu=site.limits.max_step_pu,
+            reanchor_s=site.limits.step_reanchor_s,
+        )
+        # PMU bus -> column of its P, Q (if it is an injection bus): held out with its |V|
+        self._vm_inj = np.array(
+            [
+                prep.injection_buses.index(b) if b in prep.injection_buses else -1
+                for b in prep.pmu_buses
+            ],
+            dtype=np.int64,
+        )
+        self._seed_estimator = self.loop.estimator.state()
+        self._estimates_rejected = 0
+        self._checkpoints_refused = 0
         self._plant_names = [p.name for p in prep.plants]
         self._log: RunLog | None = None
         self._clients: list[PdcClient] = []
@@ -347,7 +379,16 @@ class Runner:
             problem = self._config_problem(lay, config)
             reason = None if problem is None else problem[0]
             self._checked_configs[index] = (config, reason)
-            if problem is not None:
+            if problem is None:
+                block = config.pmus[0]
+                self._screens[index] = ReportScreen(
+                    voltage_base_v=[self._bases[b] for b in lay.voltage_buses],
+                    voltage_index=block.voltage_indices,
+                    current_index=block.current_indices,
+                    nominal_hz=float(block.nominal_frequency_hz),
+                    limits=self.limits,
+                )
+            else:
                 log.error("%s", problem[1])
                 self._event(
                     self._now(),
@@ -372,6 +413,21 @@ class Runner:
         soc = frame.timestamp.soc
         lay = self.layouts[index]
         block, sample = config.pmus[0], frame.pmus[0]
+        implausible = self._screens[index].problem(sample)
+        if implausible is not None:
+            self._frame_rejects["implausible"] += 1
+            at = soc + frame.timestamp.fracsec / config.time_base
+            message = f"PMU {lay.name}: report of {at:.3f} rejected as "
+            message += f"implausible: {implausible}"
+            if self._warn.log(logging.ERROR, f"implausible-{index}", "%s", message):
+                self._event(
+                    self._now(),
+                    "error",
+                    message,
+                    source=f"pdc.{lay.name}",
+                    data={"reason": "implausible", "soc": soc},
+                )
+            return
         if lay.analogs and block.analogs and sample.stat.usable:
             values = {
                 a.name: float(x)
@@ -392,6 +448,19 @@ class Runner:
     ) -> None:
         """Ingest, log and commit one row; run the cycle it completes (if ``cycles``)."""
         vm_pu, p_kw, q_kvar = self.measurement(row)
+        held = self._gate.screen(row.soc, vm_pu)
+        if held.any():
+            vm_pu[held] = math.nan
+            inj = self._vm_inj[held]
+            p_kw[inj[inj >= 0]] = math.nan
+            q_kvar[inj[inj >= 0]] = math.nan
+            buses = [b for b, h in zip(self.prep.pmu_buses, held, strict=True) if h]
+            message = (
+                f"second {row.soc}: the voltage at {', '.join(buses)} jumped more than "
+                f"{self.limits.max_step_pu:g} pu relative to the slack; held out of the window"
+            )
+            if self._warn.log(logging.WARNING, "step", "%s", message):
+                self._event(self._now(), "warning", message, source="run", data={"buses": buses})
         ghi, temp_air, twin_s = self._weather(row.soc)
         self.loop.ingest(row.soc, vm_pu, p_kw, q_kvar, ghi, temp_air)
         self._rows += 1
@@ -462,8 +531,8 @@ class Runner:
     def _cycle(self, second: int, t_frame: float | None) -> None:
         """Run the loop's cycle at ``second``, send, log, checkpoint, commit."""
         self._next_cycle = second + self.period_s
-        rec = self.loop.cycle(second)
-        now = self.clock() / 1e9
+        rec = self._guarded_cycle(second)
+        now = self._now()
         valid_until = now + self.site.actuation.validity_s
         setpoints = self._setpoints(rec, valid_until)
         ts = pd.Timestamp(second, unit="s", tz="UTC")
@@ -483,6 +552,53 @@ class Runner:
         except Exception:  # a logging failure must not stop control; counted, retried
             self._log_errors += 1
             log.exception("logging cycle %s failed", second)
+
+    def _guarded_cycle(self, second: int) -> CycleRecord:
+        """The loop's cycle, rolled back if it left implausible estimates behind.
+
+        The estimator and the setpoints in force are restored to their state before the
+        cycle, which becomes an ``implausible_estimate`` fallback: whatever slipped past
+        the input screens cannot move the estimator far, nor reach a setpoint or a
+        checkpoint.
+        """
+        loop = self.loop
+        before = loop.estimator.state()
+        p_before, q_before = loop.setpoint_p_kw.copy(), loop.setpoint_q_kvar.copy()
+        rec = loop.cycle(second)
+        problem = estimate_problem(
+            {
+                "Kp": rec.kp_pu_per_kw,
+                "Kq": rec.kq_pu_per_kvar,
+                "dKp": rec.dkp_pu_per_kw,
+                "dKq": rec.dkq_pu_per_kvar,
+            },
+            max_coefficient=self.limits.max_coefficient,
+        ) or estimator_state_problem(loop.estimator.state())
+        if problem is None:
+            return rec
+        self._estimates_rejected += 1
+        loop.estimator = RecursiveLeastSquares.from_state(before)
+        loop.setpoint_p_kw, loop.setpoint_q_kvar = p_before, q_before
+        reason = "implausible_estimate"
+        if not rec.fallback:
+            loop.counters.fallbacks += 1
+            loop.counters.fallback_reasons[reason] = (
+                loop.counters.fallback_reasons.get(reason, 0) + 1
+            )
+        message = (
+            f"cycle at {second}: implausible estimates ({problem}); the estimator is rolled "
+            "back to its state before the cycle and the setpoints in force are kept"
+        )
+        log.error("%s", message)
+        self._event(self._now(), "error", message, source="loop", data={"reason": reason})
+        return dataclasses.replace(
+            rec,
+            p_kw=p_before.copy(),
+            q_kvar=q_before.copy(),
+            status="fallback",
+            fallback=True,
+            reason=reason if not rec.fallback else rec.reason,
+        )
 
     def _setpoints(self, rec: CycleRecord, valid_until: float) -> list[Setpoint]:
         out = []
@@ -544,10 +660,23 @@ class Runner:
                 source="loop",
                 data={"reason": rec.reason},
             )
+        state = self.loop.state()
+        bad = estimator_state_problem(state["estimator"])
+        if bad is not None:  # never persist damage (the guard above should prevent it)
+            self._checkpoints_refused += 1
+            self._event(
+                ts,
+                "error",
+                f"checkpoint not written: its estimator is implausible ({bad}); the last "
+                "good one stays",
+                source="run",
+            )
+            self._commit()
+            return
         lg.set_checkpoint(
             CHECKPOINT,
             {
-                "loop": self.loop.state(),
+                "loop": state,
                 "second": rec.second,
                 "features": layout.feature_names,
                 "outputs": layout.output_names,
@@ -600,7 +729,27 @@ class Runner:
                 ],
                 source=str(lg.path),
             )
+        bad = self._checkpoint_problem(cp.state["loop"])
+        if bad is not None and not self.reset_estimator:
+            raise ConfigError(
+                [
+                    f"the checkpoint of {cp.timestamp.isoformat()} holds an implausible "
+                    f"estimator ({bad})",
+                    "start with --reset-estimator to keep the rest of the checkpoint and "
+                    "seed the estimator again",
+                ],
+                source=str(lg.path),
+            )
         self.loop.restore(cp.state["loop"])
+        if self.reset_estimator:
+            self.loop.estimator = RecursiveLeastSquares.from_state(self._seed_estimator)
+            self._event(
+                self._now(),
+                "warning",
+                "estimator reset to its seed (--reset-estimator)"
+                + (f"; the checkpoint's was implausible: {bad}" if bad else ""),
+                source="run",
+            )
         self._resumed_from = cp.timestamp
         self._event(
             self._now(),
@@ -609,6 +758,24 @@ class Runner:
             f"(cycle {self.loop.counters.cycles})",
             source="run",
             data={"checkpoint": cp.timestamp, "cycles": self.loop.counters.cycles},
+        )
+
+    def _checkpoint_problem(self, state: dict[str, Any]) -> str | None:
+        """Why a checkpoint's loop state must not be resumed from, or None."""
+        est = state.get("estimator")
+        if not isinstance(est, dict):
+            return "no estimator state"
+        bad = estimator_state_problem(est)
+        if bad is not None:
+            return bad
+        try:
+            coef = RecursiveLeastSquares.from_state(est).coef
+        except VoltsenseError as exc:
+            return str(exc)
+        layout = self.loop.layout
+        n_pq = len(layout.p_buses) + len(layout.q_buses)  # features: p, q, then the slack
+        return estimate_problem(
+            {"Kp and Kq": coef[:n_pq]}, max_coefficient=self.limits.max_coefficient
         )
 
     async def _start_actuation(self) -> None:
@@ -836,6 +1003,9 @@ class Runner:
             "cycle_ms_p50": _percentile(self._cycle_ms, 50),
             "frame_to_wire_ms_p50": _percentile(self._latency_ms, 50),
             "frame_to_wire_ms_p99": _percentile(self._latency_ms, 99),
+            "estimates_rejected": self._estimates_rejected,
+            "checkpoints_refused": self._checkpoints_refused,
+            "values_held_out": int(self._gate.held_out.sum()),
             "log_errors": self._log_errors,
             "log_rows_dropped": 0 if self._log is None else self._log.rows_dropped,
             "resumed_from": None if self._resumed_from is None else self._resumed_from.isoformat(),

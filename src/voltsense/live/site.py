@@ -26,6 +26,17 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     max_age_s = 5.0
     max_future_s = 1.0
 
+    [limits]                         # plausibility bounds, all optional (defaults shown)
+    vm_min_pu = 0.5                  # a PMU report with a |V| outside [min, max] of its
+    vm_max_pu = 1.5                  #   bus's base voltage is rejected (implausible)
+    current_max_a = 5000.0           # ... or a current magnitude above this [A]
+    freq_dev_max_hz = 5.0            # ... or a frequency this far from nominal [Hz]
+    max_step_pu = 0.05               # a bus voltage that jumps more than this in a second
+                                     #   (relative to the slack) is held out of the window
+    step_reanchor_s = 10             #   unless the new level persists this long [s]
+    max_coefficient = 0.1            # an estimate or half-width beyond [pu/kW, pu/kvar]
+                                     #   is refused: the estimator is rolled back
+
     [[pmu]]
     name = "PMU-B01"                 # optional, default "PMU-<bus>"
     bus = "B01"
@@ -52,6 +63,7 @@ addresses) nor ``run`` leaves the machine by accident.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tomllib
@@ -71,6 +83,7 @@ __all__ = [
     "PMU_RATES",
     "ActuationSettings",
     "InverterEndpoint",
+    "Limits",
     "PmuEndpoint",
     "SiteConfig",
     "check_site_against",
@@ -84,7 +97,17 @@ PROTOCOLS: tuple[str, ...] = ("udp", "sunspec")
 #: systems, plus 1, 2, 5 frames/s).
 PMU_RATES: tuple[int, ...] = (1, 2, 5, 10, 12, 15, 20, 25, 30, 50, 60, 100, 120)
 
-_TOP_KEYS = ("scenario", "set", "network", "log", "security", "actuation", "pmu", "inverter")
+_TOP_KEYS = (
+    "scenario",
+    "set",
+    "network",
+    "log",
+    "security",
+    "actuation",
+    "limits",
+    "pmu",
+    "inverter",
+)
 _PMU_KEYS = ("name", "bus", "host", "port", "idcode", "rate")
 _INVERTER_KEYS = ("name", "plant", "bus", "protocol", "host", "port", "unit_id")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,32}$")
@@ -129,6 +152,35 @@ class ActuationSettings:
     max_future_s: float = 1.0
 
 
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """The ``[limits]`` table: physical plausibility bounds applied by ``run``.
+
+    Attributes
+    ----------
+    vm_min_pu, vm_max_pu : float
+        Bounds of a voltage phasor's magnitude, per unit of its bus's phase base voltage.
+    current_max_a : float
+        Largest plausible current magnitude [A].
+    freq_dev_max_hz : float
+        Largest plausible distance of FREQ from the nominal frequency [Hz].
+    max_step_pu : float
+        Largest plausible one-second change of a bus voltage relative to the slack's [pu].
+    step_reanchor_s : int
+        A new level that persists this long is accepted after all [s].
+    max_coefficient : float
+        Largest plausible sensitivity coefficient or half-width [pu/kW, pu/kvar].
+    """
+
+    vm_min_pu: float = 0.5
+    vm_max_pu: float = 1.5
+    current_max_a: float = 5000.0
+    freq_dev_max_hz: float = 5.0
+    max_step_pu: float = 0.05
+    step_reanchor_s: int = 10
+    max_coefficient: float = 0.1
+
+
 @dataclass(frozen=True)
 class SiteConfig:
     """A validated site file.
@@ -151,6 +203,8 @@ class SiteConfig:
         Whether hosts other than loopback are allowed.
     actuation : ActuationSettings
         Setpoint delivery settings.
+    limits : Limits
+        Plausibility bounds of measurements and estimates.
     key : bytes or None
         The shared setpoint key (not shown in ``repr``); ``None`` when no inverter uses UDP
         and no key is configured.
@@ -166,6 +220,7 @@ class SiteConfig:
     allow_non_loopback: bool = False
     actuation: ActuationSettings = field(default_factory=ActuationSettings)
     key: bytes | None = field(default=None, repr=False)
+    limits: Limits = field(default_factory=Limits)
 
     @property
     def override_items(self) -> tuple[str, ...]:
@@ -391,6 +446,7 @@ def parse_site(
             )
 
     actuation = _actuation(p, _table(p, "actuation", data.get("actuation")))
+    limits = _limits(p, _table(p, "limits", data.get("limits")))
     pmus = _pmus(p, data.get("pmu"), allow)
     inverters = _inverters(p, data.get("inverter"), allow)
     _endpoint_clashes(p, pmus, inverters)
@@ -413,6 +469,7 @@ def parse_site(
         allow_non_loopback=allow,
         actuation=actuation,
         key=key,
+        limits=limits,
     )
 
 
@@ -457,6 +514,35 @@ def _actuation(p: _Problems, table: Mapping[str, Any]) -> ActuationSettings:
             if value is not None:
                 values[name] = value
     return ActuationSettings(**{**{n: getattr(defaults, n) for n in names}, **values})
+
+
+def _limits(p: _Problems, table: Mapping[str, Any]) -> Limits:
+    defaults = Limits()
+    names = tuple(Limits.__dataclass_fields__)
+    p.unknown("limits", table, names)
+    values: dict[str, Any] = {}
+    for name in names:
+        if name not in table:
+            continue
+        key = f"limits.{name}"
+        value = (
+            _int(p, key, table[name], 1, 3600)
+            if name == "step_reanchor_s"
+            else _float(p, key, table[name], lo=0.0)
+        )
+        if value is not None and not math.isfinite(value):
+            p.add(key, f"{value} is not allowed; allowed: a finite number > 0")
+            value = None
+        if value is not None:
+            values[name] = value
+    limits = Limits(**{**{n: getattr(defaults, n) for n in names}, **values})
+    if not limits.vm_min_pu < 1.0 < limits.vm_max_pu:
+        p.add(
+            "limits",
+            f"vm_min_pu = {limits.vm_min_pu}, vm_max_pu = {limits.vm_max_pu}; allowed: "
+            "vm_min_pu < 1 < vm_max_pu",
+        )
+    return limits
 
 
 def _entries(p: _Problems, name: str, value: Any) -> list[dict[str, Any]]:
