@@ -41,6 +41,7 @@ def test_metrics_have_the_design_keys(midday):
         "cycle_ms_p99",
         "cycle_ms_max",
         "fallbacks",
+        "triggered_cycles",
         "wall_s",
     }
     for name in ("Kp[B09,B03]", "Kp[B09,B09]", "Kp[B11,B03]", "Kp[B11,B11]"):

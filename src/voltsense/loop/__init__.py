@@ -7,14 +7,19 @@ from voltsense.loop.control_loop import (
     LoopSettings,
     MppForecaster,
 )
+from voltsense.loop.trigger import EventTrigger, TriggerCounters, TriggerReason, TriggerSettings
 from voltsense.loop.window import MeasurementWindow, WindowView
 
 __all__ = [
     "ControlLoop",
     "CycleRecord",
+    "EventTrigger",
     "LoopCounters",
     "LoopSettings",
     "MeasurementWindow",
     "MppForecaster",
+    "TriggerCounters",
+    "TriggerReason",
+    "TriggerSettings",
     "WindowView",
 ]

@@ -49,6 +49,7 @@ from voltsense.estimation.identifiability import (
 )
 from voltsense.estimation.pipeline import measurement_regressors
 from voltsense.estimation.prewhiten import Prewhitener
+from voltsense.loop.trigger import EventTrigger, TriggerReason, TriggerSettings
 from voltsense.loop.window import MeasurementWindow
 
 log = logging.getLogger(__name__)
@@ -88,6 +89,8 @@ class LoopSettings:
     margin_every : int
         Recompute the disturbance margin every this many cycles (it is learned from an hour
         of history, so a refresh every few minutes loses nothing and saves most of its cost).
+    trigger : TriggerSettings
+        When an extra cycle is due between the regular ones (:mod:`voltsense.loop.trigger`).
     """
 
     period_s: int = 30
@@ -101,6 +104,7 @@ class LoopSettings:
     deadband_rel: float = DEFAULTS.deadband_rel
     deadband_kw: float = DEFAULTS.deadband_kw
     bridge_control_samples: bool = DEFAULTS.bridge_control_samples
+    trigger: TriggerSettings = field(default_factory=TriggerSettings)
 
     def __post_init__(self) -> None:
         problems = []
@@ -155,6 +159,9 @@ class CycleRecord:
     combination_coef, combination_half_width : (n_pairs, n_out)
         ``Kp + t·Kq`` of the buses whose Kp and Kq are not identifiable separately
         (:attr:`ControlLoop.collinear`), and its half-width.
+    triggered : str
+        Why this cycle ran between the regular ones (:data:`TriggerReason`); empty for a
+        regular cycle.
     """
 
     second: int
@@ -176,6 +183,7 @@ class CycleRecord:
     rls_updates: int
     combination_coef: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
     combination_half_width: FloatArray = field(default_factory=lambda: np.zeros((0, 0)))
+    triggered: str = ""
 
 
 @dataclass
@@ -187,6 +195,7 @@ class LoopCounters:
     fallback_reasons: dict[str, int] = field(default_factory=dict)
     rls_updates: int = 0
     rows_ingested: int = 0
+    triggered_cycles: int = 0
 
 
 class ControlLoop:
@@ -292,6 +301,7 @@ class ControlLoop:
         self._processed = 0  # rows consumed as pair endpoints (the newest is held back)
         self._last_pair_end: int | None = None  # second the last pair fed to RLS ended at
         self._control_seconds: list[int] = []  # recent cycles' control samples
+        self._event_seconds: list[int] = []  # triggered cycles' control samples (left out)
         self.counters = LoopCounters()
         n_pv = len(self.plants)
         self.setpoint_p_kw = np.array([p.s_kva for p in self.plants], dtype=float)
@@ -306,6 +316,29 @@ class ControlLoop:
             np.zeros((0, layout.n_outputs)),
             np.zeros((0, layout.n_outputs)),
         )
+        #: Watches the rows between cycles (:meth:`check_trigger`).
+        self.trigger = EventTrigger(
+            settings.trigger,
+            v_min_pu=settings.v_min_pu,
+            v_max_pu=settings.v_max_pu,
+            n_meas=len(self.pmu_buses) - 1,
+            rating_kw=[p.s_kva for p in self.plants],
+            period_s=settings.period_s,
+        )
+
+    def check_trigger(
+        self, second: ArrayLike, vm_pu: ArrayLike, p_kw: ArrayLike
+    ) -> tuple[int, TriggerReason] | None:
+        """Whether an extra cycle is due after one of these rows (not yet ingested).
+
+        ``second``, ``vm_pu`` (at ``pmu_buses``) and ``p_kw`` (at ``injection_buses``) are
+        rows as :meth:`ingest` takes them. Returns ``(k, reason)``: ingest the rows up to
+        ``k`` and run ``cycle(second[k] + 1, triggered=reason)``; None if none is due
+        (:mod:`voltsense.loop.trigger`).
+        """
+        sec = np.atleast_1d(np.asarray(second, dtype=np.int64))
+        p = np.asarray(p_kw, dtype=float).reshape(sec.size, -1)
+        return self.trigger.first(sec, vm_pu, p[:, self._plant_col])
 
     # -- data in ----------------------------------------------------------------------------
 
@@ -359,6 +392,16 @@ class ControlLoop:
             bridge = np.isin(sec, np.asarray(self._control_seconds, dtype=np.int64))
             bridge[0] = False  # the chain's first row is an endpoint already consumed
         vm = rows.vm_pu[:take]
+        if self._event_seconds:
+            # The row a trigger fired on holds what the last cycle's model did not expect
+            # (a slack step, a cloud edge): no pair is learnt across it (docs/control.md).
+            event = np.isin(sec, np.asarray(self._event_seconds, dtype=np.int64))
+            event[0] = False
+            if event.any():
+                vm = vm.copy()
+                vm[event] = np.nan  # a gap: both pairs through the row are dropped
+                if bridge is not None:
+                    bridge = bridge & ~event
         reg, _, _ = measurement_regressors(
             vm[:, 1:],
             rows.p_kw[:take],
@@ -390,6 +433,7 @@ class ControlLoop:
         # keep only control samples that can still be inside a future chain
         horizon = int(sec[-1])
         self._control_seconds = [c for c in self._control_seconds if c >= horizon]
+        self._event_seconds = [c for c in self._event_seconds if c >= horizon]
         return int(reg.n_samples)
 
     def _newest_second(self) -> int:
@@ -431,6 +475,7 @@ class ControlLoop:
         second: int,
         *,
         true_coefficients: tuple[ArrayLike, ArrayLike] | None = None,
+        triggered: TriggerReason = "",
     ) -> CycleRecord:
         """Run one control cycle at ``second`` and return what it did.
 
@@ -442,6 +487,10 @@ class ControlLoop:
             For the ``oracle`` baseline only: the true coefficients of the measured nodes
             w.r.t. the plants, shaped ``(n_meas, n_pv)``; used instead of the estimates, with
             zero half-widths.
+        triggered : str
+            Why this cycle runs between the regular ones (from :meth:`check_trigger`);
+            empty for a regular cycle. A triggered cycle is the same cycle (estimator,
+            forecast refresh, deadline); it is counted and logged.
         """
         start = self.clock()
         n_updates = 0
@@ -461,6 +510,8 @@ class ControlLoop:
                 reason = "stale"
             else:
                 self._control_seconds.append(self._newest_second())
+                if triggered:
+                    self._event_seconds.append(self._newest_second())
                 inputs, p_mpp, m_up, m_lo = self._inputs(second, blocks, hw, true_coefficients)
                 setpoints = (
                     _nothing_to_control(inputs)
@@ -480,6 +531,10 @@ class ControlLoop:
         elapsed_s = self.clock() - start
         if not reason and elapsed_s > self.settings.deadline_s:
             reason = "deadline"
+        if triggered:
+            self.trigger.record_triggered(triggered)
+            self.counters.triggered_cycles += 1
+            log.info("cycle at %s s triggered (%s)", second, triggered)
         self.counters.cycles += 1
         self.counters.rls_updates += n_updates
         if reason or setpoints is None:
@@ -492,6 +547,7 @@ class ControlLoop:
         else:
             self.setpoint_p_kw = np.asarray(setpoints.p_kw, dtype=float).copy()
             self.setpoint_q_kvar = np.asarray(setpoints.q_kvar, dtype=float).copy()
+        self._reset_trigger(second, setpoints if not reason else None, regular=not triggered)
         n_out = self.layout.n_outputs
         empty_p = np.full((n_out, len(self.layout.p_buses)), np.nan)
         empty_q = np.full((n_out, len(self.layout.q_buses)), np.nan)
@@ -519,6 +575,25 @@ class ControlLoop:
             rls_updates=n_updates,
             combination_coef=self._combos[0].copy(),
             combination_half_width=self._combos[1].copy(),
+            triggered=str(triggered),
+        )
+
+    def _reset_trigger(self, second: int, setpoints: Setpoints | None, *, regular: bool) -> None:
+        """What this cycle expects becomes the trigger's reference: the predicted voltages
+        (the measured ones where there is no prediction, and on fallback)."""
+        if self.window.rows_written == 0:
+            return
+        rows = self.window.since(self.window.rows_written - self.settings.period_s)
+        measured = self._latest(rows.vm_pu)[1:]
+        expected = measured
+        if setpoints is not None:
+            predicted = np.asarray(setpoints.predicted_vm_pu, dtype=float)
+            if predicted.shape == measured.shape:
+                expected = np.where(np.isfinite(predicted), predicted, measured)
+        # After a curtailment step the plant goes down to its new setpoint: that is expected.
+        plant_p = np.fmin(self._latest(rows.p_kw)[self._plant_col], self.setpoint_p_kw)
+        self.trigger.reset_reference(
+            second, expected_vm_pu=expected, plant_p_kw=plant_p, regular=regular
         )
 
     def _latest(self, values: FloatArray) -> FloatArray:

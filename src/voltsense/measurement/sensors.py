@@ -364,6 +364,21 @@ class SensorModel:
             q_kvar=_ro(np.ascontiguousarray(s_meas.imag)),
         )
 
+    def seek(self, position: int) -> None:
+        """Measure again from second ``position`` of this model's stream.
+
+        The same seconds get the same errors: a simulation that recomputes the rest of a
+        block (after an event-triggered cycle changed the setpoints) re-measures it with the
+        noise it had. ``position`` must lie in the current buffer, at or after the start of
+        the last block measured.
+        """
+        if not self._buf_start <= position <= self._position:
+            raise InputDataError(
+                f"seek({position}): only positions {self._buf_start}..{self._position} "
+                "(the current block) can be measured again"
+            )
+        self._position = int(position)
+
     _CHUNK = 3600
 
     def _factors(self, t_count: int) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:

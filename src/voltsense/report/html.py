@@ -103,6 +103,7 @@ def write_report(
         _table(control_table(result)),
         _table(pd.DataFrame([m["curtailment"]], index=["PV energy"])),
         _table(pd.DataFrame([m["timing"]], index=["cycles"])),
+        _between_cycles(result),
     ]
     if comparison is not None:
         parts += [
@@ -130,6 +131,24 @@ def write_report(
     ]
     path.write_text("\n".join(parts), encoding="utf-8")
     return path
+
+
+def _between_cycles(result: SimulationResult) -> str:
+    """One sentence on the extra cycles and the local safety net (docs/control.md)."""
+    d = result.details
+    if "triggered_cycles" not in d:
+        return ""
+    reasons = d.get("triggered_cycles") or {}
+    supp = d.get("triggers_suppressed") or {}
+    said = ", ".join(f"{html.escape(str(k))}: {v}" for k, v in reasons.items()) or "none"
+    return (
+        "<p class='note'>Between the cycles: "
+        f"{int(result.metrics['timing'].get('triggered_cycles', 0))} triggered cycles "
+        f"({said}); suppressed by the minimum interval {int(supp.get('min_interval', 0))}, "
+        f"by the cap per period {int(supp.get('cap_per_period', 0))}. "
+        f"The local safety net lowered a plant's output in "
+        f"{int(d.get('safety_net_seconds', 0))} s.</p>"
+    )
 
 
 def _rounded(obj: Any) -> Any:

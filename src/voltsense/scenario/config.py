@@ -372,6 +372,60 @@ class LocalControlSettings:
 
 
 @dataclass(frozen=True, kw_only=True)
+class TriggerScenarioSettings:
+    """``[control.trigger]``: extra cycles between the regular ones (docs/control.md)."""
+
+    enabled: bool = _key(
+        True, "run an extra cycle when the grid leaves what the last cycle expected"
+    )
+    band_pu: float = _key(
+        0.002,
+        "delta: a voltage outside [v_min + delta, v_max - delta] may trigger",
+        lo=0,
+        hi=0.1,
+        unit="pu",
+    )
+    rise_pu: float = _key(
+        0.002,
+        "and only if it is this far beyond the last cycle's prediction",
+        lo=0,
+        hi=0.1,
+        unit="pu",
+    )
+    output_jump: float = _key(
+        0.25, "a plant's P moving by this share of its rating triggers (0 = off)", lo=0, hi=1
+    )
+    min_interval_s: int = _key(5, "least time between a cycle and a triggered one", lo=0, unit="s")
+    max_per_period: int = _key(2, "most triggered cycles between two regular ones", lo=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SafetyNetSettings:
+    """``[control.safety_net]``: local IEEE 1547 curves just above the central limits."""
+
+    enabled: bool = _key(
+        True,
+        "inverters keep a volt-watt (and, four-quadrant, volt-var) curve that can only lower "
+        "the central setpoint (robust, nonrobust, oracle)",
+    )
+    offset_pu: float = _key(
+        0.0005, "the curves start this far above v_max (V1)", lo=0, hi=0.1, unit="pu"
+    )
+    width_pu: float = _key(
+        0.004,
+        "volt-watt reaches 0 and volt-var its limit this far above V1",
+        lo=0,
+        hi=0.2,
+        lo_open=True,
+        unit="pu",
+    )
+    volt_var: bool = _key(True, "four-quadrant plants also absorb reactive power")
+    q_share: float = _key(
+        0.44, "volt-var absorption at V1 + width, share of s_kva (1547 default)", lo=0, hi=1
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
 class ControlSettings:
     """``[control]``: limits, timing and the robust controller's settings."""
 
@@ -417,6 +471,12 @@ class ControlSettings:
         1e6, "weight of the voltage slack in the objective", lo=0, lo_open=True, unit="1/pu"
     )
     local: LocalControlSettings = _key(LocalControlSettings(), "IEEE 1547 local curves")
+    trigger: TriggerScenarioSettings = _key(
+        TriggerScenarioSettings(), "event-triggered cycles between the regular ones"
+    )
+    safety_net: SafetyNetSettings = _key(
+        SafetyNetSettings(), "local curves under the central setpoints"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

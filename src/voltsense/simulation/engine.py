@@ -29,6 +29,7 @@ from voltsense.control import (
     PlantSpec,
     make_controller,
 )
+from voltsense.control.safety_net import SafetyNet, SafetyNetCurves, settle
 from voltsense.errors import ConfigError
 from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
 from voltsense.estimation.decoupling import Decoupling
@@ -36,7 +37,14 @@ from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
 from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.grid.catalog import load_network
 from voltsense.grid.network import Network
-from voltsense.loop import ControlLoop, CycleRecord, LoopSettings, MppForecaster
+from voltsense.loop import (
+    ControlLoop,
+    CycleRecord,
+    LoopSettings,
+    MppForecaster,
+    TriggerReason,
+    TriggerSettings,
+)
 from voltsense.measurement.sensors import SensorModel
 from voltsense.scenario import Scenario, build_day, load_scenario
 from voltsense.scenario.day import DayInputs, DaySeries, with_pv
@@ -322,6 +330,7 @@ def build_loop(
         deadband_rel=sc.estimation.deadband_rel,
         deadband_kw=sc.estimation.deadband_kw,
         bridge_control_samples=sc.estimation.bridge_control_samples,
+        trigger=trigger_settings(sc, name),
     )
     n_meas = len(prep.pmu_buses) - 1
     margin = None
@@ -355,6 +364,47 @@ def build_loop(
             )
         ),
         decoupling=prep.decoupling,
+    )
+
+
+CENTRAL_CONTROLLERS = ("robust", "nonrobust", "oracle")
+"""The controllers that send setpoints every period (and so can trigger extra cycles and
+have the local safety net under their setpoints)."""
+
+
+def trigger_settings(scenario: Scenario, controller: str) -> TriggerSettings:
+    """The event trigger of ``controller`` from ``[control.trigger]`` (off for the others
+    than :data:`CENTRAL_CONTROLLERS`)."""
+    t = scenario.control.trigger
+    return TriggerSettings(
+        enabled=bool(t.enabled) and controller in CENTRAL_CONTROLLERS,
+        band_pu=t.band_pu,
+        rise_pu=t.rise_pu,
+        output_jump=t.output_jump,
+        min_interval_s=t.min_interval_s,
+        max_per_period=t.max_per_period,
+    )
+
+
+def safety_net(
+    scenario: Scenario, plants: Sequence[PlantSpec], controller: str
+) -> SafetyNet | None:
+    """The local curves under ``controller``'s setpoints from ``[control.safety_net]``, or
+    None (disabled, or a controller that is not central)."""
+    s = scenario.control.safety_net
+    if not s.enabled or controller not in CENTRAL_CONTROLLERS:
+        return None
+    curves = SafetyNetCurves.above(
+        scenario.control.v_max_pu,
+        offset_pu=s.offset_pu,
+        width_pu=s.width_pu,
+        q_share=s.q_share,
+        volt_var=s.volt_var,
+    )
+    return SafetyNet(
+        curves,
+        s_kva=[p.s_kva for p in plants],
+        q_capable=[p.q_control for p in plants],
     )
 
 
@@ -424,25 +474,65 @@ def _closed_loop(
     bar = progress(n_t, f"{sc.name} / {name}") if progress else None
     seconds = np.arange(n_t, dtype=np.int64)
 
+    net = safety_net(sc, plants, name)
+    net_seconds = 0
+    net_unsettled = 0
+
     def twin(rows: slice) -> Any:
-        """Solve the twin for ``rows`` with the plants' delivery in ``p_pv``/``q_pv``; measure."""
-        p_tot, q_tot = with_pv(
-            day.p_kw[rows],
-            day.q_kvar[rows],
-            p_pv_kw=p_pv[rows],
-            q_pv_kvar=q_pv[rows],
-            bus_index=bus_idx,
-        )
-        res = network.power_flow(p_tot, q_tot, vm_slack_pu=day.vm_slack_pu[rows])
+        """Solve the twin for ``rows`` with the plants' delivery in ``p_pv``/``q_pv``; measure.
+
+        With the safety net, the rows where a plant's terminal voltage passes the curves'
+        first breakpoint are settled to the curves' steady state first.
+        """
+        nonlocal net_seconds, net_unsettled
+        vm_slack = day.vm_slack_pu[rows]
+
+        def flow(sub: Any, pv_p: FloatArray, pv_q: FloatArray) -> Any:
+            p_tot, q_tot = with_pv(
+                day.p_kw[rows][sub],
+                day.q_kvar[rows][sub],
+                p_pv_kw=pv_p,
+                q_pv_kvar=pv_q,
+                bus_index=bus_idx,
+            )
+            return network.power_flow(p_tot, q_tot, vm_slack_pu=vm_slack[sub]), p_tot, q_tot
+
+        everything = slice(None)
+        res, p_tot, q_tot = flow(everything, p_pv[rows], q_pv[rows])
+        if net is not None:
+            acting = np.flatnonzero(net.acts(res.vm_pu[:, bus_idx]))
+            if acting.size:
+                avail = day.p_mpp_kw[rows][acting]
+
+                def solve(pv_p: FloatArray, pv_q: FloatArray) -> FloatArray:
+                    return np.asarray(flow(acting, pv_p, pv_q)[0].vm_pu[:, bus_idx])
+
+                def deliver(cap: FloatArray, q_cap: FloatArray) -> tuple[FloatArray, FloatArray]:
+                    return _deliver(plants, cap, q_cap, avail)
+
+                settled = settle(
+                    net, solve, deliver, p_set[rows][acting], q_set[rows][acting], avail
+                )
+                base = np.arange(rows.start, rows.stop)[acting]
+                lowered = np.any(settled.p_kw < p_pv[base] - 1e-9, axis=1) | np.any(
+                    settled.q_kvar < q_pv[base] - 1e-9, axis=1
+                )
+                net_seconds += int(lowered.sum())
+                net_unsettled += int(not settled.converged) * acting.size
+                p_pv[base], q_pv[base] = settled.p_kw, settled.q_kvar
+                res, p_tot, q_tot = flow(everything, p_pv[rows], q_pv[rows])
         vm[rows] = res.vm_pu
         seen = sensors.measure(res.vm_pu, res.va_degree, p_tot, q_tot)
         vm_meas[rows], p_meas[rows], q_meas[rows] = seen.vm_pu, seen.p_kw, seen.q_kvar
-        return res.snapshot(-1)
+        return res
 
     start = 0
+    next_regular = min(period, n_t)
     while start < n_t:
-        stop = min(start + period, n_t)
+        stop = min(next_regular, n_t)
         sl = slice(start, stop)
+        triggered: TriggerReason = ""
+        end = stop
         if local is not None:
             # IEEE 1547 curves act at the inverter every second on the voltage it senses at
             # its own terminals (the twin's voltage at its bus, one second old): no PMU needed.
@@ -452,7 +542,8 @@ def _closed_loop(
                 out = local.step(v_local, day.p_mpp_kw[t], 1.0)
                 p_pv[t], q_pv[t] = out.p_kw, out.q_kvar
                 p_set[t], q_set[t] = out.p_kw, out.q_kvar
-                last = twin(slice(t, t + 1))
+                solved = twin(slice(t, t + 1))
+            last = solved.snapshot(-1)
         else:
             # Inverters deliver min(setpoint, available) within their capability all period.
             p_pv[sl], q_pv[sl] = _deliver(
@@ -462,28 +553,49 @@ def _closed_loop(
                 day.p_mpp_kw[sl],
             )
             p_set[sl], q_set[sl] = cap_p, cap_q
-            last = twin(sl)
+            solved = twin(sl)
+            found = loop.check_trigger(seconds[sl], vm_meas[sl], p_meas[sl])
+            if found is not None and start + found[0] + 1 < stop:
+                # An extra cycle at the next second; the rest of the block is simulated
+                # again with its setpoints (and the same sensor errors).
+                end = start + found[0] + 1
+                triggered = found[1]
+                sensors.seek(end)
+            last = solved.snapshot(end - 1 - start)
         loop.ingest(
-            seconds[sl], vm_meas[sl], p_meas[sl], q_meas[sl], weather.ghi[sl], weather.temp_air[sl]
+            seconds[start:end],
+            vm_meas[start:end],
+            p_meas[start:end],
+            q_meas[start:end],
+            weather.ghi[start:end],
+            weather.temp_air[start:end],
         )
-        if stop < n_t:
+        if end < n_t:
             # The twin's operating point at the cycle: the truth the estimates are judged by.
             sens = network.sensitivities(last)
-            truth.append((stop, sens))
+            truth.append((end, sens))
             kp_true = sens.kp_pu_per_kw[np.ix_(out_idx, bus_idx)]
             kq_true = sens.kq_pu_per_kvar[np.ix_(out_idx, bus_idx)]
             record = loop.cycle(
-                stop, true_coefficients=(kp_true, kq_true) if name == "oracle" else None
+                end,
+                true_coefficients=(kp_true, kq_true) if name == "oracle" else None,
+                triggered=triggered,
             )
             records.append(record)
             if local is None:
                 cap_p, cap_q = record.p_kw, record.q_kvar
         if bar is not None:
-            bar.update(stop - start)
-        start = stop
+            bar.update(end - start)
+        if end == stop:
+            next_regular = stop + period
+        start = end
     if bar is not None:
         bar.close()
 
+    details_extra = {
+        "safety_net_seconds": net_seconds,
+        "safety_net_unsettled_seconds": net_unsettled,
+    }
     return _result(
         prep,
         name,
@@ -499,6 +611,7 @@ def _closed_loop(
         truth,
         loop,
         wall_start,
+        details_extra,
     )
 
 
@@ -612,6 +725,7 @@ def _result(
     truth: Sequence[tuple[int, Any]],
     loop: ControlLoop,
     wall_start: float,
+    details_extra: dict[str, Any] | None = None,
 ) -> SimulationResult:
     sc = prep.scenario
     day = prep.inputs.day
@@ -623,6 +737,7 @@ def _result(
             "status": [r.status for r in records],
             "fallback": [r.fallback for r in records],
             "reason": [r.reason for r in records],
+            "triggered": [r.triggered for r in records],
             "cycle_ms": [r.cycle_ms for r in records],
             "solve_ms": [r.solve_ms for r in records],
             "rls_updates": [r.rls_updates for r in records],
@@ -648,7 +763,10 @@ def _result(
         "curtailment": curtailment_metrics(day.p_mpp_kw, p_pv),
         "estimation": estimation_metrics(coefficients, confidence=c.confidence),
         "timing": timing_metrics(
-            [r.cycle_ms for r in records], fallbacks=loop.counters.fallbacks, wall_s=wall
+            [r.cycle_ms for r in records],
+            fallbacks=loop.counters.fallbacks,
+            wall_s=wall,
+            triggered_cycles=loop.counters.triggered_cycles,
         ),
     }
     details = {
@@ -668,6 +786,12 @@ def _result(
         "controller_slack_cycles": int(np.sum(cycles["slack_max_pu"] > 1e-9)) if len(cycles) else 0,
         "rls_updates": loop.counters.rls_updates,
         "rows_ingested": loop.counters.rows_ingested,
+        "triggered_cycles": dict(loop.trigger.counters.by_reason),
+        "triggers_suppressed": {
+            "min_interval": loop.trigger.counters.suppressed_interval,
+            "cap_per_period": loop.trigger.counters.suppressed_cap,
+        },
+        **(details_extra or {}),
         "pmu_buses": list(prep.pmu_buses),
         "injection_buses": list(prep.injection_buses),
     }

@@ -59,8 +59,10 @@ def curtailment_metrics(
     }
 
 
-def timing_metrics(cycle_ms: ArrayLike, *, fallbacks: int, wall_s: float) -> dict[str, Any]:
-    """Timing block from the measured cycle times [ms]."""
+def timing_metrics(
+    cycle_ms: ArrayLike, *, fallbacks: int, wall_s: float, triggered_cycles: int = 0
+) -> dict[str, Any]:
+    """Timing block from the measured cycle times [ms] (``cycles`` counts triggered ones)."""
     ms = np.asarray(cycle_ms, dtype=float)
     ms = ms[np.isfinite(ms)]
     if ms.size == 0:
@@ -74,4 +76,10 @@ def timing_metrics(cycle_ms: ArrayLike, *, fallbacks: int, wall_s: float) -> dic
             "cycle_ms_p99": float(np.percentile(ms, 99)),
             "cycle_ms_max": float(ms.max()),
         }
-    return {"cycles": int(ms.size), **stats, "fallbacks": int(fallbacks), "wall_s": float(wall_s)}
+    return {
+        "cycles": int(ms.size),
+        **stats,
+        "fallbacks": int(fallbacks),
+        "triggered_cycles": int(triggered_cycles),
+        "wall_s": float(wall_s),
+    }
