@@ -416,3 +416,49 @@ def test_absurd_voltages_are_rejected_and_do_not_reach_the_estimator(
     assert late["half_width"].abs().max() < 0.01
     assert meas["vm_pu.B13"].max() < 1.2
     assert events["message"].str.contains("implausible").any()
+
+
+# -- also: SunSpec coil writes, writes outside the map ----------------------------------------
+
+
+@pytest.mark.timeout(60)
+def test_sunspec_refuses_coil_functions_and_counts_requests_outside_the_map() -> None:
+    """``write_coil(40187, True)`` used to set WMaxLimPct to 0.01 %; now refused
+    (ILLEGAL_FUNCTION) and counted, like writes and reads outside the map."""
+    from pymodbus.client import AsyncModbusTcpClient
+
+    from voltsense.actuation.sunspec import InverterRating, SunSpecServer
+
+    async def scenario() -> tuple[dict[str, int], list[Any], list[bool]]:
+        got: list[Any] = []
+        server = SunSpecServer(
+            plant="PV2",
+            rating=InverterRating(s_kva=27.0, pf_min=0.85, q_capable=True),
+            on_setpoint=got.append,
+        )
+        host, port = await server.start("127.0.0.1", 0)
+        client = AsyncModbusTcpClient(host, port=port, timeout=2)
+        await client.connect()
+        errors = []
+        try:
+            for call in (
+                client.write_coil(40187, True, device_id=1),
+                client.write_coils(40180, [True] * 8, device_id=1),
+                client.read_coils(40000, count=8, device_id=1),
+                client.write_register(1000, 7, device_id=1),
+                client.read_holding_registers(60000, count=4, device_id=1),
+            ):
+                response = await call
+                errors.append(response.isError())
+            good = await client.read_holding_registers(40000, count=2, device_id=1)
+            errors.append(good.isError())
+        finally:
+            client.close()
+            await server.close()
+        return server.counters, got, errors
+
+    counters, got, errors = asyncio.run(asyncio.wait_for(scenario(), 30))
+    assert errors == [True, True, True, True, True, False]
+    assert got == []  # nothing applied
+    assert counters["rejected_coil_function"] == 3
+    assert counters["rejected_outside_map"] == 2

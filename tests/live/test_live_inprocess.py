@@ -39,7 +39,8 @@ WINDOW = {"time.start_s": 43200, "time.duration_s": 1800}
 
 def free_ports(n: int) -> list[int]:
     """``n`` distinct free ports (TCP and UDP) on 127.0.0.1."""
-    socks, ports = [], []
+    socks: list[socket.socket] = []
+    ports: list[int] = []
     while len(ports) < n:
         tcp = socket.socket()
         tcp.bind(("127.0.0.1", 0))

@@ -47,7 +47,13 @@ from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
 from voltsense._version import __version__
-from voltsense.actuation.base import Delivery, DeliveryStatus, Setpoint, check_bind_host
+from voltsense.actuation.base import (
+    Delivery,
+    DeliveryStatus,
+    RateLimitedLog,
+    Setpoint,
+    check_bind_host,
+)
 from voltsense.actuation.sunspec_map import (
     BASE_ADDRESS,
     COMMON,
@@ -73,7 +79,10 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-_WRITE_CODES = {5, 6, 15, 16, 22, 23}
+_WRITE_CODES = {6, 16, 22, 23}
+#: Coil and discrete-input functions: the SunSpec map is registers only. A coil write used
+#: to reach the register image (``write_coil(40187, True)`` set ``WMaxLimPct`` to 0.01 %).
+_BIT_CODES = {1, 2, 5, 15}
 _SQRT3 = math.sqrt(3.0)
 
 # Scale factors the server uses (fixed; the client reads them from the device).
@@ -247,9 +256,12 @@ class SunSpecServer:
                 "rejected_unsupported",
                 "rejected_apply_failed",
                 "rejected_wrong_unit",
+                "rejected_coil_function",
+                "rejected_outside_map",
             ),
             0,
         )
+        self._warn = RateLimitedLog(_log)
         self.update_measurements(p_kw=0.0, q_kvar=0.0)
 
     # -- register contents -----------------------------------------------------------
@@ -492,13 +504,47 @@ class SunSpecServer:
         current_registers: list[int],
         set_values: list[int] | list[bool] | None,
     ) -> ExcCodes | None:
+        if function_code in _BIT_CODES:
+            self._counts["rejected_coil_function"] += 1
+            self._warn.log(
+                logging.WARNING,
+                "coil",
+                "SunSpec %s: Modbus function %d (coils) refused at %d",
+                self.plant,
+                function_code,
+                address,
+            )
+            return ExcCodes.ILLEGAL_FUNCTION
+        n = len(self._image.regs)
+        span = count if set_values is None else max(len(set_values), 1)
+        if address < BASE_ADDRESS or address + span > BASE_ADDRESS + n:
+            self._counts["rejected_outside_map"] += 1
+            self._warn.log(
+                logging.WARNING,
+                "outside",
+                "SunSpec %s: function %d at %d..%d, outside the map %d..%d: refused",
+                self.plant,
+                function_code,
+                address,
+                address + span - 1,
+                BASE_ADDRESS,
+                BASE_ADDRESS + n - 1,
+            )
+            return ExcCodes.ILLEGAL_ADDRESS
         if set_values is not None and function_code in _WRITE_CODES:
             self._counts["writes"] += 1
             try:
                 self._apply_write(address, [int(v) for v in set_values])
             except _WriteRejected as exc:
                 self._counts[f"rejected_{exc.reason}"] += 1
-                _log.warning("SunSpec %s: write rejected (%s): %s", self.plant, exc.reason, exc)
+                self._warn.log(
+                    logging.WARNING,
+                    exc.reason,
+                    "SunSpec %s: write rejected (%s): %s",
+                    self.plant,
+                    exc.reason,
+                    exc,
+                )
                 return exc.code
             self._counts["setpoints_accepted"] += 1
         else:
@@ -526,10 +572,9 @@ class SunSpecServer:
     ) -> tuple[str, int]:
         """Listen on ``host:port`` (``port=0``: a free port); return the bound address."""
         check_bind_host(host, allow_non_loopback=allow_non_loopback, where="SunSpecServer")
-        n = len(self._image.regs)
-        device = SimDevice(
+        device = SimDevice(  # the whole address space, so that every request is counted
             id=self.unit_id,
-            simdata=[SimData(BASE_ADDRESS, values=0, count=n, datatype=DataType.REGISTERS)],
+            simdata=[SimData(0, values=0, count=65535, datatype=DataType.REGISTERS)],
             action=self._action,
         )
         others = SimDevice(  # id 0 = every other unit id: refused, counted
