@@ -135,6 +135,7 @@ def test_an_infinite_angle_costs_one_frame_not_the_stream(prep: Prepared, tmp_pa
     assert counters["frames_rejected"] == 1
     assert counters["rejected"] == {"bad_field": 1}
     assert counters["pdc_task_restarts"] == 0
+    assert counters["log_errors"] == counters["callback_errors"] == 0
     cycles = _cycles(run_site.log_path)
     after = cycles[cycles["timestamp"] > pd.Timestamp(attacked[0], unit="s", tz="UTC")]
     assert len(after) >= 3
@@ -398,6 +399,7 @@ def test_absurd_voltages_are_rejected_and_do_not_reach_the_estimator(
     assert counters["rejected"].get("implausible", 0) == len(hits)
     assert "solver_failed" not in counters["fallback_reasons"]
     assert counters["checkpoints_refused"] == 0
+    assert counters["log_errors"] == counters["callback_errors"] == 0
     with RunLog(run_site.log_path, readonly=True) as lg:
         est = lg.estimates()
         cycles = lg.cycles()

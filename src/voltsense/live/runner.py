@@ -493,7 +493,7 @@ class Runner:
         if lg is None:
             return
         try:
-            self._commit()
+            lg.commit()
         except Exception as exc:
             self._log_errors += 1
             self._log_failing += 1
