@@ -22,10 +22,15 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from voltsense.grid.powerflow import PowerFlowResult
+from voltsense.grid.threads import single_threaded
 
 FloatArray = NDArray[np.float64]
 
 _CHUNK = 2048
+# From this many buses up, the Jacobian's inverse is big enough for BLAS to start threads,
+# which on a loaded machine oversubscribe the cores (measured: 10 ms instead of ~1 ms for
+# one 59-bus snapshot under load): the computation runs pinned to one thread.
+PIN_BUSES = 30
 
 # Dense copies of admittance matrices, by the sparse matrix's identity: the simulated loop
 # asks for one snapshot's coefficients every cycle (issue 13: the conversion was a tenth of
@@ -103,6 +108,13 @@ def sensitivities(
     ybus: sp.csr_matrix, result: PowerFlowResult, *, s_base_mva: float
 ) -> Sensitivities:
     """Coefficients at the operating points of ``result`` (NaN where it did not converge)."""
+    with single_threaded(ybus.shape[0] >= PIN_BUSES):
+        return _sensitivities(ybus, result, s_base_mva=s_base_mva)
+
+
+def _sensitivities(
+    ybus: sp.csr_matrix, result: PowerFlowResult, *, s_base_mva: float
+) -> Sensitivities:
     to_kw = 1.0 / (1000.0 * s_base_mva)
     if not result.batched and np.ndim(result.vm_pu) == 1:
         v_one = np.asarray(result.v_pu)
