@@ -1,0 +1,128 @@
+"""Cost of a day against the number of buses (issue 13).
+
+For each grid: the twin's day of 86 400 power flows (batched), and the model-based truth
+coefficients at the day's 2 880 cycles (timed on 288 snapshots, scaled), beside
+power-grid-model's batch on the same day (one thread). For the two built-in scenarios
+(DESL 14 buses, CIGRE LV 44) also the whole closed-loop day with ``robust``, prepare included.
+
+``python benchmarks/bench_scaling.py --plot PATH`` also draws the figure of docs/performance.md.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import peers
+from voltsense.errors import ConfigError
+from voltsense.grid.network import Network
+from voltsense.networks import cigre_lv_residential, desl_microgrid
+from voltsense.simulation.engine import prepare, simulate
+
+SIMBENCH = (
+    "1-LV-semiurb4--0-sw",
+    "1-LV-urban6--0-sw",
+    "1-LV-rural2--0-sw",
+    "1-LV-semiurb5--0-sw",
+    "1-LV-rural3--0-sw",
+    "1-MV-urban--0-sw",
+)
+CYCLES = 2_880
+SENS_SAMPLE = 288
+
+
+def _grids() -> list[tuple[str, Network]]:
+    out = [("DESL", desl_microgrid()), ("CIGRE LV", cigre_lv_residential())]
+    for code in SIMBENCH:
+        try:
+            out.append((code.split("--")[0], Network.from_pandapower(peers.simbench_net(code))))
+        except ConfigError as exc:
+            print(f"{code}: not importable ({exc})")
+    return out
+
+
+def _closed_loop_day(name: str) -> float:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        start = time.perf_counter()
+        simulate(prepare(name), "robust")
+        return time.perf_counter() - start
+
+
+def run(plot: str | None = None) -> None:
+    rows = []
+    print(
+        f"{'grid':14s} {'buses':>5s} {'flow day [s]':>12s} {'pgm day [s]':>11s} "
+        f"{'truth 2880 [s]':>14s} {'closed loop [s]':>15s}"
+    )
+    for label, network in _grids():
+        peak = 15.0 if network.n_bus < 20 else 4.0
+        p, q, vm0 = peers.day_of_injections(network, np.random.default_rng(0), peak)
+        network.power_flow(p[:10], q[:10], vm_slack_pu=vm0[:10])
+        start = time.perf_counter()
+        network.power_flow(p, q, vm_slack_pu=vm0)
+        flow = time.perf_counter() - start
+        pgm = peers.pgm_batch(peers.pgm_model(network), p, q, vm0)[1]
+        sample = network.power_flow(
+            p[::300][:SENS_SAMPLE], q[::300][:SENS_SAMPLE], vm_slack_pu=vm0[::300][:SENS_SAMPLE]
+        )
+        snaps = [sample.snapshot(k) for k in range(len(sample.converged))]
+        start = time.perf_counter()
+        for s in snaps:
+            network.sensitivities(s)
+        truth = (time.perf_counter() - start) / len(snaps) * CYCLES
+        loop = float("nan")
+        if label == "DESL":
+            loop = min(_closed_loop_day("desl-2022-07-18") for _ in range(2))
+        elif label == "CIGRE LV":
+            loop = _closed_loop_day("cigre-lv-residential")
+        rows.append((label, network.n_bus, flow, pgm, truth, loop))
+        print(
+            f"{label:14s} {network.n_bus:5d} {flow:12.2f} {pgm:11.2f} {truth:14.2f} {loop:15.2f}",
+            flush=True,
+        )
+    if plot:
+        _plot(rows, Path(plot))
+
+
+def _plot(rows: list[tuple[str, int, float, float, float, float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    buses = np.array([r[1] for r in rows], dtype=float)
+    order = np.argsort(buses)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for k, name in ((2, "voltsense: 86 400 power flows"), (3, "power-grid-model: same batch")):
+        ax.plot(buses[order], np.array([r[k] for r in rows])[order], "o-", label=name)
+    ax.plot(
+        buses[order],
+        np.array([r[4] for r in rows])[order],
+        "s--",
+        label="truth coefficients at 2 880 cycles (dense)",
+    )
+    loops = [(r[1], r[5]) for r in rows if np.isfinite(r[5])]
+    if loops:
+        ax.plot(*zip(*loops, strict=True), "k*", ms=12, label="closed-loop day (robust)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("buses")
+    ax.set_ylabel("seconds per day")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    print(f"figure: {path}")
+
+
+if __name__ == "__main__":
+    args = sys.argv[1:]
+    run(plot=args[1] if len(args) >= 2 and args[0] == "--plot" else None)
