@@ -454,13 +454,57 @@ def test_sunspec_refuses_coil_functions_and_counts_requests_outside_the_map() ->
                 errors.append(response.isError())
             good = await client.read_holding_registers(40000, count=2, device_id=1)
             errors.append(good.isError())
+            broadcast = await client.write_register(40187, 1, device_id=0)
+            errors.append(broadcast.isError())
         finally:
             client.close()
             await server.close()
         return server.counters, got, errors
 
     counters, got, errors = asyncio.run(asyncio.wait_for(scenario(), 30))
-    assert errors == [True, True, True, True, True, False]
+    assert errors == [True, True, True, True, True, False, True]
     assert got == []  # nothing applied
     assert counters["rejected_coil_function"] == 3
     assert counters["rejected_outside_map"] == 2
+    # a broadcast (unit 0) is never applied (it still gets an exception reply, see docs)
+    assert counters["rejected_wrong_unit"] == 1
+
+
+def test_every_site_rate_gets_a_pmu_configuration_the_emulator_can_serve() -> None:
+    """Site files accepted 120 frames/s that emulate refused ("time_base 1000000 is not
+    a multiple of data_rate 120"); every rate of the site file now gets a time base."""
+    from voltsense.live.emulator import time_base_for
+    from voltsense.live.pmu_server import pmu_config
+    from voltsense.live.site import PMU_RATES
+
+    for rate in PMU_RATES:
+        cfg = pmu_config(
+            idcode=1,
+            station_name="B01",
+            voltage_channels=["V_B01"],
+            data_rate=rate,
+            time_base=time_base_for(rate),
+        )
+        assert cfg.time_base % rate == 0
+
+
+@pytest.mark.timeout(60)
+def test_reports_far_in_the_future_reach_the_counters(prep: Prepared, tmp_path: Path) -> None:
+    """20 reports of B13 stamped SOC + 1e6 s: the aligner drops them (``out_of_window``),
+    and now the run's counters and events say so."""
+    emu_site, run_site, proxy_ports = two_sites(tmp_path, proxied=("B13",))
+    shifted: list[int] = []
+
+    def future(frame: DataFrame, raw: bytes, cfg: ConfigFrame) -> list[bytes]:
+        if len(shifted) >= 20:
+            return [raw]
+        shifted.append(frame.timestamp.soc)
+        ts = Timestamp(frame.timestamp.soc + 1_000_000, frame.timestamp.fracsec)
+        return [encode_data(DataFrame(frame.idcode, ts, frame.pmus), cfg)]
+
+    proxy = TamperProxy(emu_site.pmus[6].port, port=proxy_ports["B13"], on_data=future)
+    counters, _, _ = asyncio.run(emulate_and_run(prep, emu_site, run_site, 5.0, proxies=(proxy,)))
+    assert len(shifted) == 20
+    assert counters["reports_out_of_window"] == 20
+    events = _events(run_site.log_path)
+    assert events["message"].str.contains("outside the time window").any()

@@ -71,6 +71,13 @@ ComplexArray = NDArray[np.complex128]
 _NS = 1_000_000_000
 
 
+def time_base_for(rate: int) -> int:
+    """A TIME_BASE in which every report of ``rate`` frames/s falls on a whole FRACSEC:
+    10⁶ (µs) when it divides, else 1.2·10⁶, a multiple of every 60-Hz rate (12, 15, 30,
+    60, 120). Every rate a site file accepts (``PMU_RATES``) gets one."""
+    return 1_000_000 if 1_000_000 % rate == 0 else 1_200_000
+
+
 @dataclass(frozen=True)
 class TwinState:
     """The twin's true state during one UTC second.
@@ -320,6 +327,7 @@ class Emulator:
             current_channels=layout.current_channels,
             nominal_frequency_hz=50 if self.nominal_frequency_hz == 50 else 60,
             data_rate=rate,
+            time_base=time_base_for(rate),
         )
         if not layout.analogs:
             return cfg

@@ -438,8 +438,16 @@ class Runner:
                 self._analogs.setdefault(soc, []).append(values)
                 if len(self._analogs) > 120:  # seconds no row took (bounded memory)
                     del self._analogs[min(self._analogs)]
+        out_before = self.aligner.counters.out_of_window
         for row in self.aligner.add(frame, config):
             self._process_row(row, t_frame)
+        if self.aligner.counters.out_of_window != out_before:
+            message = (
+                f"PMU {lay.name}: a report stamped {soc} lies outside the time window of the "
+                "aligner (clock far off, or forged); dropped"
+            )
+            if self._warn.log(logging.WARNING, f"window-{index}", "%s", message):
+                self._event(self._now(), "warning", message, source=f"pdc.{lay.name}")
 
     # -- rows and cycles -----------------------------------------------------------------
 
@@ -979,6 +987,9 @@ class Runner:
             "reports_late": al["late_dropped"],
             "reports_duplicate": al["duplicates"],
             "reports_pending": al["pending"],
+            "reports_out_of_window": al["out_of_window"],
+            "reports_unknown_pmu": al["unknown_pmu"],
+            "reports_layout_mismatch": al["layout_mismatch"],
             "cycles": lc.cycles - self._cycles_at_start,
             "fallbacks": lc.fallbacks - self._fallbacks_at_start,
             "fallback_reasons": dict(lc.fallback_reasons),
