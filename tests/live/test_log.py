@@ -10,6 +10,7 @@ import sqlite3
 import time
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -322,3 +323,77 @@ def test_kill_minus_nine_loses_nothing_committed_and_a_restart_appends(tmp_path:
         sessions = log.sessions()
         assert len(sessions) == rounds + 1
         assert sessions["resumed_from"].isna().tolist() == [True] + [False] * rounds
+
+
+def test_a_log_path_that_cannot_be_a_log_is_one_clear_error(tmp_path: Path) -> None:
+    """Issue 15: a directory or an unwritable place used to end in a raw traceback."""
+    from voltsense.errors import VoltsenseError
+
+    with pytest.raises(VoltsenseError, match=r"is a directory; set \[log\] path"):
+        RunLog(tmp_path)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(VoltsenseError, match=r"cannot open it for writing"):
+        RunLog(blocker / "sub" / "run.sqlite")  # a parent that is a file
+
+
+def test_json_columns_are_strict_json(tmp_path: Path) -> None:
+    """Issue 15: NaN in cycles.detail and events.data broke SQLite's json_extract."""
+    import sqlite3
+
+    import numpy as np
+
+    path = tmp_path / "run.sqlite"
+    with RunLog(path) as lg:
+        lg.add_cycle(
+            1.0,
+            cycle=1,
+            duration_ms=1.0,
+            status="ok",
+            detail={"solve_ms": float("nan"), "p_kw": np.array([1.0, np.nan])},
+        )
+        lg.add_event(1.0, "info", "x", data={"v": float("inf")})
+        lg.commit()
+    con = sqlite3.connect(path)
+    assert con.execute("select json_extract(detail, '$.solve_ms') from cycles").fetchone() == (
+        None,
+    )
+    assert con.execute("select json_valid(data) from events").fetchone() == (1,)
+    con.close()
+    with RunLog(path, readonly=True) as lg:
+        detail = lg.cycles()["detail"][0]
+    assert detail["solve_ms"] is None
+    assert np.isnan(detail["p_kw"][1]) and detail["p_kw"][0] == 1.0
+
+
+def test_a_failed_commit_keeps_the_channel_map_and_is_retried(tmp_path: Path) -> None:
+    """Issue 15, defect 4, in one process: the first commit (with new channels) fails;
+    the next one succeeds and writes everything once."""
+    import sqlite3
+
+    lg = RunLog(tmp_path / "run.sqlite")
+    lg.add_measurement_row(1.0, {"vm_pu.B03": 1.01})
+    real = lg._con
+    fail = {"n": 1}
+
+    class Failing:
+        def __getattr__(self, name: str) -> Any:
+            return getattr(real, name)
+
+        def executemany(self, sql: str, rows: Any) -> Any:
+            if fail["n"]:
+                fail["n"] -= 1
+                raise sqlite3.OperationalError("database or disk is full")
+            return real.executemany(sql, rows)
+
+    lg._con = Failing()  # type: ignore[assignment]
+    with pytest.raises(sqlite3.OperationalError):
+        lg.commit()
+    lg.add_measurement_row(2.0, {"vm_pu.B03": 1.02, "vm_pu.B05": 1.03})
+    lg.commit()
+    lg._con = real
+    lg.close()
+    with RunLog(tmp_path / "run.sqlite", readonly=True) as ro:
+        meas = ro.measurements()
+    assert meas["vm_pu.B03"].tolist() == [1.01, 1.02]
+    assert meas["vm_pu.B05"].dropna().tolist() == [1.03]
