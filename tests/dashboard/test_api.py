@@ -155,6 +155,10 @@ def test_non_loopback_bind_needs_a_token() -> None:
         token_from_env(parse_bind("0.0.0.0:8050"), environ={})
     with pytest.raises(ConfigError, match="at least 16"):
         token_from_env(parse_bind("0.0.0.0:8050"), environ={"VOLTSENSE_DASHBOARD_TOKEN": "short"})
+    with pytest.raises(ConfigError, match="cannot carry"):
+        token_from_env(
+            parse_bind("0.0.0.0:8050"), environ={"VOLTSENSE_DASHBOARD_TOKEN": TOKEN + "; x=1"}
+        )
     env = {"VOLTSENSE_DASHBOARD_TOKEN": TOKEN}
     assert token_from_env(parse_bind("0.0.0.0:8050"), environ=env) == TOKEN
     assert token_from_env(parse_bind("127.0.0.1:8050"), environ={}) is None

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hmac
 import os
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from http.cookies import SimpleCookie
@@ -46,6 +47,7 @@ DEFAULT_TOKEN_ENV = "VOLTSENSE_DASHBOARD_TOKEN"
 MIN_TOKEN_LENGTH = 16
 COOKIE = "voltsense_dashboard"
 _LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+_TOKEN_CHARS = re.compile(r"[A-Za-z0-9._~+/=-]+")
 
 HEADERS: tuple[tuple[bytes, bytes], ...] = (
     (
@@ -104,6 +106,11 @@ def token_from_env(
             f"the dashboard token in ${env} has {len(token)} characters; allowed: at least "
             f"{MIN_TOKEN_LENGTH} (for example: python -c 'import secrets; "
             "print(secrets.token_urlsafe(24))')"
+        )
+    if token is not None and not _TOKEN_CHARS.fullmatch(token):
+        raise ConfigError(
+            f"the dashboard token in ${env} has characters a cookie or header cannot carry "
+            "as they are; allowed: letters, digits and - _ . ~ + / ="
         )
     if token is None and not bind.loopback:
         raise ConfigError(
