@@ -73,7 +73,7 @@ from voltsense.live.plausibility import (
     estimator_state_problem,
 )
 from voltsense.live.site import SiteConfig, check_site_against
-from voltsense.loop import ControlLoop, CycleRecord
+from voltsense.loop import ControlLoop, CycleRecord, TriggerReason
 from voltsense.simulation.engine import Prepared, build_loop
 from voltsense.simulation.twin_sensors import mpp_forecaster
 
@@ -491,6 +491,12 @@ class Runner:
             self._next_cycle = (row.soc // self.period_s + 1) * self.period_s
         if row.soc + 1 == self._next_cycle:
             self._cycle(row.soc + 1, t_frame)
+            return
+        # Between the regular cycles: an extra one when the grid left what the last cycle
+        # expected (docs/control.md, "Between the cycles"); the schedule stays as it is.
+        found = self.loop.check_trigger(row.soc, vm_pu, p_kw)
+        if found is not None:
+            self._cycle(row.soc + 1, t_frame, triggered=found[1])
         else:
             self._commit()
 
@@ -536,11 +542,24 @@ class Runner:
             with contextlib.suppress(Exception):
                 lg.commit()
 
-    def _cycle(self, second: int, t_frame: float | None) -> None:
-        """Run the loop's cycle at ``second``, send, log, checkpoint, commit."""
-        self._next_cycle = second + self.period_s
-        rec = self._guarded_cycle(second)
+    def _cycle(self, second: int, t_frame: float | None, *, triggered: TriggerReason = "") -> None:
+        """Run the loop's cycle at ``second``, send, log, checkpoint, commit.
+
+        ``triggered``: why an extra cycle runs between the regular ones (the regular
+        schedule is not moved by it); logged as an event.
+        """
+        if not triggered:
+            self._next_cycle = second + self.period_s
+        rec = self._guarded_cycle(second, triggered=triggered)
         now = self._now()
+        if triggered:
+            self._event(
+                now,
+                "info",
+                f"cycle at {second} triggered between the regular cycles ({triggered})",
+                source="loop",
+                data={"reason": triggered, "second": int(second)},
+            )
         valid_until = now + self.site.actuation.validity_s
         setpoints = self._setpoints(rec, valid_until)
         ts = pd.Timestamp(second, unit="s", tz="UTC")
@@ -561,7 +580,7 @@ class Runner:
             self._log_errors += 1
             log.exception("logging cycle %s failed", second)
 
-    def _guarded_cycle(self, second: int) -> CycleRecord:
+    def _guarded_cycle(self, second: int, *, triggered: TriggerReason = "") -> CycleRecord:
         """The loop's cycle, rolled back if it left implausible estimates behind.
 
         The estimator and the setpoints in force are restored to their state before the
@@ -572,7 +591,7 @@ class Runner:
         loop = self.loop
         before = loop.estimator.state()
         p_before, q_before = loop.setpoint_p_kw.copy(), loop.setpoint_q_kvar.copy()
-        rec = loop.cycle(second)
+        rec = loop.cycle(second, triggered=triggered)
         problem = estimate_problem(
             {
                 "Kp": rec.kp_pu_per_kw,
@@ -627,6 +646,7 @@ class Runner:
         detail = {
             "fallback": rec.fallback,
             "reason": rec.reason,
+            "triggered": rec.triggered,
             "solve_ms": rec.solve_ms,
             "rls_updates": rec.rls_updates,
             "frame_to_wire_ms": latency,
