@@ -22,12 +22,16 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from voltsense.errors import ConfigError
-from voltsense.grid.network import Network
+from voltsense.live.c37118 import ConfigFrame
 from voltsense.live.site import SiteConfig
+
+if TYPE_CHECKING:  # model-less commands (record) must not import the grid package
+    from voltsense.grid.network import Network
 
 __all__ = [
     "ANALOG_GHI",
@@ -35,9 +39,11 @@ __all__ = [
     "ANALOG_TWIN_S",
     "WEATHER_ANALOGS",
     "StreamLayout",
+    "check_stream_config",
     "current_channel",
     "injection_power_kva",
     "phase_voltage_base_v",
+    "site_layouts",
     "stream_layouts",
     "voltage_channel",
 ]
@@ -175,6 +181,92 @@ def stream_layouts(
     if problems:
         raise ConfigError(problems, source=site.source)
     return tuple(out)
+
+
+def site_layouts(site: SiteConfig) -> tuple[tuple[StreamLayout, ...], dict[str, float]]:
+    """The streams of a model-less site, from its ``[[pmu]]`` keys alone: every entry
+    gives ``voltage_buses``, ``current_buses`` and ``base_kv``. Returns the layouts and
+    the phase base voltage [V] of every measured bus.
+
+    Raises
+    ------
+    ConfigError
+        Naming every key that is missing, every bus measured twice and every channel name
+        longer than 16 characters.
+    """
+    problems: list[str] = []
+    out = []
+    bases: dict[str, float] = {}
+    seen_v: dict[str, int] = {}
+    seen_i: dict[str, int] = {}
+    for k, m in enumerate(site.pmus):
+        where = f"pmu[{k}]"
+        if m.base_kv is None:
+            problems.append(f"{where}.base_kv: missing; a model-less site needs the base voltage")
+        if m.voltage_buses is None or m.current_buses is None:
+            problems.append(
+                f"{where}.voltage_buses, {where}.current_buses: missing; a model-less site "
+                "says which phasors each PMU streams"
+            )
+            continue
+        for bus in m.voltage_buses:
+            if bus in seen_v:
+                problems.append(f"{where}.voltage_buses: {bus!r} also in pmu[{seen_v[bus]}]")
+            seen_v[bus] = k
+            if m.base_kv is not None:
+                bases[bus] = m.base_kv * 1000.0 / math.sqrt(3.0)
+        for bus in m.current_buses:
+            if bus in seen_i:
+                problems.append(f"{where}.current_buses: {bus!r} also in pmu[{seen_i[bus]}]")
+            if bus not in m.voltage_buses:
+                problems.append(
+                    f"{where}.current_buses: {bus!r} needs its voltage in voltage_buses too "
+                    "(P + jQ = 3 V conj(I))"
+                )
+            seen_i[bus] = k
+        layout = StreamLayout(
+            name=m.name,
+            bus=m.bus,
+            idcode=m.idcode,
+            voltage_buses=m.voltage_buses,
+            current_buses=m.current_buses,
+            analogs=WEATHER_ANALOGS if k == 0 else (),
+        )
+        for ch in (*layout.voltage_channels, *layout.current_channels):
+            if len(ch) > _MAX_NAME:
+                problems.append(f"{where}: channel name {ch!r} is longer than {_MAX_NAME}")
+        out.append(layout)
+    if problems:
+        raise ConfigError(problems, source=site.source)
+    return tuple(out), bases
+
+
+def check_stream_config(lay: StreamLayout, config: ConfigFrame) -> tuple[str, str] | None:
+    """``(reason, message)`` if frames decoded with ``config`` must not be used, else None.
+
+    A connection may deliver only the IDCODE its site-file entry names, as the one block
+    of its stream (``foreign_idcode`` otherwise: a device could speak for another PMU), with
+    the phasors of the channel convention (``channel_mismatch``).
+    """
+    ids = [block.idcode for block in config.pmus]
+    if config.idcode != lay.idcode or ids != [lay.idcode]:
+        return (
+            "foreign_idcode",
+            f"PMU {lay.name}: its CFG-2 (stream IDCODE {config.idcode}) carries the "
+            f"block(s) of IDCODE {', '.join(map(str, ids)) or 'none'}; this connection may "
+            f"deliver only IDCODE {lay.idcode} (its [[pmu]] entry); its frames are dropped",
+        )
+    block = config.pmus[0]
+    got_v = tuple(p.name for p in block.phasors if p.kind == "voltage")
+    got_i = tuple(p.name for p in block.phasors if p.kind == "current")
+    if got_v != lay.voltage_channels or got_i != lay.current_channels:
+        return (
+            "channel_mismatch",
+            f"PMU {lay.name}: its CFG-2 lists voltage phasors {got_v} and current "
+            f"phasors {got_i}; expected {lay.voltage_channels} and "
+            f"{lay.current_channels}; its frames are dropped",
+        )
+    return None
 
 
 def injection_power_kva(v_phasor_v: complex, i_phasor_a: complex) -> complex:

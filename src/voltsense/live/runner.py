@@ -59,6 +59,7 @@ from voltsense.live.channels import (
     ANALOG_TEMP_AIR,
     ANALOG_TWIN_S,
     StreamLayout,
+    check_stream_config,
     current_channel,
     phase_voltage_base_v,
     stream_layouts,
@@ -342,32 +343,6 @@ class Runner:
             data={"kind": event.kind, "idcode": event.idcode},
         )
 
-    def _config_problem(self, lay: StreamLayout, config: ConfigFrame) -> tuple[str, str] | None:
-        """``(reason, message)`` if frames decoded with ``config`` must not be used.
-
-        A connection may deliver only the IDCODE its site-file entry names, as the one
-        block of its stream, with the phasors of the channel convention.
-        """
-        ids = [block.idcode for block in config.pmus]
-        if config.idcode != lay.idcode or ids != [lay.idcode]:
-            return (
-                "foreign_idcode",
-                f"PMU {lay.name}: its CFG-2 (stream IDCODE {config.idcode}) carries the "
-                f"block(s) of IDCODE {', '.join(map(str, ids)) or 'none'}; this connection may "
-                f"deliver only IDCODE {lay.idcode} (its [[pmu]] entry); its frames are dropped",
-            )
-        block = config.pmus[0]
-        got_v = tuple(p.name for p in block.phasors if p.kind == "voltage")
-        got_i = tuple(p.name for p in block.phasors if p.kind == "current")
-        if got_v != lay.voltage_channels or got_i != lay.current_channels:
-            return (
-                "channel_mismatch",
-                f"PMU {lay.name}: its CFG-2 lists voltage phasors {got_v} and current "
-                f"phasors {got_i}; expected {lay.voltage_channels} and "
-                f"{lay.current_channels}; its frames are dropped",
-            )
-        return None
-
     def _config_ok(self, index: int, config: ConfigFrame) -> bool:
         """Check a PMU's configuration once per CFG-2 received (a change mid-stream is a
         new object, checked again); count the frames of a refused one."""
@@ -376,7 +351,7 @@ class Runner:
             reason = cached[1]
         else:
             lay = self.layouts[index]
-            problem = self._config_problem(lay, config)
+            problem = check_stream_config(lay, config)
             reason = None if problem is None else problem[0]
             self._checked_configs[index] = (config, reason)
             if problem is None:

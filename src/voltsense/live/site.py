@@ -44,6 +44,10 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     port = 47001
     idcode = 1
     rate = 10                        # frames per second, optional, default 10
+    # model-less sites (``voltsense record``, issue 10) say what each stream carries:
+    # base_kv = 0.4                  # line-to-line base voltage of its buses [kV]
+    # voltage_buses = ["B07", "B14"] # its voltage phasors V_<bus>, its own bus first
+    # current_buses = ["B14"]        # its current phasors I_<bus> (injection buses)
 
     [[inverter]]
     name = "INV-PV1"                 # optional, default the plant name
@@ -108,7 +112,17 @@ _TOP_KEYS = (
     "pmu",
     "inverter",
 )
-_PMU_KEYS = ("name", "bus", "host", "port", "idcode", "rate")
+_PMU_KEYS = (
+    "name",
+    "bus",
+    "host",
+    "port",
+    "idcode",
+    "rate",
+    "base_kv",
+    "voltage_buses",
+    "current_buses",
+)
 _INVERTER_KEYS = ("name", "plant", "bus", "protocol", "host", "port", "unit_id")
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,32}$")
 _DEFAULT_SCENARIO = "desl-2022-07-18"
@@ -124,6 +138,9 @@ class PmuEndpoint:
     port: int
     idcode: int
     rate: int
+    base_kv: float | None = None
+    voltage_buses: tuple[str, ...] | None = None
+    current_buses: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -584,8 +601,17 @@ def _pmus(p: _Problems, value: Any, allow: bool) -> list[PmuEndpoint]:
                 )
             else:
                 rate = int(r)
+        base_kv = None
+        if "base_kv" in e:
+            base_kv = _float(p, f"{where}.base_kv", e["base_kv"], lo=0.0)
+        v_buses = _bus_list(p, f"{where}.voltage_buses", e.get("voltage_buses"))
+        i_buses = _bus_list(p, f"{where}.current_buses", e.get("current_buses"))
+        if v_buses is not None and bus and (not v_buses or v_buses[0] != bus):
+            p.add(f"{where}.voltage_buses", f"must start with the PMU's own bus {bus!r}")
+        if (i_buses is not None) != (v_buses is not None):
+            p.add(where, "give voltage_buses and current_buses together (or neither)")
         if bus and name and host and port is not None and idcode is not None:
-            out.append(PmuEndpoint(name, bus, host, port, idcode, rate))
+            out.append(PmuEndpoint(name, bus, host, port, idcode, rate, base_kv, v_buses, i_buses))
     buses = [e.get("bus") for e in entries]
     names = [
         (
@@ -602,6 +628,20 @@ def _pmus(p: _Problems, value: Any, allow: bool) -> list[PmuEndpoint]:
     _duplicates(p, "pmu", [(i, e.get("idcode")) for i, e in enumerate(entries)], "idcode")
     _duplicates(p, "pmu", [(i, e.get("bus")) for i, e in enumerate(entries)], "bus")
     return out
+
+
+def _bus_list(p: _Problems, key: str, value: Any) -> tuple[str, ...] | None:
+    if value is None:
+        return None
+    if not isinstance(value, list) or not all(
+        isinstance(v, str) and _NAME_RE.match(v) for v in value
+    ):
+        p.add(key, f"{value!r} is not allowed; allowed: a list of bus names")
+        return None
+    if len(set(value)) != len(value):
+        p.add(key, f"{value!r} names a bus twice")
+        return None
+    return tuple(value)
 
 
 def _inverters(p: _Problems, value: Any, allow: bool) -> list[InverterEndpoint]:
