@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from typing import Any
 
 import numpy as np
 import pandapower as pp
@@ -74,12 +75,28 @@ def _pandapower_seconds_per_step(
     return elapsed / len(rows), vm
 
 
-def run() -> None:
+REPEAT = 2
+TARGET_DAY_S = 2.5
+
+
+def _day() -> tuple[float, float, Any, Any]:
+    """One closed-loop day, prepare included: (total s, prepare s, prep, result)."""
     start = time.perf_counter()
     prep = prepare("desl-2022-07-18")
     t_prepare = time.perf_counter() - start
     result = simulate(prep, "robust")
-    ours = time.perf_counter() - start
+    return time.perf_counter() - start, t_prepare, prep, result
+
+
+def run() -> None:
+    prepare("desl-2022-07-18")  # warm-up: imports and pandapower's first network build
+    days = [_day() for _ in range(REPEAT)]
+    ours, t_prepare, prep, result = min(days, key=lambda d: d[0])
+    print(
+        f"closed-loop days (prepare included), {REPEAT} runs: "
+        + ", ".join(f"{d[0]:.2f} s" for d in days)
+        + f"; best {ours:.2f} s against the {TARGET_DAY_S} s target"
+    )
     day = prep.inputs.day
     p, q = with_pv(
         day.p_kw,
@@ -102,10 +119,11 @@ def run() -> None:
         f"({per_step * 1e3:.1f} ms/step measured on {SAMPLE_STEPS} steps, scaled to "
         f"{day.n_steps})"
     )
-    print(f"speed-up:                       {theirs / ours:7.1f} x  (target >= 30 x)")
+    print(f"speed-up:                       {theirs / ours:7.1f} x  (target >= 250 x)")
     print(f"voltages vs run_timeseries:     {agree:.1e} pu max difference")
     print(
-        f"cycle time: p50 {timing['cycle_ms_p50']:.2f} ms, p99 {timing['cycle_ms_p99']:.2f} ms, "
+        f"cycle time: p50 {timing['cycle_ms_p50']:.2f} ms, p99 {timing['cycle_ms_p99']:.2f} ms "
+        f"(target < 1 ms), max {timing['cycle_ms_max']:.2f} ms, "
         f"mean {timing['cycle_ms_mean']:.2f} ms vs the paper's {PAPER_CYCLE_S} s mean "
         f"({PAPER_CYCLE_S * 1000 / timing['cycle_ms_mean']:.0f} x)"
     )
