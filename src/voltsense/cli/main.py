@@ -25,6 +25,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "powerflow",
     "emulate",
     "run",
+    "record",
     "dashboard",
     "log",
 )
@@ -44,6 +45,7 @@ examples:
   voltsense scenario show                the complete default scenario as TOML
   voltsense estimate data.csv --out est  coefficients with intervals from your measurements
   voltsense powerflow                    one power flow and its coefficients as a table
+  voltsense record --site s.toml --duration 3600 --out day.parquet   PMUs to a file
   voltsense dashboard --log run.sqlite   the live web page of a run (loopback, read-only)
   voltsense log show run.sqlite --json   the latest state of a run log, as JSON
 

@@ -429,12 +429,14 @@ def parse_site(
     p.unknown("", data, _TOP_KEYS)
 
     # scenario and overrides
+    # Only emulate (and, until issue 10 is complete, run) reads the scenario: without the
+    # key the default name is kept unchecked, so that model-less commands (record) do not
+    # import the scenario package.
     scenario = _DEFAULT_SCENARIO
     if "scenario" in data:
         name = _str(p, "scenario", data["scenario"])
         if name is not None:
-            scenario = name
-    scenario = _resolve_scenario(p, scenario, base)
+            scenario = _resolve_scenario(p, name, base)
     overrides: dict[str, Any] = {}
     _flatten(p, "", _table(p, "set", data.get("set")), overrides)
 

@@ -1,0 +1,247 @@
+"""``voltsense record`` (issue 10): the site's PMUs into an ``estimate`` input file, no model.
+
+The emulator runs the twin (sensor errors off) in this process; the recorder reads it
+through a model-less site file (every ``[[pmu]]`` says what it streams and its base
+voltage) in this process and, as a user runs it, in a subprocess that must not import
+the simulation or pandapower.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from voltsense.errors import ConfigError
+from voltsense.live.channels import site_layouts, stream_layouts
+from voltsense.live.emulator import Emulator, TwinState
+from voltsense.live.recorder import Recorder
+from voltsense.live.site import SiteConfig, load_site, parse_site
+from voltsense.measurement.table import read_measurement_table
+from voltsense.simulation.engine import Prepared, prepare
+
+from .hostile import HARDENING_SET
+from .test_live_inprocess import free_ports, site_text
+
+pytestmark = [pytest.mark.live]
+
+#: What each PMU of the DESL loopback site streams (B14 rides on PMU-B07).
+DESL_STREAMS = {
+    "B01": ([], []),
+    "B03": (["B03"], ["B03"]),
+    "B05": (["B05"], ["B05"]),
+    "B07": (["B07", "B14"], ["B14"]),
+    "B09": (["B09"], ["B09"]),
+    "B11": (["B11"], ["B11"]),
+    "B13": ([], []),
+}
+
+
+def modelless_site_text(ports: list[int], log_path: Path) -> str:
+    """The DESL loopback site with the model-less ``[[pmu]]`` keys."""
+    text = site_text(ports, log_path, HARDENING_SET)
+
+    def keys(match: re.Match[str]) -> str:
+        bus = match.group(1)
+        extra_v, current = DESL_STREAMS[bus]
+        voltage = [bus, *[b for b in extra_v if b != bus]]
+        return (
+            f"{match.group(0)}\nbase_kv = 0.4\nvoltage_buses = {json.dumps(voltage)}\n"
+            f"current_buses = {json.dumps(current)}"
+        )
+
+    return re.sub(r'bus = "(B\d\d)"\nport = \d+\nidcode = \d+', keys, text)
+
+
+@pytest.fixture(scope="module")
+def prep() -> Prepared:
+    return prepare(
+        "desl-2022-07-18", overrides=[f"{k}={str(v).lower()}" for k, v in HARDENING_SET.items()]
+    )
+
+
+@pytest.fixture
+def site(tmp_path: Path) -> SiteConfig:
+    path = tmp_path / "site.toml"
+    path.write_text(modelless_site_text(free_ports(9), tmp_path / "run.sqlite"))
+    return load_site(path)
+
+
+def test_the_model_less_layout_is_the_emulators(site: SiteConfig, prep: Prepared) -> None:
+    layouts, bases = site_layouts(site)
+    want = stream_layouts(site, network=prep.network, injection_buses=prep.injection_buses)
+    assert layouts == want
+    assert bases["B14"] == pytest.approx(400 / np.sqrt(3))
+
+
+def test_a_site_without_the_model_less_keys_is_named_key_by_key() -> None:
+    site = parse_site(
+        {
+            "pmu": [
+                {"bus": "B01", "port": 4701, "idcode": 1},
+                {
+                    "bus": "B07",
+                    "port": 4707,
+                    "idcode": 7,
+                    "base_kv": 0.4,
+                    "voltage_buses": ["B07"],
+                    "current_buses": ["B14"],
+                },
+            ]
+        }
+    )
+    with pytest.raises(ConfigError) as info:
+        site_layouts(site)
+    text = str(info.value)
+    assert "pmu[0].base_kv: missing" in text
+    assert "pmu[0].voltage_buses" in text
+    assert "pmu[1].current_buses: 'B14' needs its voltage" in text
+    with pytest.raises(ConfigError, match="must start with the PMU's own bus"):
+        parse_site(
+            {
+                "pmu": [
+                    {
+                        "bus": "B07",
+                        "port": 1,
+                        "idcode": 7,
+                        "voltage_buses": ["B14"],
+                        "current_buses": [],
+                    }
+                ]
+            }
+        )
+
+
+async def _record(
+    prep: Prepared, site: SiteConfig, out: Path, seconds: float
+) -> tuple[dict[str, Any], dict[int, TwinState]]:
+    emulator = Emulator(prep, site, start_s=43200 + 60)
+    states: dict[int, TwinState] = {}
+    solve = emulator.state
+
+    def recording(soc: int) -> TwinState:
+        st = solve(soc)
+        states[soc] = st
+        return st
+
+    emulator.state = recording  # type: ignore[method-assign]
+    async with emulator:
+        counters = await Recorder(site, out).run(duration_s=seconds)
+    return counters, states
+
+
+@pytest.mark.timeout(90)
+def test_record_writes_the_twins_state_in_the_estimate_format(
+    prep: Prepared, site: SiteConfig, tmp_path: Path
+) -> None:
+    out = tmp_path / "rec.parquet"
+    counters, states = asyncio.run(_record(prep, site, out, 6.0))
+    assert counters["frames_rejected"] == 0 and counters["log_errors"] == 0
+    assert counters["rows_written"] >= 5
+    table = read_measurement_table(out)  # what `voltsense estimate` reads
+    assert list(table.vm_pu.columns) == ["B01", "B03", "B05", "B07", "B09", "B11", "B13"]
+    assert list(table.p_kw.columns) == ["B03", "B05", "B14", "B09", "B11"]
+    assert len(table.timestamp) >= 5
+    raw = pd.read_parquet(out)
+    assert list(raw.columns[:2]) == ["timestamp", "vm_pu.B01"]
+    assert {"p_kw.B14", "q_kvar.B14", "ghi", "temp_air"} <= set(raw.columns)
+    net = prep.network
+    compared = 0
+    for _, row in raw.iterrows():
+        st = states.get(int(row["timestamp"].timestamp()))
+        if st is None or row.isna().any():
+            continue
+        compared += 1
+        for bus in ("B01", "B11", "B13"):
+            assert row[f"vm_pu.{bus}"] == pytest.approx(st.vm_pu[net.index(bus)], rel=2e-7)
+        for bus in ("B03", "B14"):
+            assert row[f"p_kw.{bus}"] == pytest.approx(st.p_kw[net.index(bus)], abs=1e-3)
+        assert row["ghi"] == pytest.approx(prep.inputs.day.ghi[st.position], rel=1e-6)
+    assert compared >= 3
+
+
+_CHILD = """
+import argparse, json, sys
+from voltsense.cli import record
+# The record command's own code path. (voltsense.cli.main registers every command, and
+# demo, simulate, sweep and scenario import the simulation when they are imported.)
+parser = argparse.ArgumentParser()
+record.register(parser.add_subparsers())
+args = parser.parse_args(sys.argv[1:])
+code = args.func(args)
+banned = [m for m in sys.modules
+          if m.startswith(("voltsense.simulation", "pandapower", "voltsense.scenario"))]
+print(json.dumps({"code": code, "banned": banned,
+                  "grid": [m for m in sys.modules if m.startswith("voltsense.grid")]}))
+"""
+
+
+@pytest.fixture
+def emulator_thread(prep: Prepared, site: SiteConfig) -> Iterator[None]:
+    ready = threading.Event()
+    stop: list[Any] = []
+
+    def serve() -> None:
+        async def main() -> None:
+            done = asyncio.Event()
+            stop.append((asyncio.get_running_loop(), done))
+            async with Emulator(prep, site, start_s=43200 + 60):
+                ready.set()
+                await done.wait()
+
+        asyncio.run(main())
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    assert ready.wait(30)
+    yield
+    loop, done = stop[0]
+    loop.call_soon_threadsafe(done.set)
+    thread.join(10)
+
+
+@pytest.mark.timeout(120)
+def test_the_record_command_imports_no_model(
+    site: SiteConfig, tmp_path: Path, emulator_thread: None
+) -> None:
+    out = tmp_path / "cmd.parquet"
+    # a model-less site file: no scenario (the emulator got its own from this process)
+    text = Path(site.source).read_text()
+    modelless = tmp_path / "modelless.toml"
+    modelless.write_text(text.replace('scenario = "desl-2022-07-18"\n', ""))
+    assert "scenario" not in modelless.read_text().split("[set]")[0]
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _CHILD,
+            "record",
+            "--site",
+            str(modelless),
+            "--duration",
+            "4",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=90,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    counters, child = json.loads(lines[-2]), json.loads(lines[-1])
+    assert child["code"] == 0
+    assert child["banned"] == []  # no simulation, no scenario, no pandapower
+    assert counters["rows_written"] >= 2 and counters["frames_rejected"] == 0
+    assert "voltsense record: ready" in proc.stderr
+    assert out.is_file()
