@@ -24,8 +24,13 @@ Prints "voltsense run: ready ..." on stderr once connecting, and at the end (aft
 --duration, or on SIGTERM/SIGINT) one JSON line of counters on stdout: frames_received,
 frames_rejected, cycles, fallbacks, setpoints_sent, and more.
 
+With --seed FILE the estimator is seeded from a recording (voltsense record) by the
+estimator code of 'voltsense estimate'; a recording whose buses differ from the site's is
+refused, naming the missing columns.
+
 examples:
   voltsense run --site examples/site-loopback.toml --duration 300
+  voltsense run --site site.toml --seed day.parquet
   voltsense run --site examples/site-loopback.toml --set control.period_s=10 \\
       --set control.deadline_s=5
   voltsense run --site site.toml --controller nonrobust
@@ -78,6 +83,14 @@ def register(subparsers: Any) -> None:
         "'voltsense dashboard --help')",
     )
     parser.add_argument(
+        "--seed",
+        default=None,
+        metavar="FILE",
+        help="seed the estimator from a recording ('voltsense record', the 'estimate' input "
+        "format) instead of the scenario's previous day; on resume the rest of the "
+        "checkpoint is kept",
+    )
+    parser.add_argument(
         "--reset-estimator",
         action="store_true",
         help="resume from the log's checkpoint but seed the estimator again (the way out "
@@ -105,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
         controller=args.controller,
         stale_after_s=args.stale_after,
         reset_estimator=args.reset_estimator,
+        seed_file=args.seed,
     )
     counters = asyncio.run(_run(runner, args.duration, dashboard=args.dashboard))
     print(json.dumps(counters), flush=True)

@@ -28,6 +28,7 @@ import contextlib
 import dataclasses
 import logging
 import math
+import os
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -52,6 +53,8 @@ from voltsense.actuation.sunspec import SunSpecInverterClient
 from voltsense.actuation.udp import SequenceCounter, UdpSetpointSender
 from voltsense.errors import ConfigError, VoltsenseError
 from voltsense.estimation import RecursiveLeastSquares
+from voltsense.estimation.identifiability import collinear_injections
+from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.live.aligner import Aligner, MeasurementRow, PmuLayout
 from voltsense.live.c37118 import ConfigFrame, DataFrame
 from voltsense.live.channels import (
@@ -73,6 +76,7 @@ from voltsense.live.plausibility import (
     estimate_problem,
     estimator_state_problem,
 )
+from voltsense.live.seed import SeedState, seed_from_recording
 from voltsense.live.site import SiteConfig, check_site_against
 from voltsense.loop import ControlLoop, CycleRecord, TriggerReason
 from voltsense.simulation.engine import Prepared, build_loop
@@ -120,6 +124,10 @@ class Runner:
     reset_estimator : bool
         On resume, take everything from the log's checkpoint except the estimator, which
         starts again from its seed (the way out of an implausible checkpoint).
+    seed_file : path-like, optional
+        A recording (``voltsense record``, the ``estimate`` input format) to seed the
+        estimator from, through the same code as ``voltsense estimate``; it replaces the
+        scenario's seed, also on resume (the rest of a checkpoint is kept).
     """
 
     def __init__(
@@ -134,6 +142,7 @@ class Runner:
         backoff_max_s: float = 5.0,
         clock: Callable[[], int] = time.time_ns,
         reset_estimator: bool = False,
+        seed_file: str | os.PathLike[str] | None = None,
     ) -> None:
         check_choice("run", "controller", controller, LIVE_CONTROLLERS)
         problems = []
@@ -199,6 +208,17 @@ class Runner:
             ],
             dtype=np.int64,
         )
+        self.seed: SeedState | None = None
+        if seed_file is not None:
+            self.seed = seed_from_recording(
+                seed_file,
+                layout=self.loop.layout,
+                pmu_buses=tuple(prep.pmu_buses),
+                injection_buses=tuple(prep.injection_buses),
+                estimation=sc.estimation,
+                window_s=int(sc.control.window_s),
+            )
+            self._use_seed(self.seed)
         self._seed_estimator = self.loop.estimator.state()
         self._estimates_rejected = 0
         self._checkpoints_refused = 0
@@ -710,7 +730,10 @@ class Runner:
     def _resume(self, lg: RunLog) -> None:
         cp = lg.checkpoint(CHECKPOINT)
         if cp is None:
-            self._event(self._now(), "info", "new run: estimator seeded by LS", source="run")
+            where = "the scenario's previous day" if self.seed is None else self.seed.source
+            self._event(
+                self._now(), "info", f"new run: estimator seeded by LS on {where}", source="run"
+            )
             return
         layout = self.loop.layout
         want = {
@@ -744,7 +767,16 @@ class Runner:
                 source=str(lg.path),
             )
         self.loop.restore(cp.state["loop"])
-        if self.reset_estimator:
+        if self.seed is not None:
+            self._use_seed(self.seed)
+            self._event(
+                self._now(),
+                "info",
+                f"estimator seeded from {self.seed.source} ({self.seed.samples} samples); "
+                "the rest of the checkpoint is kept",
+                source="run",
+            )
+        elif self.reset_estimator:
             self.loop.estimator = RecursiveLeastSquares.from_state(self._seed_estimator)
             self._event(
                 self._now(),
@@ -762,6 +794,18 @@ class Runner:
             source="run",
             data={"checkpoint": cp.timestamp, "cycles": self.loop.counters.cycles},
         )
+
+    def _use_seed(self, seed: SeedState) -> None:
+        """Put a seeded estimator (and its prewhitener) into the loop."""
+        loop = self.loop
+        loop.estimator = RecursiveLeastSquares.from_state(seed.estimator)
+        layout = loop.layout
+        loop.prewhitener = (
+            None
+            if seed.prewhitener is None
+            else Prewhitener.from_state(seed.prewhitener, layout.n_features, layout.n_outputs)
+        )
+        loop.collinear = collinear_injections(loop.estimator.estimate_covariance, layout)
 
     def _checkpoint_problem(self, state: dict[str, Any]) -> str | None:
         """Why a checkpoint's loop state must not be resumed from, or None."""

@@ -1,0 +1,130 @@
+"""``voltsense run --seed FILE`` (issue 10): the estimator seeded from a recording.
+
+The recording is 15 minutes of the twin's true state in the ``estimate`` input format
+(what ``voltsense record`` writes, sensor errors off): the loads and the battery excite
+their buses, the PV plants (no probing) do not.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from voltsense.errors import ConfigError
+from voltsense.estimation import RecursiveLeastSquares
+from voltsense.live.emulator import Emulator
+from voltsense.live.log import RunLog
+from voltsense.live.runner import Runner
+from voltsense.live.site import SiteConfig
+from voltsense.simulation.engine import Prepared, prepare
+
+from .hostile import HARDENING_SET, two_sites
+
+SOC0 = 1_800_000_000
+
+
+@pytest.fixture(scope="module")
+def prep() -> Prepared:
+    return prepare(
+        "desl-2022-07-18", overrides=[f"{k}={str(v).lower()}" for k, v in HARDENING_SET.items()]
+    )
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> SiteConfig:
+    _, run_site, _ = two_sites(tmp_path_factory.mktemp("seed"))
+    return run_site
+
+
+@pytest.fixture(scope="module")
+def recording(prep: Prepared, site: SiteConfig) -> pd.DataFrame:
+    emulator = Emulator(prep, site, start_s=43200 + 60)
+    net = prep.network
+    rows = []
+    for k in range(900):
+        st = emulator.state(SOC0 + k)
+        row: dict[str, Any] = {"timestamp": pd.Timestamp(SOC0 + k, unit="s", tz="UTC")}
+        for b in prep.pmu_buses:
+            row[f"vm_pu.{b}"] = st.vm_pu[net.index(b)]
+        for b in prep.injection_buses:
+            row[f"p_kw.{b}"] = st.p_kw[net.index(b)]
+            row[f"q_kvar.{b}"] = st.q_kvar[net.index(b)]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def test_the_estimator_is_seeded_from_the_recording(
+    prep: Prepared, site: SiteConfig, recording: pd.DataFrame, tmp_path: Path
+) -> None:
+    path = tmp_path / "rec.parquet"
+    recording.to_parquet(path)
+    runner = Runner(prep, site, seed_file=path)
+    assert runner.seed is not None and runner.seed.samples >= 850
+    layout = runner.loop.layout
+    coef = runner.loop.estimator.coef
+    scenario_seed = RecursiveLeastSquares.from_state(prep.seed_state).coef
+    row = {name: k for k, name in enumerate(layout.feature_names)}
+    col = {name: k for k, name in enumerate(layout.output_names)}
+    # the excited injections: the recording's seed agrees with the scenario's (the same grid)
+    for feature, output in (("p_kw.B03", "vm_pu.B03"), ("p_kw.B05", "vm_pu.B05")):
+        got, want = coef[row[feature], col[output]], scenario_seed[row[feature], col[output]]
+        assert got == pytest.approx(want, rel=0.2)
+    # the PV plants were not probed: nothing learnt about them, unlike the scenario's seed
+    pv = coef[row["p_kw.B11"], col["vm_pu.B11"]]
+    assert abs(pv) < 0.2 * scenario_seed[row["p_kw.B11"], col["vm_pu.B11"]]
+
+
+def test_a_recording_of_other_buses_is_refused_naming_the_columns(
+    prep: Prepared, site: SiteConfig, recording: pd.DataFrame, tmp_path: Path
+) -> None:
+    path = tmp_path / "other.csv"
+    recording.drop(columns=["vm_pu.B13", "p_kw.B14"]).to_csv(path, index=False)
+    with pytest.raises(ConfigError) as info:
+        Runner(prep, site, seed_file=path)
+    text = str(info.value)
+    assert "no column vm_pu.B13" in text and "no column p_kw.B14" in text
+    short = tmp_path / "short.parquet"
+    recording.iloc[:12].to_parquet(short)
+    with pytest.raises(ConfigError, match="record longer"):
+        Runner(prep, site, seed_file=short)
+    with pytest.raises(ConfigError, match="no such file"):
+        Runner(prep, site, seed_file=tmp_path / "missing.parquet")
+
+
+def test_on_resume_the_seed_replaces_the_checkpoints_estimator(
+    prep: Prepared, site: SiteConfig, recording: pd.DataFrame, tmp_path: Path
+) -> None:
+    path = tmp_path / "rec.parquet"
+    recording.to_parquet(path)
+    site = dataclasses.replace(site, log_path=tmp_path / "resume.sqlite")
+    first = Runner(prep, site)
+    state = first.loop.state()
+    state["cycles"] = 41
+    layout = first.loop.layout
+    with RunLog(site.log_path) as lg:
+        lg.set_checkpoint(
+            "loop",
+            {
+                "loop": state,
+                "features": layout.feature_names,
+                "outputs": layout.output_names,
+                "plants": [p.name for p in prep.plants],
+            },
+            timestamp=1.0e9,
+        )
+        lg.commit()
+    seeded = Runner(prep, site, seed_file=path)
+    counters = asyncio.run(seeded.run(duration_s=0.3))
+    assert counters["cycles_total"] >= 41  # the checkpoint's counters are kept
+    assert seeded.seed is not None
+    np.testing.assert_array_equal(
+        seeded.loop.estimator.coef, RecursiveLeastSquares.from_state(seeded.seed.estimator).coef
+    )
+    with RunLog(site.log_path, readonly=True) as lg:
+        assert lg.events()["message"].str.contains("estimator seeded from").any()
