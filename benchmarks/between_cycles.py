@@ -23,6 +23,12 @@ VARIANTS = {
     "neither": ["control.trigger.enabled=false", "control.safety_net.enabled=false"],
     "trigger": ["control.safety_net.enabled=false"],
     "both": [],
+    "clearsky": ["control.mpp_forecast=clearsky"],
+    "clearsky-only": [
+        "control.mpp_forecast=clearsky",
+        "control.trigger.enabled=false",
+        "control.safety_net.enabled=false",
+    ],
 }
 
 
@@ -38,7 +44,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("days", nargs="*", default=["slack", "cloud"], choices=list(DAYS))
     parser.add_argument("--controllers", default="robust,nonrobust,oracle")
-    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--variants", default="neither,trigger,both")
     args = parser.parse_args()
     print("day     variant  controller  max_pu  at        s>1.04  longest  s>1.043  kWh    trig")
     for day in args.days:

@@ -56,3 +56,21 @@ def test_the_safety_net_and_the_extra_cycle_hold_the_step(step_runs):
     assert r.details["safety_net_seconds"] > 0
     # The curves only ever lowered what the central setpoints allowed.
     assert np.all(r.p_pv_kw <= np.minimum(r.p_set_kw, r.p_mpp_kw) + 1e-6)
+
+
+def test_the_clear_sky_bound_is_above_the_persistence_forecast_under_clouds():
+    from voltsense.simulation.twin_sensors import mpp_forecaster
+
+    window = ["weather.sky=cloudy", "seed=99", "time.start_s=43200", "time.duration_s=1800"]
+    persist = prepare("desl-2022-07-18", overrides=window)
+    bound = prepare("desl-2022-07-18", overrides=[*window, "control.mpp_forecast=clearsky"])
+    f_persist = mpp_forecaster(persist.inputs, period_s=30)
+    f_bound = mpp_forecaster(bound.inputs, period_s=30)
+    day = persist.inputs.day
+    above = 0
+    for second in range(30, day.n_steps, 30):
+        ghi, temp = day.ghi[second - 30 : second], day.temp_air[second - 30 : second]
+        a, b = f_persist(ghi, temp, second), f_bound(ghi, temp, second)
+        assert np.all(b >= a - 1e-9)
+        above += bool(np.any(b > a + 0.5))
+    assert above > 0  # clouds in the window: the bound lets the plants give more

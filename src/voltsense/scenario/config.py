@@ -471,6 +471,11 @@ class ControlSettings:
         1e6, "weight of the voltage slack in the objective", lo=0, lo_open=True, unit="1/pu"
     )
     local: LocalControlSettings = _key(LocalControlSettings(), "IEEE 1547 local curves")
+    mpp_forecast: Literal["persistence", "clearsky"] = _key(
+        "persistence",
+        "the MPP the controller caps at: smart persistence of the measured GHI over the "
+        "period, or its clear-sky bound (an upper forecast a cloud edge cannot exceed)",
+    )
     trigger: TriggerScenarioSettings = _key(
         TriggerScenarioSettings(), "event-triggered cycles between the regular ones"
     )
