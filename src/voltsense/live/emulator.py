@@ -356,10 +356,12 @@ class Emulator:
                     header_text=f"voltsense emulator: {entry.name} at {entry.bus}",
                     clock=self.clock,
                 )
-                await self._bind(server.start(), f"pmu {entry.name}", entry.host, entry.port)
+                await self._bind(
+                    server.start(), f"pmu {entry.name}", entry.host, entry.port, f"pmu[{k}].port"
+                )
                 self._pmus.append(server)
             plants = {p.name: p for p in self.prep.plants}
-            for inv in site.inverters:
+            for i, inv in enumerate(site.inverters):
                 where = f"inverter {inv.name} ({inv.protocol})"
                 if inv.protocol == "udp":
                     assert site.key is not None  # load_site requires one for UDP
@@ -378,6 +380,7 @@ class Emulator:
                         where,
                         inv.host,
                         inv.port,
+                        f"inverter[{i}].port",
                     )
                     self._receivers.append(receiver)
                 else:
@@ -398,6 +401,7 @@ class Emulator:
                         where,
                         inv.host,
                         inv.port,
+                        f"inverter[{i}].port",
                     )
                     self._sunspec[inv.plant] = server_ss
         except BaseException:
@@ -406,11 +410,20 @@ class Emulator:
         self._ticker = asyncio.create_task(self._tick(), name="emulator-twin")
 
     @staticmethod
-    async def _bind(start: Any, where: str, host: str, port: int) -> None:
+    async def _bind(start: Any, where: str, host: str, port: int, key: str) -> None:
         try:
             await start
         except (OSError, RuntimeError) as exc:  # pymodbus says RuntimeError
-            raise VoltsenseError(f"{where}: cannot listen on {host}:{port}: {exc}") from None
+            hint = (
+                " (it lies in Linux's ephemeral range 32768-60999, where any client's "
+                "connection can take it: prefer a port below 32768)"
+                if 32768 <= port <= 60999
+                else ""
+            )
+            raise VoltsenseError(
+                f"{where}: cannot listen on {host}:{port}: {exc}; change {key} in the site "
+                f"file{hint}"
+            ) from None
 
     async def _tick(self) -> None:
         """Advance the twin every second and refresh the inverters' measurements."""

@@ -41,7 +41,7 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     name = "PMU-B01"                 # optional, default "PMU-<bus>"
     bus = "B01"
     host = "127.0.0.1"               # optional, default 127.0.0.1
-    port = 47001
+    port = 27001
     idcode = 1
     rate = 10                        # frames per second, optional, default 10
     # model-less sites (``voltsense record``, issue 10) say what each stream carries:
@@ -55,7 +55,7 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     bus = "B11"
     protocol = "udp"                 # "udp" or "sunspec"
     host = "127.0.0.1"
-    port = 47101
+    port = 27101
     # unit_id = 1                    # sunspec only (1..247, default 1)
 
 :func:`load_site` checks everything and raises one :class:`~voltsense.errors.ConfigError`
