@@ -73,3 +73,37 @@ def test_one_snapshot_coefficients_equal_the_batched_ones() -> None:
         np.testing.assert_allclose(alone.kp_pu_per_kw, together.kp_pu_per_kw[t], rtol=1e-12)
         np.testing.assert_allclose(alone.kq_pu_per_kvar, together.kq_pu_per_kvar[t], rtol=1e-12)
         np.testing.assert_allclose(alone.kv0_pu_per_pu, together.kv0_pu_per_pu[t], rtol=1e-12)
+
+
+@pytest.mark.parametrize("sparse_buses", [1000, 2])
+def test_needed_coefficients_equal_the_full_ones(
+    monkeypatch: pytest.MonkeyPatch, sparse_buses: int
+) -> None:
+    """``coefficients_at`` (dense and sparse factorisation) picks the same entries as the
+    whole inverse, slack rows and columns 0, NaN for a snapshot that did not converge."""
+    from voltsense.grid import sensitivity
+
+    monkeypatch.setattr(sensitivity, "SPARSE_BUSES", sparse_buses)
+    network = desl_microgrid()
+    p, q = _injections(4, network.n_bus, seed=2)
+    batch = network.power_flow(p, q)
+    full = network.sensitivities(batch)
+    outs = np.array([0, 3, 5, 13])
+    ins = np.array([2, 0, 8, 10])
+    kp, kq = sensitivity.coefficients_at(
+        network.ybus, batch, s_base_mva=network.s_base_mva, outputs=outs, inputs=ins
+    )
+    np.testing.assert_allclose(kp, full.kp_pu_per_kw[:, outs][:, :, ins], rtol=1e-10, atol=1e-16)
+    np.testing.assert_allclose(kq, full.kq_pu_per_kvar[:, outs][:, :, ins], rtol=1e-10, atol=1e-16)
+    assert np.all(kp[:, 0] == 0) and np.all(kp[:, :, 1] == 0)
+    one_p, _ = sensitivity.coefficients_at(
+        network.ybus, batch.snapshot(1), s_base_mva=network.s_base_mva, outputs=outs, inputs=ins
+    )
+    np.testing.assert_allclose(one_p, kp[1], rtol=1e-12)
+    p_bad = p.copy()
+    p_bad[2] = 1e6  # collapse
+    bad = network.power_flow(p_bad, q)
+    kp_bad, _ = sensitivity.coefficients_at(
+        network.ybus, bad, s_base_mva=network.s_base_mva, outputs=outs, inputs=ins
+    )
+    assert np.all(np.isnan(kp_bad[2])) and np.all(np.isfinite(kp_bad[[0, 1, 3]]))

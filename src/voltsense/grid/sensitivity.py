@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
 from voltsense.grid.powerflow import PowerFlowResult
@@ -159,3 +160,113 @@ def _sensitivities(
     if not result.batched:
         return Sensitivities(kp_pu_per_kw=kp[0], kq_pu_per_kvar=kq[0], kv0_pu_per_pu=kv0[0])
     return Sensitivities(kp_pu_per_kw=kp, kq_pu_per_kvar=kq, kv0_pu_per_pu=kv0)
+
+
+# From this many buses up, coefficients_at factorises the Jacobian sparsely (a radial feeder's
+# Jacobian has a few entries per row: the factorisation grows about linearly with the buses,
+# the dense inverse with their cube; measured in docs/performance.md).
+SPARSE_BUSES = 90
+
+
+def coefficients_at(
+    ybus: sp.csr_matrix,
+    result: PowerFlowResult,
+    *,
+    s_base_mva: float,
+    outputs: NDArray[np.integer] | list[int],
+    inputs: NDArray[np.integer] | list[int],
+) -> tuple[FloatArray, FloatArray]:
+    """Only the coefficients ``∂|v_i|/∂p_j``, ``∂|v_i|/∂q_j`` for ``i`` in ``outputs`` and ``j``
+    in ``inputs`` (bus positions), shaped ``(T, n_out, n_in)`` or ``(n_out, n_in)`` [pu/kW],
+    [pu/kvar]: what the simulated loop judges its estimates by, without the whole inverse.
+
+    The Jacobian is solved for the ``2·n_in`` unit right-hand sides only (dense below
+    :data:`SPARSE_BUSES` buses, a sparse LU above). Equal to the matching entries of
+    :func:`sensitivities` (slack rows and columns 0; NaN where the snapshot did not converge).
+    """
+    out_idx = np.asarray(outputs, dtype=np.int64).reshape(-1)
+    in_idx = np.asarray(inputs, dtype=np.int64).reshape(-1)
+    v_all = np.atleast_2d(np.asarray(result.v_pu))
+    n_t, n_bus = v_all.shape
+    n_l = n_bus - 1
+    to_kw = 1.0 / (1000.0 * s_base_mva)
+    kp = np.zeros((n_t, out_idx.size, in_idx.size))
+    kq = np.zeros_like(kp)
+    rows_out = out_idx >= 1  # the slack's row stays 0
+    cols_in = np.flatnonzero(in_idx >= 1)  # the slack's column stays 0
+    if n_l and cols_in.size and rows_out.any():
+        rhs = np.zeros((2 * n_l, 2 * cols_in.size))
+        rhs[in_idx[cols_in] - 1, np.arange(cols_in.size)] = 1.0
+        rhs[n_l + in_idx[cols_in] - 1, cols_in.size + np.arange(cols_in.size)] = 1.0
+        vm_rows = n_l + out_idx[rows_out] - 1
+        sparse = n_bus >= SPARSE_BUSES
+        y_sparse = sp.csr_matrix(ybus)
+        y_dense = None if sparse else _dense(ybus)
+        with single_threaded(n_bus >= PIN_BUSES):
+            for t in range(n_t):
+                v = v_all[t]
+                if not np.isfinite(v).all():
+                    kp[t] = np.nan
+                    kq[t] = np.nan
+                    continue
+                if sparse:
+                    x = spla.splu(_jacobian_sparse(y_sparse, v)).solve(rhs)
+                else:
+                    assert y_dense is not None
+                    x = np.linalg.solve(_jacobian_dense(y_dense, v), rhs)
+                sel = x[vm_rows] * to_kw
+                kp[t][np.ix_(rows_out, cols_in)] = sel[:, : cols_in.size]
+                kq[t][np.ix_(rows_out, cols_in)] = sel[:, cols_in.size :]
+    if not result.batched:
+        return kp[0], kq[0]
+    return kp, kq
+
+
+def _jacobian_dense(y: np.ndarray, v: np.ndarray) -> FloatArray:
+    """The polar Jacobian of the non-slack buses, as in :func:`_one_snapshot`."""
+    n_bus = v.size
+    n_l = n_bus - 1
+    i_bus = y @ v
+    v_norm = v / np.abs(v)
+    d_vm = v[:, None] * np.conj(y * v_norm[None, :])
+    diag = np.arange(n_bus)
+    d_vm[diag, diag] += np.conj(i_bus) * v_norm
+    d_va = -1j * v[:, None] * np.conj(y * v[None, :])
+    d_va[diag, diag] += 1j * v * np.conj(i_bus)
+    jac = np.empty((2 * n_l, 2 * n_l))
+    jac[:n_l, :n_l] = d_va.real[1:, 1:]
+    jac[:n_l, n_l:] = d_vm.real[1:, 1:]
+    jac[n_l:, :n_l] = d_va.imag[1:, 1:]
+    jac[n_l:, n_l:] = d_vm.imag[1:, 1:]
+    return jac
+
+
+def _jacobian_sparse(y: sp.csr_matrix, v: np.ndarray) -> sp.csc_matrix:
+    """The same Jacobian as a sparse matrix, built from ``Y``'s entries (four blocks)."""
+    coo = y.tocoo()
+    r, c, yv = coo.row, coo.col, coo.data
+    n_l = v.size - 1
+    i_bus = y @ v
+    v_norm = v / np.abs(v)
+    d_vm = v[r] * np.conj(yv * v_norm[c])
+    d_va = -1j * v[r] * np.conj(yv * v[c])
+    # the diagonal terms, at the diagonal positions (Y has every bus on its diagonal)
+    d = np.arange(v.size)
+    rows = np.concatenate([r, d])
+    cols = np.concatenate([c, d])
+    vm_vals = np.concatenate([d_vm, np.conj(i_bus) * v_norm])
+    va_vals = np.concatenate([d_va, 1j * v * np.conj(i_bus)])
+    keep = (rows >= 1) & (cols >= 1)
+    rows, cols = rows[keep] - 1, cols[keep] - 1
+    vm_vals, va_vals = vm_vals[keep], va_vals[keep]
+    jac = sp.coo_matrix(
+        (
+            np.concatenate([va_vals.real, vm_vals.real, va_vals.imag, vm_vals.imag]),
+            (
+                np.concatenate([rows, rows, rows + n_l, rows + n_l]),
+                np.concatenate([cols, cols + n_l, cols, cols + n_l]),
+            ),
+        ),
+        shape=(2 * n_l, 2 * n_l),
+    )
+    return jac.tocsc()  # duplicates (the diagonal terms) are summed
