@@ -1,7 +1,8 @@
 """Cost of a day against the number of buses (issue 13).
 
 For each grid: the twin's day of 86 400 power flows (batched), and the model-based truth
-coefficients at the day's 2 880 cycles (timed on 288 snapshots, scaled), beside
+coefficients at the day's 2 880 cycles (timed on 288 snapshots, scaled; the whole inverse, and
+only the 6 x 5 a loop needs with ``coefficients_at``), beside
 power-grid-model's batch on the same day (one thread). For the two built-in scenarios
 (DESL 14 buses, CIGRE LV 44) also the whole closed-loop day with ``robust``, prepare included.
 
@@ -22,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import peers
 from voltsense.errors import ConfigError
 from voltsense.grid.network import Network
+from voltsense.grid.sensitivity import coefficients_at
 from voltsense.networks import cigre_lv_residential, desl_microgrid
 from voltsense.simulation.engine import prepare, simulate
 
@@ -59,7 +61,7 @@ def run(plot: str | None = None) -> None:
     rows = []
     print(
         f"{'grid':14s} {'buses':>5s} {'flow day [s]':>12s} {'pgm day [s]':>11s} "
-        f"{'truth 2880 [s]':>14s} {'closed loop [s]':>15s}"
+        f"{'truth 2880 [s]':>14s} {'needed [s]':>12s} {'closed loop [s]':>15s}"
     )
     for label, network in _grids():
         peak = 15.0 if network.n_bus < 20 else 4.0
@@ -77,21 +79,32 @@ def run(plot: str | None = None) -> None:
         for s in snaps:
             network.sensitivities(s)
         truth = (time.perf_counter() - start) / len(snaps) * CYCLES
+        # what the loop judges its estimates by: 6 measured buses x 5 injection buses
+        rng = np.random.default_rng(1)
+        outs = rng.choice(np.arange(1, network.n_bus), min(6, network.n_bus - 1), replace=False)
+        ins = rng.choice(np.arange(1, network.n_bus), min(5, network.n_bus - 1), replace=False)
+        start = time.perf_counter()
+        for s in snaps:
+            coefficients_at(
+                network.ybus, s, s_base_mva=network.s_base_mva, outputs=outs, inputs=ins
+            )
+        needed = (time.perf_counter() - start) / len(snaps) * CYCLES
         loop = float("nan")
         if label == "DESL":
             loop = min(_closed_loop_day("desl-2022-07-18") for _ in range(2))
         elif label == "CIGRE LV":
             loop = _closed_loop_day("cigre-lv-residential")
-        rows.append((label, network.n_bus, flow, pgm, truth, loop))
+        rows.append((label, network.n_bus, flow, pgm, truth, needed, loop))
         print(
-            f"{label:14s} {network.n_bus:5d} {flow:12.2f} {pgm:11.2f} {truth:14.2f} {loop:15.2f}",
+            f"{label:14s} {network.n_bus:5d} {flow:12.2f} {pgm:11.2f} {truth:14.2f} "
+            f"{needed:12.2f} {loop:15.2f}",
             flush=True,
         )
     if plot:
         _plot(rows, Path(plot))
 
 
-def _plot(rows: list[tuple[str, int, float, float, float, float]], path: Path) -> None:
+def _plot(rows: list[tuple[str, int, float, float, float, float, float]], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,9 +119,15 @@ def _plot(rows: list[tuple[str, int, float, float, float, float]], path: Path) -
         buses[order],
         np.array([r[4] for r in rows])[order],
         "s--",
-        label="truth coefficients at 2 880 cycles (dense)",
+        label="truth coefficients at 2 880 cycles (whole inverse)",
     )
-    loops = [(r[1], r[5]) for r in rows if np.isfinite(r[5])]
+    ax.plot(
+        buses[order],
+        np.array([r[5] for r in rows])[order],
+        "s:",
+        label="the 6 x 5 needed ones (coefficients_at)",
+    )
+    loops = [(r[1], r[6]) for r in rows if np.isfinite(r[6])]
     if loops:
         ax.plot(*zip(*loops, strict=True), "k*", ms=12, label="closed-loop day (robust)")
     ax.set_xscale("log")
