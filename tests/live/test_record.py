@@ -245,3 +245,67 @@ def test_the_record_command_imports_no_model(
     assert counters["rows_written"] >= 2 and counters["frames_rejected"] == 0
     assert "voltsense record: ready" in proc.stderr
     assert out.is_file()
+
+
+async def _record_probing(
+    prep: Prepared, site: SiteConfig, out: Path, seconds: float
+) -> tuple[dict[str, Any], dict[int, TwinState], Any, Emulator]:
+    from voltsense.live.recorder import ProbeSettings
+
+    emulator = Emulator(prep, site, start_s=43200 + 60)
+    states: dict[int, TwinState] = {}
+    solve = emulator.state
+
+    def recording(soc: int) -> TwinState:
+        st = solve(soc)
+        states[soc] = st
+        return st
+
+    emulator.state = recording  # type: ignore[method-assign]
+    async with emulator:
+        recorder = Recorder(site, out, probe=ProbeSettings(share=0.3, period_s=2, seed=3))
+        counters = await recorder.run(duration_s=seconds)
+        await asyncio.sleep(1.2)  # the release reaches the twin at the next second
+        released = emulator.actuator.setpoints()
+    return counters, states, released, emulator
+
+
+@pytest.mark.timeout(90)
+def test_probing_curtails_within_bounds_through_the_sites_inverters(
+    prep: Prepared, site: SiteConfig, tmp_path: Path
+) -> None:
+    out = tmp_path / "probe.parquet"
+    counters, states, released, emulator = asyncio.run(_record_probing(prep, site, out, 11.0))
+    assert counters["probe_steps"] >= 4
+    assert counters["setpoints_acked"] >= 2 * counters["probe_steps"]
+    assert counters["setpoints_failed"] == 0
+    raw = pd.read_parquet(out)
+    capped = raw.dropna(subset=["p_cap_kw.PV1", "p_cap_kw.PV2"], how="all")
+    assert len(capped) >= 2  # some seconds were curtailed (seed 3)
+    # the twin's plants were curtailed, never by more than the 30 % share of their power
+    depth = [
+        st.p_pv_kw[j] / st.p_mpp_kw[j]
+        for st in states.values()
+        for j in range(2)
+        if st.p_mpp_kw[j] > 1.0
+    ]
+    assert min(depth) < 0.995  # some curtailment reached the twin
+    assert min(depth) >= 0.69
+    # every plant released at the end
+    assert np.isinf(released.p_kw).all()
+    assert emulator.counters["setpoints_rejected"] == 0
+
+
+def test_probing_needs_the_plants_measured_power(site: SiteConfig, tmp_path: Path) -> None:
+    import dataclasses
+
+    from voltsense.live.recorder import ProbeSettings
+
+    pmus = tuple(
+        dataclasses.replace(m, current_buses=()) if m.bus == "B11" else m for m in site.pmus
+    )
+    blind = dataclasses.replace(site, pmus=pmus)
+    with pytest.raises(ConfigError, match=r"inverter\[0\].bus: 'B11' has no current phasor"):
+        Recorder(blind, tmp_path / "x.parquet", probe=ProbeSettings())
+    with pytest.raises(ConfigError, match="share"):
+        ProbeSettings(share=0.9)

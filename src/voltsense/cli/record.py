@@ -22,11 +22,18 @@ column, vm_pu.<bus> at the PMU buses, p_kw.<bus> and q_kvar.<bus> where a curren
 is measured, ghi and temp_air from the first PMU's analog channels. Recording again with
 the same output appends to its log. A JSON line of counters goes to stdout.
 
+--probe: every --probe-period seconds each inverter's plant is, with probability 1/2,
+capped at most --probe-share below the power it last delivered without a cap, else
+released; q = 0; the setpoints go out as 'run' sends them (UDP with acks, SunSpec) with
+the site's [actuation] validity, are logged, appear as p_cap_kw.<plant> (NaN: no cap),
+and every plant is released at the end. Each inverter's bus needs a current phasor.
+
 The site file must say what each PMU streams (no grid model is read): per [[pmu]]
 base_kv, voltage_buses (its own bus first) and current_buses.
 
 examples:
   voltsense record --site site.toml --duration 3600 --out day.parquet
+  voltsense record --site site.toml --duration 3600 --out probe.parquet --probe
   voltsense estimate day.parquet --out est
 """
 
@@ -61,6 +68,29 @@ def register(subparsers: Any) -> None:
         help="one row per second: the mean of the reports, or the report at the top of the "
         "second (default: %(default)s)",
     )
+    parser.add_argument(
+        "--probe",
+        action="store_true",
+        help="identification probing: random, bounded curtailment steps through the site's "
+        "inverters (what a site needs before it can be controlled)",
+    )
+    parser.add_argument(
+        "--probe-share",
+        type=float,
+        default=0.2,
+        metavar="SHARE",
+        help="largest step below a plant's power, (0, 0.5] (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--probe-period",
+        type=int,
+        default=30,
+        metavar="SECONDS",
+        help="seconds between steps (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--probe-seed", type=int, default=0, metavar="N", help="seed of the random steps"
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log connections too")
     parser.set_defaults(func=run)
 
@@ -68,14 +98,19 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     """Record until --duration or a signal; exit code 0 after a clean stop."""
     from voltsense.cli.emulate import configure_logging
-    from voltsense.live.recorder import Recorder
+    from voltsense.live.recorder import ProbeSettings, Recorder
     from voltsense.live.site import load_site
 
     configure_logging(args.verbose)
     if not args.duration > 0:
         raise ConfigError(f"--duration={args.duration}; allowed: a number of seconds > 0")
     site = load_site(args.site)
-    recorder = Recorder(site, args.out, log_path=args.log, reduction=args.reduction)
+    probe = (
+        ProbeSettings(share=args.probe_share, period_s=args.probe_period, seed=args.probe_seed)
+        if args.probe
+        else None
+    )
+    recorder = Recorder(site, args.out, log_path=args.log, reduction=args.reduction, probe=probe)
     counters = asyncio.run(_run(recorder, args.duration))
     print(json.dumps(counters), flush=True)
     return 0

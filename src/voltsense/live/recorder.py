@@ -12,6 +12,15 @@ whole log is written to the output Parquet file in the ``voltsense estimate`` in
 (a ``timestamp`` column, then the channels). ``kill -9`` loses at most the uncommitted
 second; recording again with the same output appends to its log and rewrites the file.
 
+**Identification probing** (:class:`ProbeSettings`): a real site's PV plants only excite
+their buses when their output changes, so a recording of a steady day cannot tell their
+coefficients. With probing, every ``period_s`` each plant is, with probability one half,
+curtailed to a random share of its power (at most ``share`` below the last power measured
+while it had no cap, so that steps never compound; q = 0),
+else released (no cap), through the site's own inverters (UDP, SunSpec) exactly as ``run``
+sends setpoints; each setpoint has the site's validity and all are released at the end.
+The cap in force is in the recording as ``p_cap_kw.<plant>`` (NaN: no cap).
+
 Nothing here imports :mod:`voltsense.simulation` or pandapower.
 """
 
@@ -25,14 +34,22 @@ import os
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from voltsense.actuation.base import RateLimitedLog
+from voltsense.actuation.base import (
+    Actuator,
+    RateLimitedLog,
+    RoutingActuator,
+    Setpoint,
+    is_loopback_host,
+)
+from voltsense.actuation.sunspec import SunSpecInverterClient
+from voltsense.actuation.udp import SequenceCounter, UdpSetpointSender
 from voltsense.errors import ConfigError, VoltsenseError
 from voltsense.live.aligner import Aligner, MeasurementRow, PmuLayout
 from voltsense.live.c37118 import ConfigFrame, DataFrame
@@ -50,9 +67,41 @@ from voltsense.live.pdc_client import PdcClient, PdcEvent
 from voltsense.live.plausibility import ReportScreen
 from voltsense.live.site import SiteConfig
 
-__all__ = ["Recorder", "recording_columns"]
+__all__ = ["ProbeSettings", "Recorder", "recording_columns"]
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ProbeSettings:
+    """Bounded, randomised curtailment steps for identification.
+
+    Attributes
+    ----------
+    share : float
+        Largest curtailment of a step, as a share of the plant's measured power (0, 0.5].
+    period_s : int
+        Seconds between steps (at UTC multiples), at least 2.
+    seed : int
+        Seed of the random steps (the same seed, the same steps).
+    """
+
+    share: float = 0.2
+    period_s: int = 30
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not (isinstance(self.share, int | float) and 0.0 < self.share <= 0.5):
+            problems.append(f"probe share={self.share!r}; allowed: a number in (0, 0.5]")
+        if (
+            isinstance(self.period_s, bool)
+            or not isinstance(self.period_s, int)
+            or self.period_s < 2
+        ):
+            problems.append(f"probe period_s={self.period_s!r}; allowed: an integer >= 2")
+        if problems:
+            raise ConfigError(problems, source="record")
 
 
 def recording_columns(layouts: tuple[StreamLayout, ...]) -> list[str]:
@@ -84,6 +133,8 @@ class Recorder:
         How the reports of a second become its row.
     wait_s : float
         How long after the end of a second late reports are waited for [s].
+    probe : ProbeSettings, optional
+        Curtailment steps through the site's inverters (see the module docstring).
     clock : callable
         Wall clock, integer ns since the Unix epoch.
     """
@@ -96,9 +147,11 @@ class Recorder:
         log_path: str | os.PathLike[str] | None = None,
         reduction: str = "average",
         wait_s: float = 0.5,
+        probe: ProbeSettings | None = None,
         clock: Callable[[], int] = time.time_ns,
     ) -> None:
         self.site = site
+        self.probe = probe
         self.out = Path(out)
         if self.out.suffix.lower() not in (".parquet", ".pq"):
             raise ConfigError(f"record --out {self.out}: allowed: a .parquet file")
@@ -134,6 +187,25 @@ class Recorder:
             dtype=np.int64,
         )
         self.columns = recording_columns(self.layouts)
+        self._plants = [inv.plant for inv in site.inverters]
+        if probe is not None:
+            if not site.inverters:
+                raise ConfigError("record --probe: the site file has no [[inverter]] to probe")
+            unmeasured = [
+                f"inverter[{i}].bus: {inv.bus!r} has no current phasor in the [[pmu]] entries "
+                "(current_buses); probing needs the plant's measured power"
+                for i, inv in enumerate(site.inverters)
+                if inv.bus not in self.injection_buses
+            ]
+            if unmeasured:
+                raise ConfigError(unmeasured, source=site.source)
+            self.columns += [f"p_cap_kw.{plant}" for plant in self._plants]
+        self._rng = np.random.default_rng(probe.seed if probe is not None else 0)
+        self._caps: dict[str, float] = dict.fromkeys(self._plants, math.inf)
+        self._last_p: dict[str, float] = {}
+        self._actuator: RoutingActuator | None = None
+        self._closers: list[Any] = []
+        self._probe_steps = 0
         self._log: RunLog | None = None
         self._clients: list[PdcClient] = []
         self._checked: dict[int, tuple[ConfigFrame, str | None]] = {}
@@ -239,6 +311,12 @@ class Recorder:
         s_kva = 3.0 * v * np.conj(i) / 1000.0
         ghi, temp_air = self._weather(row.soc)
         numbers = [*vm_pu, *s_kva.real, *s_kva.imag, ghi, temp_air]
+        if self.probe is not None:
+            numbers += [self._caps[plant] for plant in self._plants]  # inf: not stored
+            free = {inv.bus for inv in self.site.inverters if self._caps[inv.plant] == math.inf}
+            for b, p in zip(self.injection_buses, s_kva.real, strict=True):
+                if math.isfinite(p) and b in free:
+                    self._last_p[b] = float(p)  # the plant's power with no cap in force
         values = dict(zip(self.columns, numbers, strict=True))
         self._rows += 1
         if np.isfinite(vm_pu).all() and np.isfinite(s_kva).all():
@@ -262,6 +340,86 @@ class Recorder:
                 lg.path,
                 exc,
             )
+
+    # -- probing -----------------------------------------------------------------------
+
+    async def _start_actuation(self) -> None:
+        site, act = self.site, self.site.actuation
+        routes: dict[str, Actuator] = {}
+        udp = [inv for inv in site.inverters if inv.protocol == "udp"]
+        if udp:
+            assert site.key is not None  # load_site requires one for UDP
+            sender = UdpSetpointSender(
+                {inv.plant: (inv.host, inv.port) for inv in udp},
+                key=site.key,
+                sender_id=act.sender_id,
+                ack=act.ack,
+                timeout_s=act.timeout_s,
+                retries=act.retries,
+                validity_s=act.validity_s,
+                sequence=SequenceCounter(self.log_path.with_name(self.log_path.name + ".seq")),
+                clock=self.clock,
+            )
+            local = "127.0.0.1" if all(is_loopback_host(i.host) for i in udp) else "0.0.0.0"
+            await sender.start(local)
+            self._closers.append(sender)
+            routes.update({inv.plant: sender for inv in udp})
+        for inv in site.inverters:
+            if inv.protocol == "sunspec":
+                client = SunSpecInverterClient(
+                    inv.host,
+                    inv.port,
+                    plant=inv.plant,
+                    unit_id=inv.unit_id or 1,
+                    timeout_s=act.timeout_s,
+                    retries=act.retries,
+                    reactive=False,
+                    clock=lambda: self.clock() / 1e9,
+                )
+                self._closers.append(client)
+                routes[inv.plant] = client
+        self._actuator = RoutingActuator(routes)
+
+    def _send(self, caps: dict[str, float], *, source: str) -> None:
+        assert self._actuator is not None
+        valid_until = self._now() + self.site.actuation.validity_s
+        setpoints = [
+            Setpoint(plant, cap, 0.0, valid_until=valid_until) for plant, cap in caps.items()
+        ]
+        try:
+            self._actuator.send(setpoints)
+        except Exception as exc:  # never let actuation stop the recording
+            log.exception("sending probe setpoints failed")
+            self._event("error", f"sending probe setpoints failed: {exc}", source="probe")
+        if self._log is not None:
+            self._log.add_setpoints(self._now(), setpoints, source=source)
+
+    def _step(self) -> None:
+        """One probing step: each plant capped at most ``share`` below its last measured
+        power without a cap (so steps never compound), or released."""
+        assert self.probe is not None
+        caps = {}
+        by_plant = {inv.plant: inv.bus for inv in self.site.inverters}
+        for plant in self._plants:
+            p = self._last_p.get(by_plant[plant], math.nan)
+            if math.isfinite(p) and p > 0.0 and self._rng.random() < 0.5:
+                caps[plant] = p * (1.0 - self.probe.share * float(self._rng.random()))
+            else:
+                caps[plant] = math.inf
+        self._caps = caps
+        self._probe_steps += 1
+        self._send(caps, source="probe")
+
+    async def _probing(self) -> None:
+        assert self.probe is not None
+        period = self.probe.period_s
+        while True:
+            now = self._now()
+            await asyncio.sleep(period - now % period)
+            try:
+                self._step()
+            except Exception:
+                log.exception("probe step failed")
 
     async def _housekeeping(self) -> None:
         while True:
@@ -288,6 +446,7 @@ class Recorder:
         lg = RunLog(self.log_path, synchronous=self.site.log_synchronous)
         self._log = lg
         task: asyncio.Task[None] | None = None
+        probing: asyncio.Task[None] | None = None
         try:
             self._event(
                 "info",
@@ -308,15 +467,28 @@ class Recorder:
                 await client.start()
                 self._clients.append(client)
             task = asyncio.create_task(self._housekeeping(), name="record-housekeeping")
+            if self.probe is not None:
+                await self._start_actuation()
+                probing = asyncio.create_task(self._probing(), name="record-probing")
             if on_ready is not None:
                 on_ready(self)
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), duration_s)
         finally:
-            if task is not None:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await task
+            for t in (task, probing):
+                if t is not None:
+                    t.cancel()
+                    with contextlib.suppress(asyncio.CancelledError, Exception):
+                        await t
+            if self._actuator is not None:  # release every plant, then wait for the acks
+                self._caps = dict.fromkeys(self._plants, math.inf)
+                self._send(self._caps, source="release")
+                waits = [a.drain() for a in self._closers]
+                with contextlib.suppress(TimeoutError, Exception):
+                    await asyncio.wait_for(asyncio.gather(*waits), 2.0)
+                for closer in self._closers:
+                    with contextlib.suppress(Exception):
+                        await closer.close()
             for client in self._clients:
                 with contextlib.suppress(Exception):
                     await client.stop()
@@ -363,6 +535,7 @@ class Recorder:
             for reason, n in c.rejected.items():
                 rejected[reason] = rejected.get(reason, 0) + n
         al = asdict(self.aligner.counters)
+        act = self._actuator.counters if self._actuator is not None else {}
         return {
             "frames_received": sum(c.frames_received for c in pdc),
             "frames_rejected": sum(c.frames_rejected for c in pdc) + sum(self._rejects.values()),
@@ -377,6 +550,10 @@ class Recorder:
             "reports_late": al["late_dropped"],
             "reports_duplicate": al["duplicates"],
             "reports_out_of_window": al["out_of_window"],
+            "probe_steps": self._probe_steps,
+            "setpoints_sent": int(act.get("setpoints_sent", 0)),
+            "setpoints_acked": int(act.get("setpoints_acked", 0)),
+            "setpoints_failed": int(act.get("setpoints_failed", 0)),
             "log_errors": self._log_errors,
             "out": str(self.out),
             "log": str(self.log_path),
