@@ -190,3 +190,33 @@ def test_state_carries_the_margin_history():
     b = other.margin.margin(kp, kp * 0.3)
     np.testing.assert_allclose(b.upper_pu, a.upper_pu)
     assert b.n_windows == a.n_windows > 0
+
+
+def test_the_sensor_margin_tightens_both_limits():
+    """An allowance for the transducers' ratio error: the loop holds the voltage it
+    measures that much inside the limits (the margins it passes on include it)."""
+    results = {}
+    for margin in (0.0, 0.002):
+        loop = _seeded_loop(
+            settings=LoopSettings(period_s=30, window_s=300, v_max_pu=1.04, sensor_margin_pu=margin)
+        )
+        rng = np.random.default_rng(2)
+        p_set = np.array([25.0, 25.0])
+        second = 0
+        for _ in range(10):
+            secs = np.arange(second, second + 30)
+            p = np.minimum(p_set, 25.0) + rng.normal(0, 0.3, (30, 2))
+            q = np.column_stack([np.full(30, loop.setpoint_q_kvar[0]), np.zeros(30)])
+            _feed(loop, secs, p, q)
+            second += 30
+            record = loop.cycle(second)
+            p_set = record.p_kw
+        results[margin] = (record, p_set, loop.setpoint_q_kvar[0])
+    rec0, p0, _ = results[0.0]
+    rec2, p2, q2 = results[0.002]
+    np.testing.assert_allclose(rec2.margin_upper_pu - rec0.margin_upper_pu, 0.002, atol=5e-4)
+    np.testing.assert_allclose(rec2.margin_lower_pu - rec0.margin_lower_pu, 0.002, atol=5e-4)
+    v = _grid(p2[None], np.array([[q2, 0.0]]), np.array([1.02]))[0, 1:]
+    assert np.all(v <= 1.038 + 1e-4) and p2.sum() < p0.sum()
+    with pytest.raises(ConfigError, match="sensor_margin_pu"):
+        LoopSettings(sensor_margin_pu=-0.001)

@@ -91,6 +91,10 @@ class LoopSettings:
         of history, so a refresh every few minutes loses nothing and saves most of its cost).
     trigger : TriggerSettings
         When an extra cycle is due between the regular ones (:mod:`voltsense.loop.trigger`).
+    sensor_margin_pu : float
+        Both limits tightened by this much more [pu]: an allowance for the voltage
+        transducers' ratio error, which no measurement-based method can see (the loop
+        holds the *measured* voltage at the limit; docs/control.md).
     """
 
     period_s: int = 30
@@ -105,9 +109,12 @@ class LoopSettings:
     deadband_kw: float = DEFAULTS.deadband_kw
     bridge_control_samples: bool = DEFAULTS.bridge_control_samples
     trigger: TriggerSettings = field(default_factory=TriggerSettings)
+    sensor_margin_pu: float = 0.0
 
     def __post_init__(self) -> None:
         problems = []
+        if not (math.isfinite(self.sensor_margin_pu) and 0 <= self.sensor_margin_pu < 0.1):
+            problems.append(f"sensor_margin_pu={self.sensor_margin_pu!r} must lie in [0, 0.1) [pu]")
         if not (isinstance(self.period_s, int) and self.period_s >= 1):
             problems.append(f"period_s={self.period_s!r} must be an integer >= 1 [s]")
         if not (isinstance(self.window_s, int) and self.window_s >= self.period_s):
@@ -641,6 +648,9 @@ class ControlLoop:
             m_up, m_lo = self._margin_cache
         else:
             m_up = m_lo = np.zeros(vm.size)
+        if self.settings.sensor_margin_pu:
+            m_up = np.asarray(m_up, dtype=float) + self.settings.sensor_margin_pu
+            m_lo = np.asarray(m_lo, dtype=float) + self.settings.sensor_margin_pu
         inputs = ControlInputs(
             vm_pu=vm,
             kp_pu_per_kw=kp,

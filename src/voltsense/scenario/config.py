@@ -471,6 +471,15 @@ class ControlSettings:
         1e6, "weight of the voltage slack in the objective", lo=0, lo_open=True, unit="1/pu"
     )
     local: LocalControlSettings = _key(LocalControlSettings(), "IEEE 1547 local curves")
+    sensor_margin_pu: float = _key(
+        0.0,
+        "tighten both limits by this allowance for the voltage transducers' ratio error "
+        "(the loop holds the measured voltage at the limit)",
+        lo=0,
+        hi=0.1,
+        hi_open=True,
+        unit="pu",
+    )
     mpp_forecast: Literal["persistence", "clearsky"] = _key(
         "persistence",
         "the MPP the controller caps at: smart persistence of the measured GHI over the "

@@ -331,6 +331,7 @@ def build_loop(
         deadband_kw=sc.estimation.deadband_kw,
         bridge_control_samples=sc.estimation.bridge_control_samples,
         trigger=trigger_settings(sc, name),
+        sensor_margin_pu=sc.control.sensor_margin_pu,
     )
     n_meas = len(prep.pmu_buses) - 1
     margin = None
