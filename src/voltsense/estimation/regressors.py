@@ -83,6 +83,8 @@ class FeatureLayout:
             ("p_buses", self.p_buses),
             ("q_buses", self.q_buses),
         ):
+            if len(set(buses)) == len(buses):
+                continue  # the common case, without the quadratic count (once per cycle)
             dup = sorted({b for b in buses if list(buses).count(b) > 1})
             if dup:
                 problems.append(f"FeatureLayout: {name} lists {', '.join(dup)} more than once")
