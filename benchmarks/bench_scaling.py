@@ -49,6 +49,18 @@ def _grids() -> list[tuple[str, Network]]:
     return out
 
 
+REPEAT = 2  # best of: the least disturbed by other load
+
+
+def _best_day_flow(network: Network, p: np.ndarray, q: np.ndarray, vm0: np.ndarray) -> float:
+    best = float("inf")
+    for _ in range(REPEAT):
+        start = time.perf_counter()
+        network.power_flow(p, q, vm_slack_pu=vm0)
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
 def _closed_loop_day(name: str) -> float:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -67,10 +79,9 @@ def run(plot: str | None = None) -> None:
         peak = 15.0 if network.n_bus < 20 else 4.0
         p, q, vm0 = peers.day_of_injections(network, np.random.default_rng(0), peak)
         network.power_flow(p[:10], q[:10], vm_slack_pu=vm0[:10])
-        start = time.perf_counter()
-        network.power_flow(p, q, vm_slack_pu=vm0)
-        flow = time.perf_counter() - start
-        pgm = peers.pgm_batch(peers.pgm_model(network), p, q, vm0)[1]
+        flow = _best_day_flow(network, p, q, vm0)
+        model = peers.pgm_model(network)
+        pgm = min(peers.pgm_batch(model, p, q, vm0)[1] for _ in range(REPEAT))
         sample = network.power_flow(
             p[::300][:SENS_SAMPLE], q[::300][:SENS_SAMPLE], vm_slack_pu=vm0[::300][:SENS_SAMPLE]
         )
