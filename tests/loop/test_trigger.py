@@ -56,9 +56,10 @@ def test_an_unexpected_rise_past_the_band_triggers_at_its_row():
 def test_undervoltage_and_output_jumps_trigger():
     trig = _trigger()
     low = [1.035, 0.9605, 1.035]  # bus 2 below v_min + 0.002
-    # 31 and 32 would run a cycle within 5 s of the one at 30: suppressed, 40 fires.
-    assert trig.first(*_rows([31, 32, 40], low)) == (2, "undervoltage")
-    assert trig.counters.suppressed_interval == 2
+    # Row 29 would run a cycle at 30, where the regular one ran: suppressed. Row 30 fires:
+    # a triggered cycle may follow a regular one by a second.
+    assert trig.first(*_rows([29, 30, 40], low)) == (1, "undervoltage")
+    assert trig.counters.suppressed_interval == 1
     # PV2 moves 6 kW = 30 % of its 20 kW rating: more than the 25 % default.
     sec, vm, p = _rows(range(31, 41), 1.035)
     p[7, 1] = 16.0
@@ -72,7 +73,7 @@ def test_min_interval_and_cap_bound_the_chattering():
     ``max_per_period`` cycles per period, at least ``min_interval_s`` apart."""
     trig = _trigger(min_interval_s=5, max_per_period=2)
     ran = []
-    last = 30
+    last_triggered = -100
     second = 31
     while second < 30 + 3 * 30:
         regular = second % 30 == 0
@@ -80,10 +81,9 @@ def test_min_interval_and_cap_bound_the_chattering():
             trig.reset_reference(
                 second, expected_vm_pu=np.full(N_MEAS, 1.035), plant_p_kw=[5, 10], regular=True
             )
-            last = second
         found = trig.first(*_rows([second], 1.05))
         if found is not None and (second + 1) % 30:
-            trig.record_triggered(found[1])
+            trig.record_triggered(found[1], second + 1)
             # the triggered cycle expects what it measured minus nothing: keep the old
             # prediction, as a controller that cannot fix it would
             trig.reset_reference(
@@ -93,8 +93,8 @@ def test_min_interval_and_cap_bound_the_chattering():
                 regular=False,
             )
             ran.append(second + 1)
-            assert second + 1 - last >= 5
-            last = second + 1
+            assert second + 1 - last_triggered >= 5
+            last_triggered = second + 1
         second += 1
     per_period = np.bincount(np.asarray(ran) // 30)
     assert per_period.max() == 2 and trig.counters.triggered == len(ran) == 6

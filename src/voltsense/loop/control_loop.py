@@ -539,7 +539,7 @@ class ControlLoop:
         if not reason and elapsed_s > self.settings.deadline_s:
             reason = "deadline"
         if triggered:
-            self.trigger.record_triggered(triggered)
+            self.trigger.record_triggered(triggered, int(second))
             self.counters.triggered_cycles += 1
             log.info("cycle at %s s triggered (%s)", second, triggered)
         self.counters.cycles += 1

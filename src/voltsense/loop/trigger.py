@@ -54,7 +54,8 @@ class TriggerSettings:
         A plant's measured P moving by more than this share of its rating since the last
         cycle triggers [-]; 0 disables the rule.
     min_interval_s : int
-        Least time between a cycle and a triggered one [s].
+        Least time between two triggered cycles [s] (a triggered cycle may run one second
+        after a regular one).
     max_per_period : int
         Most triggered cycles between two regular cycles.
     """
@@ -127,6 +128,7 @@ class EventTrigger:
         self._expected = np.full(n_meas, np.nan)
         self._p_ref = np.full(self.rating_kw.size, np.nan)
         self._last_cycle: int | None = None
+        self._last_triggered: int | None = None
         self._in_period = 0
         self._suppressed_at: set[int] = set()
 
@@ -150,9 +152,11 @@ class EventTrigger:
         if regular:
             self._in_period = 0
 
-    def record_triggered(self, reason: TriggerReason) -> None:
-        """Count a triggered cycle that ran (the cap counts it)."""
+    def record_triggered(self, reason: TriggerReason, second: int | None = None) -> None:
+        """Count a triggered cycle that ran at ``second`` (the cap and the interval count it)."""
         self._in_period += 1
+        if second is not None:
+            self._last_triggered = int(second)
         self.counters.triggered += 1
         self.counters.by_reason[reason] = self.counters.by_reason.get(reason, 0) + 1
 
@@ -195,7 +199,9 @@ class EventTrigger:
         hit = over.any(axis=1) | under.any(axis=1) | jump.any(axis=1)
         for k in np.flatnonzero(hit):
             at = int(sec[k]) + 1
-            if at - self._last_cycle < s.min_interval_s:
+            if at <= self._last_cycle or (
+                self._last_triggered is not None and at - self._last_triggered < s.min_interval_s
+            ):
                 self._suppress(at, "interval")
                 continue
             if self._in_period >= s.max_per_period:

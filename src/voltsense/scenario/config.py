@@ -87,6 +87,40 @@ class GridSettings:
         "file (pandapower.to_json; relative to this file); its bus names are what every 'bus' "
         "key refers to"
     )
+    loads: Literal["network", "ignore"] = _key(
+        "network",
+        "'network': the net's own in-service loads (p_mw, q_mvar times scaling) are simulated, "
+        "driven by grid.profiles, besides any [[load]]; 'ignore': only the [[load]] entries",
+    )
+    sgens: Literal["pv", "injection", "ignore"] = _key(
+        "pv",
+        "the net's in-service static generators: 'pv': each PV sgen (type PV or none) becomes a "
+        "[[pv]] plant named after it (kwp = p_mw x scaling, s_kva = sn_mva, site weather), other "
+        "types follow grid.profiles; 'injection': all follow grid.profiles; 'ignore': dropped",
+    )
+    sgen_controllable: bool = _key(
+        False, "grid.sgens = 'pv': the plants made from the net's sgens are controllable (P only)"
+    )
+    storage: Literal["network", "ignore"] = _key(
+        "network", "the net's in-service storage units: fixed p_mw, q_mvar (load sign) or dropped"
+    )
+    profiles: str = _key(
+        "constant",
+        "what drives the net's own elements: 'constant' (their p_mw, q_mvar all day), "
+        "'simbench' (the net's SimBench profiles, the same month and day of the profile year, "
+        "read on the site's clock), or a CSV/Parquet file of per-element multipliers, columns "
+        "<table>.<name or index> such as load.Load 1, sgen.3 (relative to this file)",
+    )
+    profile_variability: float = _key(
+        0.03,
+        "relative std of a seeded 1-s fluctuation (Ornstein-Uhlenbeck) on each profiled load "
+        "between the profile's samples (0: the interpolated profile alone)",
+        lo=0,
+        hi=1,
+    )
+    profile_tau_s: float = _key(
+        60.0, "correlation time of that fluctuation", lo=1, unit="s"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -395,7 +429,7 @@ class TriggerScenarioSettings:
     output_jump: float = _key(
         0.25, "a plant's P moving by this share of its rating triggers (0 = off)", lo=0, hi=1
     )
-    min_interval_s: int = _key(5, "least time between a cycle and a triggered one", lo=0, unit="s")
+    min_interval_s: int = _key(5, "least time between two triggered cycles", lo=0, unit="s")
     max_per_period: int = _key(2, "most triggered cycles between two regular ones", lo=0)
 
 
