@@ -25,6 +25,7 @@ import pytest
 from voltsense.errors import ConfigError
 from voltsense.live.channels import site_layouts, stream_layouts
 from voltsense.live.emulator import Emulator, TwinState
+from voltsense.live.log import RunLog
 from voltsense.live.recorder import Recorder
 from voltsense.live.site import SiteConfig, load_site, parse_site
 from voltsense.measurement.table import read_measurement_table
@@ -309,3 +310,48 @@ def test_probing_needs_the_plants_measured_power(site: SiteConfig, tmp_path: Pat
         Recorder(blind, tmp_path / "x.parquet", probe=ProbeSettings())
     with pytest.raises(ConfigError, match="share"):
         ProbeSettings(share=0.9)
+
+
+async def _record_then_run(
+    prep: Prepared, site: SiteConfig, out: Path, record_s: float, run_s: float
+) -> tuple[dict[str, Any], dict[str, Any], dict[int, TwinState]]:
+    from voltsense.live.recorder import ProbeSettings
+    from voltsense.live.runner import Runner
+
+    emulator = Emulator(prep, site, start_s=43200 + 60)
+    states: dict[int, TwinState] = {}
+    solve = emulator.state
+
+    def recording(soc: int) -> TwinState:
+        st = solve(soc)
+        states[soc] = st
+        return st
+
+    emulator.state = recording  # type: ignore[method-assign]
+    async with emulator:
+        recorded = await Recorder(site, out, probe=ProbeSettings(share=0.3, period_s=4)).run(
+            duration_s=record_s
+        )
+        ran = await Runner(prep, site, seed_file=out, stale_after_s=3.0).run(duration_s=run_s)
+    return recorded, ran, states
+
+
+@pytest.mark.timeout(180)
+def test_record_with_probing_then_run_seeded_from_it(
+    prep: Prepared, site: SiteConfig, tmp_path: Path
+) -> None:
+    """Issue 10's chain, shortened: record with probing, then run seeded from the
+    recording: it cycles without a failed solve and keeps the twin within its limits."""
+    out = tmp_path / "seed.parquet"
+    recorded, ran, states = asyncio.run(_record_then_run(prep, site, out, 50.0, 24.0))
+    assert recorded["rows_written"] >= 45 and recorded["probe_steps"] >= 10
+    assert ran["cycles"] >= 8
+    assert set(ran["fallback_reasons"]) <= {"stale"}
+    assert ran["fallback_reasons"].get("stale", 0) <= 1  # at most the first cycle
+    with RunLog(site.log_path, readonly=True) as lg:
+        events = lg.events()
+        cycles = lg.cycles()
+    assert events["message"].str.contains(f"seeded by LS on {out}").any()
+    v_max = prep.scenario.control.v_max_pu
+    late = [st for soc, st in states.items() if soc >= int(cycles["timestamp"].iloc[2].timestamp())]
+    assert late and max(float(st.vm_pu.max()) for st in late) <= v_max + 1e-3

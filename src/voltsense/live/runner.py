@@ -222,6 +222,7 @@ class Runner:
         self._seed_estimator = self.loop.estimator.state()
         self._estimates_rejected = 0
         self._checkpoints_refused = 0
+        self._last_half_widths: FloatArray | None = None
         self._plant_names = [p.name for p in prep.plants]
         self._log: RunLog | None = None
         self._clients: list[PdcClient] = []
@@ -587,16 +588,29 @@ class Runner:
         before = loop.estimator.state()
         p_before, q_before = loop.setpoint_p_kw.copy(), loop.setpoint_q_kvar.copy()
         rec = loop.cycle(second, triggered=triggered)
+        limit = self.limits.max_coefficient
         problem = estimate_problem(
-            {
-                "Kp": rec.kp_pu_per_kw,
-                "Kq": rec.kq_pu_per_kvar,
-                "dKp": rec.dkp_pu_per_kw,
-                "dKq": rec.dkq_pu_per_kvar,
-            },
-            max_coefficient=self.limits.max_coefficient,
+            {"Kp": rec.kp_pu_per_kw, "Kq": rec.kq_pu_per_kvar}, max_coefficient=limit
         ) or estimator_state_problem(loop.estimator.state())
+        hw = np.concatenate([rec.dkp_pu_per_kw.ravel(), rec.dkq_pu_per_kvar.ravel()])
         if problem is None:
+            # a half-width beyond the limit is implausible when one cycle made it so (the
+            # seed of a short recording may start wide: that is honest, not damage)
+            known = hw[~np.isnan(hw)]
+            previous = self._last_half_widths
+            if not np.isfinite(known).all():
+                problem = "a half-width is infinite"
+            elif previous is not None and previous.shape == hw.shape:
+                jumped = (hw > limit) & (hw > 10.0 * np.nan_to_num(previous, nan=np.inf))
+                if jumped.any():
+                    problem = (
+                        f"a half-width jumped to {float(np.max(hw[jumped])):.3g} in one cycle "
+                        f"(from {float(np.max(previous[jumped])):.3g}); allowed: at most "
+                        f"{limit:g} pu/kW, or less than a tenfold growth"
+                    )
+        if problem is None:
+            if known.size:
+                self._last_half_widths = hw
             return rec
         self._estimates_rejected += 1
         loop.estimator = RecursiveLeastSquares.from_state(before)
