@@ -34,7 +34,8 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     max_step_pu = 0.05               # a bus voltage that jumps more than this in a second
                                      #   (relative to the slack) is held out of the window
     step_reanchor_s = 10             #   unless the new level persists this long [s]
-    max_coefficient = 0.1            # an estimate or half-width beyond [pu/kW, pu/kvar]
+    max_coefficient = 0.1            # an estimate beyond [pu/kW, pu/kvar], or a half-width
+                                     #   that one cycle grew tenfold past it,
                                      #   is refused: the estimator is rolled back
 
     [[pmu]]
