@@ -130,8 +130,10 @@ def _sensitivities(
     kv0 = np.zeros((n_t, n_bus))
     kv0[:, 0] = 1.0
     ok: NDArray[np.bool_] = np.asarray(np.isfinite(v_all).all(axis=1))
-    for start in range(0, n_t, _CHUNK):
-        sl = slice(start, min(start + _CHUNK, n_t))
+    # snapshots per block: the block's complex n x n derivatives within ~64 MB
+    chunk = max(1, min(_CHUNK, (64 << 20) // (16 * 4 * n_bus * n_bus)))
+    for start in range(0, n_t, chunk):
+        sl = slice(start, min(start + chunk, n_t))
         v = v_all[sl]
         good = ok[sl]
         v = np.where(good[:, None], v, 1.0)
@@ -202,24 +204,53 @@ def coefficients_at(
         sparse = n_bus >= SPARSE_BUSES
         y_sparse = sp.csr_matrix(ybus)
         y_dense = None if sparse else _dense(ybus)
+        ok = np.isfinite(v_all).all(axis=1)
+        kp[~ok] = np.nan
+        kq[~ok] = np.nan
+        k_in = cols_in.size
+        block = np.ix_(rows_out, cols_in)
         with single_threaded(n_bus >= PIN_BUSES):
-            for t in range(n_t):
-                v = v_all[t]
-                if not np.isfinite(v).all():
-                    kp[t] = np.nan
-                    kq[t] = np.nan
-                    continue
-                if sparse:
-                    x = spla.splu(_jacobian_sparse(y_sparse, v)).solve(rhs)
-                else:
-                    assert y_dense is not None
-                    x = np.linalg.solve(_jacobian_dense(y_dense, v), rhs)
-                sel = x[vm_rows] * to_kw
-                kp[t][np.ix_(rows_out, cols_in)] = sel[:, : cols_in.size]
-                kq[t][np.ix_(rows_out, cols_in)] = sel[:, cols_in.size :]
+            if sparse:
+                for t in np.flatnonzero(ok):
+                    x = spla.splu(_jacobian_sparse(y_sparse, v_all[t])).solve(rhs)
+                    sel = x[vm_rows] * to_kw
+                    kp[t][block] = sel[:, :k_in]
+                    kq[t][block] = sel[:, k_in:]
+            else:
+                assert y_dense is not None
+                good = np.flatnonzero(ok)
+                # snapshots per batched solve: Jacobians of at most ~32 MB at a time
+                step = max(1, min(_CHUNK, (32 << 20) // (8 * (2 * n_l) ** 2)))
+                for c0 in range(0, good.size, step):
+                    rows = good[c0 : c0 + step]
+                    jac = _jacobian_dense_batch(y_dense, v_all[rows])
+                    x = np.linalg.solve(jac, np.broadcast_to(rhs, (rows.size, *rhs.shape)))
+                    sel = x[:, vm_rows] * to_kw
+                    where = np.ix_(rows, np.flatnonzero(rows_out), cols_in)
+                    kp[where] = sel[:, :, :k_in]
+                    kq[where] = sel[:, :, k_in:]
     if not result.batched:
         return kp[0], kq[0]
     return kp, kq
+
+
+def _jacobian_dense_batch(y: np.ndarray, v: np.ndarray) -> FloatArray:
+    """The Jacobians of a block of snapshots ``v`` ``(c, n_bus)``, as in :func:`sensitivities`."""
+    c, n_bus = v.shape
+    n_l = n_bus - 1
+    i_bus = v @ y.T
+    v_norm = v / np.abs(v)
+    diag = np.arange(n_bus)
+    d_vm = v[:, :, None] * np.conj(y[None, :, :] * v_norm[:, None, :])
+    d_vm[:, diag, diag] += np.conj(i_bus) * v_norm
+    d_va = -1j * v[:, :, None] * np.conj(y[None, :, :] * v[:, None, :])
+    d_va[:, diag, diag] += 1j * v * np.conj(i_bus)
+    jac = np.empty((c, 2 * n_l, 2 * n_l))
+    jac[:, :n_l, :n_l] = d_va.real[:, 1:, 1:]
+    jac[:, :n_l, n_l:] = d_vm.real[:, 1:, 1:]
+    jac[:, n_l:, :n_l] = d_va.imag[:, 1:, 1:]
+    jac[:, n_l:, n_l:] = d_vm.imag[:, 1:, 1:]
+    return jac
 
 
 def _jacobian_dense(y: np.ndarray, v: np.ndarray) -> FloatArray:
