@@ -19,11 +19,12 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
-from voltsense.errors import ConfigError
+from voltsense.errors import ConfigError, InputDataError, VoltsenseError
 
 _log = logging.getLogger(__name__)
 
 __all__ = [
+    "ActuationError",
     "Actuator",
     "Delivery",
     "DeliveryStatus",
@@ -73,7 +74,7 @@ class Setpoint:
         if self.valid_until is not None and not math.isfinite(self.valid_until):
             problems.append(f"valid_until={self.valid_until!r}; allowed: finite or None")
         if problems:
-            raise ValueError("invalid setpoint: " + "; ".join(problems))
+            raise InputDataError("invalid setpoint: " + "; ".join(problems))
 
 
 def setpoints_from_arrays(
@@ -95,7 +96,7 @@ def setpoints_from_arrays(
         Common expiry [s, Unix time UTC].
     """
     if not len(plants) == len(p_kw) == len(q_kvar):
-        raise ValueError(
+        raise InputDataError(
             f"plants, p_kw, q_kvar have lengths {len(plants)}, {len(p_kw)}, {len(q_kvar)}"
         )
     return [
@@ -148,6 +149,11 @@ class Actuator(Protocol):
     def counters(self) -> dict[str, int]:
         """Snapshot of the counters."""
         ...
+
+
+class ActuationError(VoltsenseError, RuntimeError):
+    """An actuator or endpoint used out of order (sending before ``start()``, reading the
+    address of a server that does not listen...)."""
 
 
 class RateLimitedLog:

@@ -55,7 +55,7 @@ import struct
 from dataclasses import dataclass
 from typing import Literal
 
-from voltsense.errors import ConfigError, ProtocolError
+from voltsense.errors import ConfigError, InputDataError, ProtocolError
 
 __all__ = [
     "BODY_SIZE",
@@ -187,7 +187,7 @@ class SetpointMessage:
         if not math.isfinite(self.q_kvar):
             problems.append(f"q_kvar={self.q_kvar!r}; allowed: a finite number")
         if problems:
-            raise ValueError("invalid setpoint message: " + "; ".join(problems))
+            raise InputDataError("invalid setpoint message: " + "; ".join(problems))
 
 
 def check_key(key: bytes, *, where: str = "setpoint key") -> bytes:

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from voltsense.actuation.base import Setpoint
-from voltsense.errors import ConfigError
+from voltsense.errors import ConfigError, InputDataError
 
 __all__ = [
     "DeliveredInjection",
@@ -227,7 +227,7 @@ class SimulatedActuator:
         """Delivered injections for available power ``(n_plant,)`` or ``(T, n_plant)`` [kW]."""
         p_av = np.asarray(p_available_kw, dtype=float)
         if p_av.shape[-1:] != (len(self._plants),):
-            raise ValueError(
+            raise InputDataError(
                 f"p_available_kw has shape {p_av.shape}; expected (..., {len(self._plants)}) "
                 f"for plants {', '.join(self.plants)}"
             )

@@ -48,6 +48,7 @@ from pymodbus.simulator import DataType, SimData, SimDevice
 
 from voltsense._version import __version__
 from voltsense.actuation.base import (
+    ActuationError,
     Delivery,
     DeliveryStatus,
     RateLimitedLog,
@@ -591,7 +592,7 @@ class SunSpecServer:
     def address(self) -> tuple[str, int]:
         """The bound (host, port)."""
         if self._server is None:
-            raise RuntimeError("SunSpecServer is not started")
+            raise ActuationError("SunSpecServer is not started")
         sock = self._server.transport.sockets[0]  # type: ignore[attr-defined]
         name = sock.getsockname()
         return str(name[0]), int(name[1])
@@ -911,7 +912,7 @@ class SunSpecInverterClient:
         rounded up; 0 = none).
         """
         if self._info is None or self._controls_addr is None:
-            raise RuntimeError("SunSpecInverterClient.encode needs connect() first")
+            raise ActuationError("SunSpecInverterClient.encode needs connect() first")
         c = CONTROLS
         regs = list(self._controls)
         w_max = self._info.w_max_w

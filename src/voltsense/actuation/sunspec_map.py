@@ -26,6 +26,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
+from voltsense.errors import InputDataError, VoltsenseError
+
 __all__ = [
     "BASE_ADDRESS",
     "END_MODEL_ID",
@@ -35,6 +37,7 @@ __all__ = [
     "ModelLayout",
     "Point",
     "PointType",
+    "UnknownPointError",
     "decode_value",
     "encode_value",
     "layout",
@@ -60,6 +63,13 @@ NOT_IMPLEMENTED: dict[str, int] = {
     "bitfield32": 0xFFFFFFFF,
     "string": 0,
 }
+
+
+class UnknownPointError(VoltsenseError, KeyError):
+    """A SunSpec model or point that the map does not have."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,14 +128,14 @@ class ModelLayout:
             if p.name == name:
                 return off
             off += p.size
-        raise KeyError(f"model {self.model_id} has no point {name!r}")
+        raise UnknownPointError(f"model {self.model_id} has no point {name!r}")
 
     def point(self, name: str) -> Point:
         """The point called ``name``."""
         for p in self.points:
             if p.name == name:
                 return p
-        raise KeyError(f"model {self.model_id} has no point {name!r}")
+        raise UnknownPointError(f"model {self.model_id} has no point {name!r}")
 
 
 def _u(name: str, sf: str | None = None, *, w: bool = False) -> Point:
@@ -322,7 +332,7 @@ def layout(model_id: int) -> ModelLayout:
     for m in MODELS:
         if m.model_id == model_id:
             return m
-    raise KeyError(f"no layout for SunSpec model {model_id}")
+    raise UnknownPointError(f"no layout for SunSpec model {model_id}")
 
 
 def encode_value(point: Point, value: int | str | None) -> list[int]:
@@ -333,20 +343,20 @@ def encode_value(point: Point, value: int | str | None) -> list[int]:
     if point.type == "string":
         raw = b"" if value is None else str(value).encode("ascii")
         if len(raw) > 2 * point.size:
-            raise ValueError(f"{point.name}: {value!r} longer than {2 * point.size} bytes")
+            raise InputDataError(f"{point.name}: {value!r} longer than {2 * point.size} bytes")
         raw = raw.ljust(2 * point.size, b"\x00")
         return [int.from_bytes(raw[i : i + 2], "big") for i in range(0, len(raw), 2)]
     raw_int = NOT_IMPLEMENTED[point.type] if value is None else int(value)
     if point.size == 1:
         if point.type in {"int16", "sunssf"}:
             if not -0x8000 <= raw_int <= 0x7FFF and raw_int != 0x8000:
-                raise ValueError(f"{point.name}: {raw_int} out of int16 range")
+                raise InputDataError(f"{point.name}: {raw_int} out of int16 range")
             return [raw_int & 0xFFFF]
         if not 0 <= raw_int <= 0xFFFF:
-            raise ValueError(f"{point.name}: {raw_int} out of uint16 range")
+            raise InputDataError(f"{point.name}: {raw_int} out of uint16 range")
         return [raw_int]
     if not 0 <= raw_int <= 0xFFFFFFFF:
-        raise ValueError(f"{point.name}: {raw_int} out of 32-bit range")
+        raise InputDataError(f"{point.name}: {raw_int} out of 32-bit range")
     return [(raw_int >> 16) & 0xFFFF, raw_int & 0xFFFF]
 
 

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from voltsense.actuation.base import (
+    ActuationError,
     Delivery,
     DeliveryStatus,
     RateLimitedLog,
@@ -319,7 +320,7 @@ class SetpointReceiver:
     def address(self) -> tuple[str, int]:
         """The bound (host, port)."""
         if self._transport is None:
-            raise RuntimeError("SetpointReceiver is not started")
+            raise ActuationError("SetpointReceiver is not started")
         sockname = self._transport.get_extra_info("sockname")
         return str(sockname[0]), int(sockname[1])
 
@@ -568,7 +569,7 @@ class UdpSetpointSender:
 
     def _send(self, setpoints: Sequence[Setpoint]) -> list[asyncio.Future[Delivery]]:
         if self._transport is None:
-            raise RuntimeError("UdpSetpointSender.send called before start()")
+            raise ActuationError("UdpSetpointSender.send called before start()")
         loop = asyncio.get_running_loop()
         futures = []
         for sp in setpoints:
