@@ -165,7 +165,6 @@ def test_cross_key_rules() -> None:
         "control.deadline_s: must not exceed control.period_s",
         "control.xi: 5.0 exceeds 2 x 1 controllable plants",
         "weather.temp_air_min_c: must not exceed",
-        "estimation.slack_regressor: true needs the slack bus 'B01'",
         "control.local.volt_var_v_pu: voltages must increase strictly",
         "control.local.volt_var_q_pu: needs one value per point",
         "control.local.volt_var_q_pu: values must not increase",
@@ -174,6 +173,10 @@ def test_cross_key_rules() -> None:
         "pv[0].q_control: true needs pv[0].controllable = true",
     ):
         assert fragment in joined, fragment
+    assert "slack_regressor" not in joined  # the slack is added to the PMUs instead
+    d = _desl_dict()
+    d["measurement"]["pmu_buses"] = ["B03", "B11"]
+    assert parse_scenario(d).measurement.pmu_buses == ("B01", "B03", "B11")
     d = _desl_dict()
     d["measurement"]["injection_buses"] = ["B03", "B05", "B09"]
     with pytest.raises(ConfigError, match=r"pv\[0\].bus: controllable plant 'PV1' at 'B11'"):

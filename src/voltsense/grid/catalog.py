@@ -8,9 +8,14 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+import pandas as pd
 
 from voltsense.errors import ConfigError
+from voltsense.grid.from_pandapower import ELEMENT_COLUMNS, injection_elements
 from voltsense.grid.network import Network
 
 BUILTIN_NETWORKS: tuple[str, ...] = ("desl-microgrid", "cigre-lv-residential")
@@ -33,8 +38,43 @@ def network_path(network: str, base_dir: str | Path = ".") -> Path:
     return path if path.is_absolute() else Path(base_dir) / path
 
 
+@dataclass(frozen=True, eq=False)
+class NetworkSource:
+    """A network with what its pandapower net carried besides the grid itself.
+
+    Attributes
+    ----------
+    network : Network
+        The grid model.
+    elements : pandas.DataFrame
+        The net's own in-service loads, static generators and storage
+        (:func:`~voltsense.grid.from_pandapower.injection_elements`; empty for DESL).
+    profiles : dict of str to pandas.DataFrame
+        SimBench's ``net.profiles`` (``load``, ``renewables``, ``storage``, ...; each with a
+        ``time`` column), empty when the net has none.
+    """
+
+    network: Network
+    elements: pd.DataFrame
+    profiles: dict[str, pd.DataFrame] = field(default_factory=dict)
+
+
+def _source(net: Any, name: str) -> NetworkSource:
+    network = Network.from_pandapower(net, name=name)
+    elements = injection_elements(
+        net, pandapower_bus=network.pandapower_bus, bus_names=network.bus_names
+    )
+    raw = net.get("profiles", None)
+    profiles = (
+        {str(k): v for k, v in raw.items() if isinstance(v, pd.DataFrame) and len(v)}
+        if isinstance(raw, dict)
+        else {}
+    )
+    return NetworkSource(network=network, elements=elements, profiles=profiles)
+
+
 @functools.lru_cache(maxsize=16)
-def _load_file(path: str, mtime_ns: int) -> Network:
+def _load_file(path: str, mtime_ns: int) -> NetworkSource:
     import pandapower as pp
 
     try:
@@ -44,7 +84,18 @@ def _load_file(path: str, mtime_ns: int) -> Network:
             f"grid.network: {path} is not a pandapower JSON network ({type(exc).__name__}: "
             f"{exc}); write one with pandapower.to_json(net, path)"
         ) from exc
-    return Network.from_pandapower(net, name=Path(path).stem)
+    return _source(net, Path(path).stem)
+
+
+@functools.lru_cache(maxsize=4)
+def _builtin_source(name: str) -> NetworkSource:
+    if name == "cigre-lv-residential":
+        from voltsense.networks import cigre_lv_residential_pandapower
+
+        return _source(cigre_lv_residential_pandapower(), name)
+    return NetworkSource(
+        network=_builtin(name)(), elements=pd.DataFrame(columns=list(ELEMENT_COLUMNS))
+    )
 
 
 def load_network(network: str, base_dir: str | Path = ".") -> Network:
@@ -58,6 +109,19 @@ def load_network(network: str, base_dir: str | Path = ".") -> Network:
     """
     if is_builtin(network):
         return _builtin(network)()
+    return network_source(network, base_dir).network
+
+
+def network_source(network: str, base_dir: str | Path = ".") -> NetworkSource:
+    """The network a scenario names with the net's own elements and SimBench profiles.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`load_network`.
+    """
+    if is_builtin(network):
+        return _builtin_source(network)
     path = network_path(network, base_dir)
     if path.suffix.lower() != ".json" or not path.is_file():
         raise ConfigError(

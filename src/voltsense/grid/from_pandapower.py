@@ -428,3 +428,56 @@ def import_pandapower(net: Any) -> ImportedNetwork:
             columns=["name", "from_bus", "to_bus", "r_ohm", "x_ohm", "b_s", "max_i_a"],
         ),
     )
+
+
+#: Columns of :func:`injection_elements`.
+ELEMENT_COLUMNS = ("table", "element", "name", "bus", "p_kw", "q_kvar", "sn_kva", "profile", "type")
+
+
+def injection_elements(
+    net: Any, *, pandapower_bus: dict[int, int], bus_names: tuple[str, ...]
+) -> pd.DataFrame:
+    """The net's own in-service loads, static generators and storage, one row each.
+
+    Columns: ``table`` (``load``, ``sgen``, ``storage``), ``element`` (pandapower index),
+    ``name`` (the element's name, or ``"<table> <index>"`` when it has none or shares it),
+    ``bus`` (the voltsense bus name after switch fusion), ``p_kw`` and ``q_kvar`` (generator
+    sign, ``scaling`` applied: a load of ``p_mw = 0.008`` is ``p_kw = -8``), ``sn_kva``
+    (``sn_mva`` times scaling [kVA], NaN when absent), ``profile`` (the
+    SimBench profile name, ``""`` when absent) and ``type`` (pandapower's ``type``, ``""``).
+    Elements out of service or at an out-of-service bus are left out, as pandapower does.
+    ``pandapower_bus`` and ``bus_names`` are those of the :class:`Network` built from ``net``.
+    """
+    rows: list[dict[str, Any]] = []
+    for table, sign in (("load", -1.0), ("sgen", 1.0), ("storage", -1.0)):
+        if table not in net or not len(net[table]):
+            continue
+        el = _in_service(net[table])
+        el = el[el["bus"].isin(list(pandapower_bus))]
+        if not len(el):
+            continue
+        scaling = _as_float(el, "scaling", 1.0)
+        p = el["p_mw"].to_numpy(dtype=float) * scaling * 1000.0 * sign
+        q = _as_float(el, "q_mvar", 0.0) * scaling * 1000.0 * sign
+        sn = _as_float(el, "sn_mva", np.nan) * scaling * 1000.0
+        raw = el["name"] if "name" in el else pd.Series([None] * len(el), index=el.index)
+        counts = raw.value_counts(dropna=True)
+        profile = el["profile"] if "profile" in el else pd.Series([""] * len(el), index=el.index)
+        kind = el["type"] if "type" in el else pd.Series([""] * len(el), index=el.index)
+        for k, idx in enumerate(el.index):
+            name = raw.loc[idx]
+            good = isinstance(name, str) and name.strip() and counts.get(name, 0) == 1
+            rows.append(
+                {
+                    "table": table,
+                    "element": int(idx),
+                    "name": str(name) if good else f"{table} {int(idx)}",
+                    "bus": bus_names[pandapower_bus[int(el.at[idx, "bus"])]],
+                    "p_kw": float(p[k]),
+                    "q_kvar": float(q[k]),
+                    "sn_kva": float(sn[k]),
+                    "profile": str(profile.loc[idx]) if isinstance(profile.loc[idx], str) else "",
+                    "type": str(kind.loc[idx]) if isinstance(kind.loc[idx], str) else "",
+                }
+            )
+    return pd.DataFrame(rows, columns=list(ELEMENT_COLUMNS))

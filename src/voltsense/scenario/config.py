@@ -118,9 +118,7 @@ class GridSettings:
         lo=0,
         hi=1,
     )
-    profile_tau_s: float = _key(
-        60.0, "correlation time of that fluctuation", lo=1, unit="s"
-    )
+    profile_tau_s: float = _key(60.0, "correlation time of that fluctuation", lo=1, unit="s")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -358,7 +356,9 @@ class MeasurementSettings:
     """``[measurement]``: what the controller sees, and how wrong it is."""
 
     pmu_buses: tuple[str, ...] = _key(
-        (), "buses whose voltage phasor a PMU reports (slack included); [] = every bus"
+        (),
+        "buses whose voltage phasor a PMU reports; [] = every bus; the slack is always "
+        "measured (added first when missing)",
     )
     injection_buses: tuple[str, ...] = _key(
         (), "buses whose P, Q are measured; [] = every bus with a PV plant, load or prosumer"

@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from voltsense.errors import ConfigError, InputDataError
 from voltsense.scenario.config import NETWORK_BUSES, PVPlantSettings, Scenario
+from voltsense.scenario.elements import element_injections
 from voltsense.scenario.inputs import read_series
 from voltsense.scenario.profiles import (
     load_profile,
@@ -65,7 +66,9 @@ class DaySeries:
         Column order of ``p_kw`` and ``q_kvar``: the network's buses, the slack first.
     p_kw, q_kvar : array (T, n_bus)
         Uncontrollable injections at each bus, generator sign [kW], [kvar]: loads,
-        prosumers and non-controllable PV plants; zero where there is nothing.
+        prosumers, non-controllable PV plants and the pandapower net's own loads, non-PV
+        generators and storage (``grid.loads``, ``grid.sgens``, ``grid.storage``,
+        ``grid.profiles``); zero where there is nothing.
     vm_slack_pu : array (T,)
         Slack voltage magnitude [pu].
     ghi : array (T,)
@@ -248,6 +251,10 @@ def build_series(
         prof = prosumer_profile(hours_full, stream(seed, key, "prosumer", pro.name), pro)
         p[:, pos[pro.bus]] += prof.p_kw[window]
         q[:, pos[pro.bus]] += prof.q_kvar[window]
+    # The pandapower net's own loads, non-PV generators and storage (grid.loads, ...).
+    p_net, q_net = element_injections(scenario, date, bus_names=names, window=window)
+    p += p_net
+    q += q_net
 
     mpp = plant_mpp(
         ghi,

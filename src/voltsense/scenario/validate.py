@@ -10,7 +10,9 @@ from pathlib import Path
 from typing import Any
 
 from voltsense.errors import ConfigError
+from voltsense.grid.catalog import is_builtin
 from voltsense.scenario.config import Scenario
+from voltsense.scenario.elements import check_profiles, network_plants, scenario_source
 from voltsense.scenario.overrides import apply_override, deepcopy_plain
 from voltsense.scenario.schema import parse_table
 
@@ -27,14 +29,35 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
     bus_set = set(buses)
     slack = buses[0]
     allowed_buses = ", ".join(buses)
+    first_unknown: list[str] = []
+    if not skip_buses and is_builtin(s.grid.network):
+        # Built-in nets carry no sgens and no SimBench profiles (CIGRE's loads are read at
+        # build time): nothing to load here, so validating stays cheap.
+        check_profiles(s, None, problems)
+    elif not skip_buses:
+        # The net's own sgens become plants (grid.sgens = "pv"); profiles must fit the net.
+        try:
+            source = scenario_source(s)
+        except ConfigError as exc:
+            problems.extend(exc.problems)
+        else:
+            extra = network_plants(s, source)
+            if extra:
+                s = dataclasses.replace(s, pv=(*s.pv, *extra))
+            check_profiles(s, source, problems)
 
     def check_bus(key: str, bus: str, *, not_slack: bool = False) -> None:
         if skip_buses:
             return
         if bus not in bus_set:
+            # The allowed buses once, in the first such problem; the others point there.
+            if first_unknown:
+                allowed = f"the buses listed under {first_unknown[0]}"
+            else:
+                allowed = allowed_buses
+                first_unknown.append(key)
             problems.append(
-                f"{key}: unknown bus {bus!r} of network {s.grid.network!r}; "
-                f"allowed: {allowed_buses}"
+                f"{key}: unknown bus {bus!r} of network {s.grid.network!r}; allowed: {allowed}"
             )
         elif not_slack and bus == slack:
             problems.append(f"{key}: {bus!r} is the slack bus; allowed: any other bus")
@@ -126,6 +149,11 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
     # measurement
     m = s.measurement
     pmu = m.pmu_buses or buses
+    if not skip_buses and slack not in pmu:
+        # The slack is always measured (the loop's reference and, with
+        # estimation.slack_regressor, a regressor); on a net whose slack is the MV side of
+        # the substation, that PMU stands for the substation's MV voltage measurement.
+        pmu = (slack, *pmu)
     device_buses = {bus for _, _, bus in devices}
     injection_default = tuple(b for b in buses if b in device_buses)
     inj = m.injection_buses or injection_default
@@ -180,11 +208,6 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
     if e.tau_min >= e.tau_max:
         problems.append(
             f"estimation.tau_min: must be below estimation.tau_max ({e.tau_min} >= {e.tau_max})"
-        )
-    if not skip_buses and e.slack_regressor and slack not in pmu:
-        problems.append(
-            f"estimation.slack_regressor: true needs the slack bus {slack!r} in "
-            "measurement.pmu_buses"
         )
     # inputs
     for name in ("weather", "injections", "slack"):

@@ -1,0 +1,346 @@
+"""The pandapower net's own loads, static generators and storage as scenario inputs.
+
+A pandapower net brings its loads (``net.load``), static generators (``net.sgen``) and storage
+(``net.storage``); they are part of the scenario unless ``[grid]`` says otherwise
+(``grid.loads``, ``grid.sgens``, ``grid.storage``). Their ``p_mw``/``q_mvar`` times
+``scaling`` are driven over the day by ``grid.profiles``:
+
+* ``"constant"``: the net's values all day;
+* ``"simbench"``: the net's SimBench profiles (``net.profiles``, kept by
+  ``pandapower.to_json``): each element's ``profile`` column names its multiplier series
+  (``<profile>_pload``/``<profile>_qload`` for loads, ``<profile>`` for generators and
+  storage), read on the site's local clock (``site.timezone``) on the same month and day of
+  the profile year (2016 for SimBench), so any date of a year can be simulated;
+* a CSV/Parquet file with a ``timestamp`` column (naive = UTC, like every voltsense input) and
+  columns ``<table>.<name>`` or ``<table>.<index>`` of multipliers (``load.LV1.101 Load 1``,
+  ``sgen.3``), at any resolution.
+
+Profiles are interpolated linearly to 1 s between their samples. Loads then get a seeded
+fluctuation, ``(1 + x(t))`` with ``x`` an Ornstein-Uhlenbeck process (relative std
+``grid.profile_variability``, correlation time ``grid.profile_tau_s``) pinned to 0 at the
+profile's own samples: at a sample instant the load is exactly the profile's value (which is
+what pandapower's ``run_timeseries`` would solve), in between it moves second by second as
+real loads do. Elements the profile does not cover stay constant, and are named in a warning.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from voltsense.errors import ConfigError, InputDataError
+from voltsense.grid.catalog import NetworkSource, network_source
+from voltsense.scenario.config import PVPlantSettings, Scenario
+from voltsense.scenario.profiles import ou_process, stream
+
+__all__ = [
+    "element_injections",
+    "is_pv_sgen",
+    "network_plants",
+    "profiled_elements",
+    "scenario_source",
+]
+
+log = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+#: sgen ``type`` values taken as PV: SimBench's ``PV`` and pandapower's connection defaults.
+_PV_TYPES = ("", "pv", "wye", "delta")
+SIMBENCH_TIME_FORMAT = "%d.%m.%Y %H:%M"
+
+
+def scenario_source(scenario: Scenario) -> NetworkSource:
+    """The scenario network with its net's elements and profiles (cached per file)."""
+    return network_source(scenario.grid.network, scenario.base_dir)
+
+
+def is_pv_sgen(kind: str) -> bool:
+    """Whether an sgen of pandapower ``type`` ``kind`` is a PV plant (``PV``, none, wye...)."""
+    k = kind.strip().lower()
+    return k in _PV_TYPES or "pv" in k
+
+
+def network_plants(scenario: Scenario, source: NetworkSource) -> tuple[PVPlantSettings, ...]:
+    """The PV plants made from the net's sgens (``grid.sgens = "pv"``) not already in ``[[pv]]``.
+
+    A ``[[pv]]`` entry with the name of an sgen replaces it (that is how one of the net's
+    plants is made controllable, resized or given another orientation).
+    """
+    if scenario.grid.sgens != "pv" or not len(source.elements):
+        return ()
+    named = {p.name for p in scenario.pv}
+    el = source.elements
+    out = []
+    skipped = []
+    for row in el[el["table"] == "sgen"].itertuples(index=False):
+        if not is_pv_sgen(str(row.type)) or row.name in named:
+            continue
+        kwp = float(row.p_kw)
+        if not kwp > 0:
+            skipped.append(str(row.name))
+            continue
+        s_kva = float(row.sn_kva) if np.isfinite(row.sn_kva) and row.sn_kva > 0 else kwp
+        out.append(
+            PVPlantSettings(
+                name=str(row.name),
+                bus=str(row.bus),
+                kwp=kwp,
+                s_kva=s_kva,
+                controllable=scenario.grid.sgen_controllable,
+            )
+        )
+    if skipped:
+        log.warning(
+            "grid.sgens = 'pv': sgen(s) with p_mw <= 0 are no plant and are left out: %s",
+            ", ".join(skipped),
+        )
+    return tuple(out)
+
+
+def profiled_elements(scenario: Scenario, source: NetworkSource) -> pd.DataFrame:
+    """The net's elements simulated as injections (not plants), by the ``[grid]`` choices."""
+    el = source.elements
+    if not len(el):
+        return el
+    g = scenario.grid
+    keep = np.zeros(len(el), dtype=bool)
+    table = el["table"].to_numpy()
+    if g.loads == "network":
+        keep |= table == "load"
+    if g.storage == "network":
+        keep |= table == "storage"
+    if g.sgens == "injection":
+        keep |= table == "sgen"
+    elif g.sgens == "pv":
+        keep |= (table == "sgen") & ~el["type"].map(lambda k: is_pv_sgen(str(k))).to_numpy()
+    return el[keep].reset_index(drop=True)
+
+
+def check_profiles(scenario: Scenario, source: NetworkSource | None, problems: list[str]) -> None:
+    """Validation of ``grid.profiles`` against the network (``None``: a built-in one)."""
+    prof = scenario.grid.profiles
+    if prof in ("constant", ""):
+        return
+    if prof == "simbench":
+        if source is None or not source.profiles:
+            problems.append(
+                f"grid.profiles: 'simbench' needs a SimBench net with its profiles "
+                f"(net.profiles), and grid.network {scenario.grid.network!r} has none; "
+                "allowed: 'constant', 'simbench' (SimBench nets), or a CSV/Parquet file"
+            )
+        return
+    path = scenario.resolve_input(prof)
+    if not path.is_file():
+        problems.append(
+            f"grid.profiles: {prof!r} is not 'constant', 'simbench' or an existing file "
+            f"({path} does not exist); allowed: 'constant', 'simbench', or a CSV/Parquet file"
+        )
+    elif path.suffix.lower() not in (".csv", ".parquet", ".pq"):
+        problems.append(f"grid.profiles: {prof!r} must be .csv or .parquet")
+
+
+# ----------------------------------------------------------------------------------------
+# Profiles: sample times and multipliers per element
+# ----------------------------------------------------------------------------------------
+
+
+def _simbench_samples(
+    scenario: Scenario,
+    source: NetworkSource,
+    el: pd.DataFrame,
+    date: dt.date,
+) -> tuple[FloatArray, dict[int, tuple[FloatArray, FloatArray]], list[str]]:
+    """Sample times (seconds after 00:00 UTC of ``date``) and (p, q) multipliers per row."""
+    tables = {"load": "load", "sgen": "renewables", "storage": "storage"}
+    out: dict[int, tuple[FloatArray, FloatArray]] = {}
+    missing: list[str] = []
+    seconds: FloatArray | None = None
+    for k, row in enumerate(el.itertuples(index=False)):
+        frames = [source.profiles.get(tables[str(row.table)])]
+        if row.table == "sgen":
+            frames.append(source.profiles.get("powerplants"))
+        found = None
+        for frame in frames:
+            if frame is None or not row.profile:
+                continue
+            if row.table == "load":
+                pc, qc = f"{row.profile}_pload", f"{row.profile}_qload"
+                if pc in frame:
+                    found = (frame, pc, qc if qc in frame else pc)
+            elif row.profile in frame:
+                found = (frame, str(row.profile), str(row.profile))
+            if found:
+                break
+        if found is None:
+            missing.append(f"{row.table} {row.name!r} (profile {row.profile!r})")
+            continue
+        frame, pc, qc = found
+        if seconds is None:
+            seconds = _simbench_seconds(frame, scenario, date)
+        out[k] = (
+            frame[pc].to_numpy(dtype=float),
+            frame[qc].to_numpy(dtype=float),
+        )
+    return (np.zeros(0) if seconds is None else seconds), out, missing
+
+
+def _simbench_seconds(frame: pd.DataFrame, scenario: Scenario, date: dt.date) -> FloatArray:
+    """SimBench's local ``time`` stamps as seconds after 00:00 UTC of ``date``.
+
+    The profile year's same month and day stands for ``date`` (29 February becomes the 28th
+    in a non-leap profile year); the stamps are local clock times of ``site.timezone``.
+    """
+    if "time" not in frame:
+        raise InputDataError("SimBench profiles: no 'time' column in net.profiles")
+    stamps = pd.to_datetime(frame["time"], format=SIMBENCH_TIME_FORMAT, errors="coerce")
+    if stamps.isna().all():
+        stamps = pd.to_datetime(frame["time"], errors="coerce")
+    year = int(stamps.dropna().iloc[0].year)
+    day = date.day
+    if (
+        date.month == 2
+        and date.day == 29
+        and not pd.Timestamp(year=year, month=1, day=1).is_leap_year
+    ):
+        day = 28
+    local_midnight = pd.Timestamp(year=year, month=date.month, day=day)
+    # Local clock of the simulated date: its UTC midnight expressed in the site's zone.
+    utc0 = pd.Timestamp(date.isoformat(), tz="UTC")
+    offset_s = utc0.tz_convert(scenario.site.timezone).utcoffset().total_seconds()
+    rel = (stamps - local_midnight).dt.total_seconds().to_numpy(dtype=float)
+    return rel - offset_s
+
+
+def _file_samples(
+    scenario: Scenario, el: pd.DataFrame, date: dt.date
+) -> tuple[FloatArray, dict[int, tuple[FloatArray, FloatArray]], list[str]]:
+    from voltsense.scenario.inputs import _read_frame, _timestamps
+
+    path = scenario.resolve_input(scenario.grid.profiles)
+    frame = _read_frame(Path(path))
+    stamps = _timestamps(frame, Path(path))
+    good = ~stamps.isna()
+    frame = frame[np.asarray(good)]
+    stamps = stamps[np.asarray(good)]
+    order = np.argsort(stamps.asi8, kind="stable")
+    frame, stamps = frame.iloc[order], stamps[order]
+    utc0 = pd.Timestamp(date.isoformat(), tz="UTC")
+    seconds = (stamps - utc0).total_seconds().to_numpy(dtype=float)
+    columns = {str(c): c for c in frame.columns}
+    out: dict[int, tuple[FloatArray, FloatArray]] = {}
+    missing: list[str] = []
+    used: set[str] = set()
+    for k, row in enumerate(el.itertuples(index=False)):
+        col = None
+        for key in (f"{row.table}.{row.name}", f"{row.table}.{row.element}"):
+            if key in columns:
+                col = key
+                break
+        if col is None:
+            missing.append(f"{row.table} {row.name!r}")
+            continue
+        used.add(col)
+        values = pd.to_numeric(frame[columns[col]], errors="coerce").to_numpy(dtype=float)
+        ok = np.isfinite(values)
+        if not ok.any():
+            raise InputDataError(f"{path}: column {col!r} has no usable value")
+        filled = np.interp(seconds, seconds[ok], values[ok])
+        out[k] = (filled, filled)
+    unknown = sorted(c for c in columns if c != "timestamp" and c not in used and "." in c)
+    if unknown:
+        log.warning("%s: column(s) matching no element of the net: %s", path, ", ".join(unknown))
+    return seconds, out, missing
+
+
+def _cover(seconds: FloatArray, t: FloatArray, where: str) -> None:
+    if seconds.size == 0:
+        return
+    if t[0] < seconds[0] - 1e-9 or t[-1] > seconds[-1] + 7200.0:
+        raise InputDataError(
+            f"{where}: the profiles cover {seconds[0]:.0f} s to {seconds[-1]:.0f} s around the "
+            f"day, the window needs {t[0]:.0f} s to {t[-1]:.0f} s"
+        )
+
+
+def element_injections(
+    scenario: Scenario,
+    date: dt.date,
+    *,
+    bus_names: Sequence[str],
+    window: slice,
+    source: NetworkSource | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """The net's profiled elements at 1 s for the ``window`` of ``date``, per bus.
+
+    Returns
+    -------
+    (p_kw, q_kvar) : arrays (T, n_bus), generator sign, in ``bus_names`` order.
+    """
+    src = source if source is not None else scenario_source(scenario)
+    names = tuple(bus_names)
+    n_full = 86400
+    t_full = np.arange(n_full, dtype=float)
+    t = t_full[window]
+    p = np.zeros((len(t), len(names)))
+    q = np.zeros_like(p)
+    el = profiled_elements(scenario, src)
+    if not len(el):
+        return p, q
+    pos = {b: k for k, b in enumerate(names)}
+    unknown = sorted(set(el["bus"]) - set(pos))
+    if unknown:
+        raise ConfigError(
+            f"the net's elements are at bus(es) {', '.join(map(repr, unknown))}, not in the "
+            "bus names given",
+            source=scenario.source,
+        )
+    g = scenario.grid
+    if g.profiles == "simbench":
+        seconds, mult, missing = _simbench_samples(scenario, src, el, date)
+        where = f"SimBench profiles of {g.network}"
+    elif g.profiles in ("constant", ""):
+        seconds, mult, missing = np.zeros(0), {}, []
+        where = ""
+    else:
+        seconds, mult, missing = _file_samples(scenario, el, date)
+        where = str(scenario.resolve_input(g.profiles))
+    if mult:
+        _cover(seconds, t, where)
+    if missing:
+        log.warning(
+            "grid.profiles = %r: no profile for %d element(s), kept constant: %s",
+            g.profiles,
+            len(missing),
+            ", ".join(missing[:20]) + (" ..." if len(missing) > 20 else ""),
+        )
+    # The profile's sample instants inside the day, where the fluctuation is pinned to 0.
+    pins = seconds[(seconds >= 0) & (seconds < n_full)] if seconds.size else seconds
+    pin_idx = np.unique(np.round(pins).astype(np.int64)) if pins.size else np.zeros(0, np.int64)
+    key = date.isoformat()
+    for k, row in enumerate(el.itertuples(index=False)):
+        if k in mult:
+            mp = np.interp(t, seconds, mult[k][0])
+            mq = np.interp(t, seconds, mult[k][1])
+        else:
+            mp = mq = np.ones(len(t))
+        if row.table == "load" and g.profile_variability > 0:
+            x = ou_process(
+                n_full,
+                stream(scenario.seed, key, "net-element", f"{row.table}:{row.element}"),
+                sigma=g.profile_variability,
+                tau_s=g.profile_tau_s,
+            )
+            if pin_idx.size:
+                x = x - np.interp(t_full, pin_idx.astype(float), x[pin_idx])
+            factor = 1.0 + x[window]
+            mp, mq = mp * factor, mq * factor
+        b = pos[str(row.bus)]
+        p[:, b] += float(row.p_kw) * mp
+        q[:, b] += float(row.q_kvar) * mq
+    return p, q
