@@ -49,6 +49,10 @@ def last_valid(values: ArrayLike, *, average_s: int = 1) -> FloatArray:
     if average_s < 1:
         raise InputDataError(f"average_s must be >= 1, got {average_s}")
     x = np.asarray(values, dtype=float)
+    if average_s == 1 and x.ndim in (1, 2) and x.shape[0] and np.isfinite(x[-1]).all():
+        # the common case, once or twice per cycle: the last row itself (what the general
+        # path below gives, total / 1)
+        return x[-1] if x.ndim == 1 else x[-1].copy()
     one = x.ndim == 1
     if one:
         x = x[:, None]
