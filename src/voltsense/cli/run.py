@@ -96,6 +96,12 @@ def register(subparsers: Any) -> None:
         help="resume from the log's checkpoint but seed the estimator again (the way out "
         "of a checkpoint refused as implausible)",
     )
+    parser.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no line per cycle on stderr (time, max voltage, setpoints, status, fallbacks)",
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="log connections too")
     parser.set_defaults(func=run)
 
@@ -120,9 +126,36 @@ def run(args: argparse.Namespace) -> int:
         reset_estimator=args.reset_estimator,
         seed_file=args.seed,
     )
+    if not args.quiet:
+        runner.on_cycle = cycle_line
     counters = asyncio.run(_run(runner, args.duration, dashboard=args.dashboard))
     print(json.dumps(counters), flush=True)
     return 0
+
+
+def format_cycle(runner: Any, rec: Any) -> str:
+    """One short line about a cycle: UTC time, cycle number, the highest measured voltage,
+    the setpoints, the status and the fallbacks so far."""
+    import datetime as dt
+    import math
+
+    when = dt.datetime.fromtimestamp(rec.second, dt.UTC).strftime("%H:%M:%S")
+    vmax = runner.last_vm_max_pu
+    parts = [
+        f"{name} {'no cap' if not math.isfinite(p) else f'{p:.2f} kW'} {q:+.2f} kvar"
+        for name, p, q in zip(runner._plant_names, rec.p_kw, rec.q_kvar, strict=True)
+    ]
+    status = f"fallback ({rec.reason})" if rec.fallback else str(rec.status)
+    return (
+        f"voltsense run: {when} cycle {runner.loop.counters.cycles}: max |V| "
+        f"{'-' if math.isnan(vmax) else f'{vmax:.4f} pu'}; {'; '.join(parts)}; {status}; "
+        f"fallbacks {runner.loop.counters.fallbacks}"
+    )
+
+
+def cycle_line(runner: Any, rec: Any) -> None:
+    """Print :func:`format_cycle` on stderr (stdout keeps the one JSON line)."""
+    print(format_cycle(runner, rec), file=sys.stderr, flush=True)
 
 
 async def _run(runner: Any, duration: float | None, *, dashboard: str | None) -> dict[str, Any]:

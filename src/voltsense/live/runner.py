@@ -220,6 +220,10 @@ class Runner:
             )
             self._use_seed(self.seed)
         self._seed_estimator = self.loop.estimator.state()
+        #: ``on_cycle(runner, record)`` after every cycle (``run`` prints a line from it).
+        self.on_cycle: Callable[[Runner, CycleRecord], None] | None = None
+        #: Highest |V| [pu] of the newest row (NaN before the first).
+        self.last_vm_max_pu = math.nan
         self._estimates_rejected = 0
         self._checkpoints_refused = 0
         self._last_half_widths: FloatArray | None = None
@@ -465,6 +469,8 @@ class Runner:
             )
             if self._warn.log(logging.WARNING, "step", "%s", message):
                 self._event(self._now(), "warning", message, source="run", data={"buses": buses})
+        finite = vm_pu[np.isfinite(vm_pu)]
+        self.last_vm_max_pu = float(finite.max()) if finite.size else math.nan
         ghi, temp_air, twin_s = self._weather(row.soc)
         self.loop.ingest(row.soc, vm_pu, p_kw, q_kvar, ghi, temp_air)
         self._rows += 1
@@ -575,6 +581,11 @@ class Runner:
         except Exception:  # a logging failure must not stop control; counted, retried
             self._log_errors += 1
             log.exception("logging cycle %s failed", second)
+        if self.on_cycle is not None:
+            try:
+                self.on_cycle(self, rec)
+            except Exception:  # an observer must not stop control
+                log.exception("the on_cycle callback failed")
 
     def _guarded_cycle(self, second: int, *, triggered: TriggerReason = "") -> CycleRecord:
         """The loop's cycle, rolled back if it left implausible estimates behind.
