@@ -15,7 +15,7 @@ from voltsense.control import CONTROLLER_NAMES
 from voltsense.simulation.result import OUTPUTS
 
 EPILOG = """\
-outputs in --out (--outputs full): metrics.json (DESIGN section 5 keys), details.json,
+outputs in --out (--outputs full): metrics.json (keys in docs/simulation.md), details.json,
 timeseries.parquet (1 s: true voltages with and without control, uncontrollable injections,
 MPP, delivery and setpoints, estimates with half-widths, true coefficients),
 measurements.parquet (what the sensors reported, in the estimate input format),

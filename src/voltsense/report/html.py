@@ -23,11 +23,13 @@ PAPER_TABLE_II = {
 }
 
 STYLE = """
-body { font-family: system-ui, sans-serif; max-width: 1050px; margin: 2em auto; color: #222; }
+body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em;
+       color: #222; }
 h1 { font-size: 1.6em; } h2 { margin-top: 1.6em; border-bottom: 1px solid #ddd; }
-table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.85em; display: block;
-        overflow-x: auto; }
-th, td { border: 1px solid #ccc; padding: 3px 8px; text-align: right; }
+.scroll { overflow-x: auto; max-width: 100%; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.82em; }
+th { white-space: normal; max-width: 9em; vertical-align: bottom; }
+th, td { border: 1px solid #ccc; padding: 3px 6px; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
 img { max-width: 100%; border: 1px solid #eee; margin: 0.4em 0; }
 pre { background: #f6f6f6; padding: 0.8em; overflow-x: auto; font-size: 0.8em; max-height: 28em; }
@@ -40,33 +42,74 @@ def _img(path: Path) -> str:
     return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
 
 
+#: Human headers for the metric keys the tables show (units in brackets).
+HEADERS = {
+    "controller": "controller",
+    "max_pu": "max |v| [pu]",
+    "min_pu": "min |v| [pu]",
+    "seconds_above_max": "time above v_max [s]",
+    "seconds_below_min": "time below v_min [s]",
+    "violation_pu_s": "violation [pu·s]",
+    "available_kwh": "available PV [kWh]",
+    "delivered_kwh": "delivered PV [kWh]",
+    "curtailed_kwh": "curtailed PV [kWh]",
+    "curtailed_share": "curtailed share",
+    "cycles": "cycles",
+    "cycle_ms_mean": "cycle mean [ms]",
+    "cycle_ms_p50": "cycle p50 [ms]",
+    "cycle_ms_p99": "cycle p99 [ms]",
+    "cycle_ms_max": "cycle max [ms]",
+    "fallbacks": "fallbacks",
+    "wall_s": "wall time [s]",
+    "triggered_cycles": "triggered cycles",
+}
+
+
+def human_headers(frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` with the metric keys as readable headers (unknown ones made readable)."""
+    return frame.rename(columns=lambda c: HEADERS.get(str(c), str(c).replace("_", " ")))
+
+
 def _table(frame: pd.DataFrame, *, floatfmt: str = "{:.5g}") -> str:
-    return frame.to_html(border=0, float_format=floatfmt.format, na_rep="–")
+    body = human_headers(frame).to_html(border=0, float_format=floatfmt.format, na_rep="–")
+    return f"<div class='scroll'>{body}</div>"
 
 
 def estimation_table(result: SimulationResult) -> pd.DataFrame:
-    """The paper's Table II form for the paper's four coefficients (and the paper's values)."""
+    """The paper's Table II form for the report's coefficients.
+
+    On DESL the paper's four, beside the paper's values; on any network the controllable
+    plants' own coefficients (:func:`~voltsense.report.figures.report_coefficients`).
+    """
+    from voltsense.report.figures import report_coefficients
+
     rows = []
     est = result.metrics.get("estimation", {})
-    for bus, wrt in PAPER_COEFFICIENTS:
-        name = coefficient_name("p", bus, wrt)
+    paper_names = {coefficient_name("p", b, w) for b, w in PAPER_COEFFICIENTS}
+    names = report_coefficients(result) or [n for n in paper_names if n in est]
+    with_paper = any(n in paper_names for n in names)
+    for name in names:
         if name not in est:
             continue
         m = est[name]
-        paper = PAPER_TABLE_II.get(name, (float("nan"),) * 4)
-        rows.append(
-            {
-                "coefficient": name,
-                "RMSE": m["rmse"],
-                "PICP": m["picp"],
-                "CWC": m["cwc"],
-                "PINAW": m["pinaw"],
-                "paper RMSE": paper[0],
-                "paper PICP": paper[1],
-                "paper CWC": paper[2],
-                "paper PINAW": paper[3],
-            }
-        )
+        row = {
+            "coefficient": name,
+            "RMSE": m["rmse"],
+            "PICP": m["picp"],
+            "CWC": m["cwc"],
+            "PINAW": m["pinaw"],
+        }
+        if with_paper:
+            paper = PAPER_TABLE_II.get(name, (float("nan"),) * 4)
+            row.update(
+                {
+                    "paper RMSE": paper[0],
+                    "paper PICP": paper[1],
+                    "paper CWC": paper[2],
+                    "paper PINAW": paper[3],
+                }
+            )
+        rows.append(row)
     return pd.DataFrame(rows).set_index("coefficient") if rows else pd.DataFrame()
 
 
@@ -116,8 +159,12 @@ def write_report(
     if len(table):
         parts += [
             "<h2>Estimation (paper Table II form)</h2>",
-            "<p class='note'>RMSE = ‖X_true − X̂‖/‖X_true‖ over the cycles; PICP, PINAW, CWC as "
-            "in DESIGN section 2 (α = 0.99, ν = 50). Paper columns: the real microgrid.</p>",
+            "<p class='note'>RMSE = ‖X_true − X̂‖/‖X_true‖ over the cycles; PICP: share of "
+            "cycles whose interval holds the true value; PINAW: mean interval width over the "
+            "largest |X_true|; CWC = PINAW·(1 + η e^{−ν(PICP − α)}), η = 1 if PICP &lt; α "
+            "(α = 0.99, ν = 50; Khosravi et al. 2013). Paper columns, where shown: the real "
+            "microgrid. Coefficients are in pu/kW (Kp) and pu/kvar (Kq) in the figures and "
+            "in coefficients.parquet.</p>",
             _table(table),
         ]
     parts.append("<h2>Figures</h2>")

@@ -118,7 +118,7 @@ class SimulationResult:
         Long form, one row per cycle and reported coefficient: ``timestamp, name, kind, bus,
         wrt_bus, coef, half_width, true``.
     metrics : dict
-        The content of ``metrics.json``: exactly the keys of DESIGN section 5.
+        The content of ``metrics.json``: exactly the keys listed in docs/simulation.md ("Outputs").
     details : dict
         Everything else worth keeping (``details.json``): fallback reasons, cycles in which
         the controller's voltage slack was needed, counters, the measured buses.
