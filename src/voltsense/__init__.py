@@ -21,14 +21,27 @@ from voltsense.grid import Network, PowerFlowResult, Sensitivities
 
 if TYPE_CHECKING:
     from voltsense import networks
+    from voltsense.scenario import load_scenario
+    from voltsense.simulation.engine import prepare, simulate
+    from voltsense.simulation.result import SimulationResult
+
+#: Names loaded on first use (pandapower, pvlib and the controllers take seconds to import).
+_LAZY = {
+    "networks": ("voltsense.networks", None),
+    "simulate": ("voltsense.simulation.engine", "simulate"),
+    "prepare": ("voltsense.simulation.engine", "prepare"),
+    "load_scenario": ("voltsense.scenario", "load_scenario"),
+    "SimulationResult": ("voltsense.simulation.result", "SimulationResult"),
+}
 
 
 def __getattr__(name: str) -> Any:
-    # ``voltsense.networks`` imports pandapower (seconds): load it on first use only.
-    if name == "networks":
+    if name in _LAZY:
         import importlib
 
-        return importlib.import_module("voltsense.networks")
+        module_name, attribute = _LAZY[name]
+        module = importlib.import_module(module_name)
+        return module if attribute is None else getattr(module, attribute)
     raise AttributeError(f"module 'voltsense' has no attribute {name!r}")
 
 
@@ -40,8 +53,12 @@ __all__ = [
     "PowerFlowResult",
     "ProtocolError",
     "Sensitivities",
+    "SimulationResult",
     "SolverError",
     "VoltsenseError",
     "__version__",
+    "load_scenario",
     "networks",
+    "prepare",
+    "simulate",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal, get_args
 
 import numpy as np
@@ -85,7 +86,7 @@ def coefficient_frame(
     )
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class SimulationResult:
     """Everything a simulated day produced. Arrays are time-first, 1 s per row.
 
@@ -241,3 +242,74 @@ class SimulationResult:
             wide.columns = [f"{value}.{name}" for value, name in wide.columns]
             frame = frame.join(wide.reindex(frame.index, method="ffill"))
         return frame
+
+    # -- reading a result in Python (issue 14) ---------------------------------------------
+
+    def __repr__(self) -> str:
+        v = self.metrics.get("voltage", {})
+        c = self.metrics.get("curtailment", {})
+        hours = len(self.index) / 3600.0
+        return (
+            f"SimulationResult({self.scenario_name!r}, controller={self.controller!r}, "
+            f"{hours:.3g} h from {self.index[0]:%Y-%m-%d %H:%M} UTC, {len(self.bus_names)} "
+            f"buses, {len(self.plant_names)} plants; max {v.get('max_pu', float('nan')):.4f} "
+            f"pu, {v.get('seconds_above_max', float('nan')):.0f} s above "
+            f"{self.v_max_pu:g} pu, curtailed {c.get('curtailed_kwh', float('nan')):.3g} kWh)"
+        )
+
+    def summary(self) -> pd.DataFrame:
+        """The headline numbers with and without control, one row per metric.
+
+        Columns ``with control`` and ``without control`` (curtailment and timing only in
+        the first), units in the metric names (``_pu``, ``_s``, ``_kwh``, ``_ms``).
+        """
+        m = self.metrics
+        rows: dict[str, dict[str, Any]] = {}
+        for key, value in m["voltage"].items():
+            rows[key] = {
+                "with control": value,
+                "without control": m["voltage_no_control"].get(key),
+            }
+        available = m["curtailment"].get("available_kwh")
+        for key, value in m["curtailment"].items():
+            # without control every plant delivers its MPP: nothing is curtailed
+            uncontrolled = {"delivered_kwh": available, "curtailed_kwh": 0.0}.get(key, value)
+            if key == "curtailed_share":
+                uncontrolled = 0.0
+            rows[key] = {"with control": value, "without control": uncontrolled}
+        for key in ("cycles", "cycle_ms_p50", "cycle_ms_p99", "fallbacks", "wall_s"):
+            if key in m["timing"]:
+                rows[key] = {"with control": m["timing"][key], "without control": None}
+        frame = pd.DataFrame.from_dict(rows, orient="index")
+        frame.index.name = f"{self.scenario_name} / {self.controller}"
+        return frame
+
+    def save(self, out: str | Path, *, outputs: Outputs = "full") -> list[Path]:
+        """Write the run to directory ``out`` as ``voltsense simulate --out`` does.
+
+        ``outputs``: ``"full"``, ``"light"`` (no 1-s files) or ``"metrics"``; returns the
+        files written.
+        """
+        from voltsense.simulation.outputs import write_run
+
+        return write_run(Path(out), self, outputs=outputs)
+
+    def plot_voltages(self, *, tz: str = "site") -> Any:
+        """The voltage figure of the report (a matplotlib ``Figure``; ``tz`` as in the
+        report: ``"site"`` for the site's zone, or an IANA name such as ``"UTC"``)."""
+        from voltsense.report.figures import voltage_figure
+
+        return voltage_figure(self, None, tz=tz)
+
+    def plot_coefficients(self, *, tz: str = "site") -> Any:
+        """The coefficient figure of the report (estimates, intervals, truth; pu/kW and
+        pu/kvar), or None when the run has no cycle."""
+        from voltsense.report.figures import coefficient_figure
+
+        return coefficient_figure(self, None, tz=tz)
+
+    def plot_pv(self, *, tz: str = "site") -> Any:
+        """Each controllable plant's output against its MPP (a matplotlib ``Figure``)."""
+        from voltsense.report.figures import pv_figure
+
+        return pv_figure(self, None, tz=tz)
