@@ -215,3 +215,18 @@ def test_reads_a_log_cut_by_kill_9(tmp_path: Path) -> None:
     # The running reader picks up the rest too.
     assert len(reader.history()["voltages"]["t"]) == len(fresh.history()["voltages"]["t"])
     json.loads(dumps(s))
+
+
+def test_frame_counters_from_a_counters_checkpoint(tmp_path: Path) -> None:
+    """A writer that keeps a ``counters`` checkpoint gives live frame counts standalone."""
+    path = tmp_path / "cp.sqlite"
+    write_recorded_log(path, seconds=60, stop=False)
+    assert LogReader(path).state()["counters"]["frames_received"] is None
+    with RunLog(path) as lg:
+        lg.set_checkpoint(
+            "counters", {"frames_received": 600, "frames_rejected": 2}, timestamp=T0_S + 61
+        )
+        lg.commit()
+    k = LogReader(path).state()["counters"]
+    assert (k["frames_received"], k["frames_rejected"]) == (600, 2)
+    assert k["frames_as_of"] == "2022-07-18T12:01:01.000Z"

@@ -519,8 +519,18 @@ class LogReader:
             setpoints_sent=int(sent),
             setpoints_acked=int(acked),
         )
-        # Frame counters live in the running process; the log has them as of the end of
-        # each session ("run stopped" event).
+        # Frame counters live in the running process. The log has them in a "counters"
+        # checkpoint if the writer keeps one, else as of the end of each session ("run
+        # stopped" event).
+        cp = con.execute("SELECT t_ns, state FROM checkpoints WHERE name = 'counters'").fetchone()
+        if cp is not None:
+            data = _loads(cp[1])
+            doc.update(
+                frames_received=data.get("frames_received"),
+                frames_rejected=data.get("frames_rejected"),
+                frames_as_of=iso(cp[0]),
+            )
+            return doc
         row = con.execute(
             "SELECT t_ns, data FROM events "
             "WHERE source = 'run' AND message = 'run stopped' ORDER BY event_id DESC LIMIT 1"
