@@ -224,3 +224,38 @@ def test_help_lists_examples(capsys: pytest.CaptureFixture[str]) -> None:
     assert exc.value.code == 0
     text = capsys.readouterr().out
     assert "voltsense estimate pmu.csv --out out/est" in text and "--seed-hours" in text
+
+
+def test_p_mw_q_mvar_columns_are_converted(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
+    """pandapower's units: p_mw/q_mvar columns give the same coefficients as p_kw/q_kvar."""
+    frame, _ = _model_frame(rows=900)
+    in_mw = frame.copy()
+    for col in [c for c in frame.columns if c.startswith(("p_kw.", "q_kvar."))]:
+        kind, bus = col.split(".", 1)
+        in_mw = in_mw.rename(columns={col: f"{'p_mw' if kind == 'p_kw' else 'q_mvar'}.{bus}"})
+        in_mw[f"{'p_mw' if kind == 'p_kw' else 'q_mvar'}.{bus}"] = frame[col] / 1000.0
+    frame.to_csv(tmp_path / "kw.csv", index=False)
+    in_mw.to_csv(tmp_path / "mw.csv", index=False)
+    with caplog.at_level("WARNING"):
+        for name in ("kw", "mw"):
+            code, _, _ = _run(
+                [str(tmp_path / f"{name}.csv"), "--out", str(tmp_path / name)], capsys
+            )
+            assert code == 0
+    assert any("converted to kW/kvar" in r.getMessage() for r in caplog.records)
+    assert not any("ignoring columns" in r.getMessage() for r in caplog.records)
+    kw = pd.read_parquet(tmp_path / "kw" / "coefficients.parquet")
+    mw = pd.read_parquet(tmp_path / "mw" / "coefficients.parquet")
+    np.testing.assert_allclose(mw["coef"], kw["coef"], rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(mw["half_width"], kw["half_width"], rtol=1e-5, atol=1e-9)
+
+
+def test_a_bus_in_kw_and_in_mw_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    frame, _ = _model_frame(rows=200)
+    frame["p_mw.B03"] = frame["p_kw.B03"] / 1000.0
+    frame.to_csv(tmp_path / "both.csv", index=False)
+    code, _, err = _run([str(tmp_path / "both.csv"), "--out", str(tmp_path / "o")], capsys)
+    assert code != 0
+    assert "'B03' has both p_kw.<bus> and a MW/Mvar column" in err

@@ -41,7 +41,9 @@ logger = logging.getLogger(__name__)
 EPILOG = """\
 input: a CSV or Parquet file with a 'timestamp' column (ISO 8601, time-zone aware or
 UTC) and columns vm_pu.<bus> [pu], p_kw.<bus> [kW] and q_kvar.<bus> [kvar]
-(generator sign: positive = into the grid). Rows with unparsable or duplicated
+(generator sign: positive = into the grid); p_mw.<bus> and q_mvar.<bus> (pandapower's
+units) are converted to kW and kvar, with a note. Coefficients are in pu/kW and pu/kvar.
+Rows with unparsable or duplicated
 timestamps or out of order are dropped; unparsable cells, NaN and gaps break the
 difference chain and are skipped; all of it is counted in the summary.
 

@@ -2,8 +2,9 @@
 
 The table has a ``timestamp`` column (ISO 8601; time-zone aware, or taken as UTC when
 naive) and measurement columns ``vm_pu.<bus>``, ``p_kw.<bus>`` (generator sign) and
-``q_kvar.<bus>``; other columns are ignored (and listed). Bad data never stops the
-reading, it is counted and skipped:
+``q_kvar.<bus>``; ``p_mw.<bus>`` and ``q_mvar.<bus>`` (pandapower's units) are read too,
+converted to kW and kvar with a note; other columns are ignored (and listed). Bad data never
+stops the reading, it is counted and skipped:
 
 * rows whose timestamp cannot be parsed are dropped;
 * rows repeating an earlier timestamp (``duplicate``) are dropped, the first kept;
@@ -41,6 +42,8 @@ logger = logging.getLogger(__name__)
 
 #: Measurement column prefixes, ``<kind>.<bus>``.
 KINDS = ("vm_pu", "p_kw", "q_kvar")
+#: Columns in pandapower's units, read as ``KINDS`` times a factor (``p_mw.B03`` -> kW).
+SCALED_KINDS = {"p_mw": ("p_kw", 1000.0), "q_mvar": ("q_kvar", 1000.0)}
 _TZ_SUFFIX = re.compile(r"(?:Z|[+-]\d{2}:?\d{2})$", re.IGNORECASE)
 
 
@@ -235,17 +238,33 @@ def read_measurement_table(
     columns: dict[str, list[tuple[str, str]]] = {k: [] for k in KINDS}
     ignored: list[str] = []
     problems: list[str] = []
+    scale: dict[str, float] = {}
+    converted: list[str] = []
     for col in header:
         if col in ("timestamp", "control_sample"):
             continue
         kind, dot, bus = col.partition(".")
+        if kind in SCALED_KINDS and dot:
+            # pandapower habits: p_mw / q_mvar columns are read as kW / kvar (x 1000).
+            kind, factor = SCALED_KINDS[kind]
+            scale[col] = factor
+            converted.append(col)
         if kind in KINDS and dot:
             if not bus.strip():
                 problems.append(f"column {col!r} has an empty bus name")
+            elif any(b == bus.strip() for _, b in columns[kind]):
+                problems.append(f"bus {bus.strip()!r} has both {kind}.<bus> and a MW/Mvar column")
             else:
                 columns[kind].append((col, bus.strip()))
         else:
             ignored.append(col)
+    if converted:
+        logger.warning(
+            "%s: %s read in MW/Mvar and converted to kW/kvar (x 1000), generator sign as every "
+            "p_kw column (pandapower's res_bus p_mw uses the load sign: negate it)",
+            src,
+            ", ".join(converted[:6]) + (" ..." if len(converted) > 6 else ""),
+        )
     if not columns["vm_pu"]:
         problems.append(
             "no 'vm_pu.<bus>' column (expected columns like vm_pu.B01, p_kw.B03, q_kvar.B03)"
@@ -310,6 +329,8 @@ def read_measurement_table(
                 with np.errstate(invalid="ignore"):
                     rng |= np.isfinite(values) & ((values <= lo) | (values >= hi))
             values[rng] = np.nan
+            if col in scale:
+                values = values * scale[col]
             n_unparsable += int(bad.sum())
             n_nan += int(missing.sum())
             n_range += int(rng.sum())
