@@ -128,3 +128,67 @@ def test_on_resume_the_seed_replaces_the_checkpoints_estimator(
     )
     with RunLog(site.log_path, readonly=True) as lg:
         assert lg.events()["message"].str.contains("estimator seeded from").any()
+
+
+def _ingest(runner: Runner, recording: pd.DataFrame, n: int) -> int:
+    prep = runner.prep
+    for k in range(n):
+        row = recording.iloc[k]
+        runner.loop.ingest(
+            SOC0 + k,
+            np.array([row[f"vm_pu.{b}"] for b in prep.pmu_buses]),
+            np.array([row[f"p_kw.{b}"] for b in prep.injection_buses]),
+            np.array([row[f"q_kvar.{b}"] for b in prep.injection_buses]),
+            800.0,
+            25.0,
+        )
+    return SOC0 + n
+
+
+def test_safe_mode_sends_nothing_until_the_plants_intervals_are_usable(
+    prep: Prepared, site: SiteConfig, recording: pd.DataFrame
+) -> None:
+    """Issue 10: with neither a seed nor a checkpoint, ``safe_start`` begins with an empty
+    estimator and no setpoints; it ends once every plant's half-widths are below the
+    threshold (here checked with the scenario's seed, whose Kp intervals are that narrow)."""
+    # noise-free twin data narrow the intervals within seconds: a tiny threshold keeps it safe
+    empty = Runner(prep, site, safe_start=True, safe_half_width=1e-12)
+    empty._start_safe()
+    assert not np.any(empty.loop.estimator.coef)
+    second = _ingest(empty, recording, 40)
+    rec = empty._guarded_cycle(second)
+    safe = empty._safe_cycle(rec)
+    assert safe.status == "safe" and empty._safe
+    assert np.array_equal(safe.p_kw, empty._no_setpoint_p) and not np.any(safe.q_kvar)
+    assert empty.counters["safe_cycles"] == 1
+
+    seeded = Runner(prep, site, safe_start=True)
+    seeded._safe = True  # as if in safe mode, but with the scenario's (narrow) seed
+    second = _ingest(seeded, recording, 40)
+    rec = dataclasses.replace(seeded._guarded_cycle(second), fallback=False, reason="")
+    assert seeded._safe_cycle(rec) is rec
+    assert not seeded._safe
+
+
+@pytest.mark.live
+@pytest.mark.timeout(90)
+def test_in_safe_mode_no_setpoint_reaches_the_inverters(prep: Prepared, tmp_path: Path) -> None:
+    from .hostile import emulate_and_run
+
+    emu_site, run_site, _ = two_sites(tmp_path)
+    counters, emulator, _ = asyncio.run(
+        emulate_and_run(
+            prep,
+            emu_site,
+            run_site,
+            7.0,
+            runner_options={"safe_start": True, "safe_half_width": 1e-12},
+        )
+    )
+    assert counters["safe_mode"] and counters["safe_cycles"] >= 2
+    assert counters["setpoints_sent"] == 0
+    assert emulator.counters["setpoints_accepted"] == 0
+    with RunLog(run_site.log_path, readonly=True) as lg:
+        assert set(lg.cycles()["status"]) == {"safe"}
+        assert lg.setpoints().empty
+        assert lg.events()["message"].str.contains("safe mode: no seed").any()

@@ -91,6 +91,12 @@ def register(subparsers: Any) -> None:
         "checkpoint is kept",
     )
     parser.add_argument(
+        "--safe-start",
+        action="store_true",
+        help="with neither --seed nor a checkpoint, start with an empty estimator and send "
+        "no setpoint until the plants' intervals are usable, instead of the scenario's seed",
+    )
+    parser.add_argument(
         "--reset-estimator",
         action="store_true",
         help="resume from the log's checkpoint but seed the estimator again (the way out "
@@ -125,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
         stale_after_s=args.stale_after,
         reset_estimator=args.reset_estimator,
         seed_file=args.seed,
+        safe_start=args.safe_start,
     )
     if not args.quiet:
         runner.on_cycle = cycle_line

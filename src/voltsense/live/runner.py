@@ -124,6 +124,12 @@ class Runner:
     reset_estimator : bool
         On resume, take everything from the log's checkpoint except the estimator, which
         starts again from its seed (the way out of an implausible checkpoint).
+    safe_start : bool
+        With neither ``seed_file`` nor a checkpoint, start in safe mode instead of from
+        the scenario's seed: an empty estimator that learns online and no setpoints until
+        every plant's Kp half-widths are below ``safe_half_width`` [pu/kW].
+    safe_half_width : float
+        See ``safe_start``.
     seed_file : path-like, optional
         A recording (``voltsense record``, the ``estimate`` input format) to seed the
         estimator from, through the same code as ``voltsense estimate``; it replaces the
@@ -143,6 +149,8 @@ class Runner:
         clock: Callable[[], int] = time.time_ns,
         reset_estimator: bool = False,
         seed_file: str | os.PathLike[str] | None = None,
+        safe_start: bool = False,
+        safe_half_width: float = 5e-4,
     ) -> None:
         check_choice("run", "controller", controller, LIVE_CONTROLLERS)
         problems = []
@@ -220,6 +228,13 @@ class Runner:
             )
             self._use_seed(self.seed)
         self._seed_estimator = self.loop.estimator.state()
+        self.safe_start = bool(safe_start)
+        self.safe_half_width = float(safe_half_width)
+        self._safe = False
+        self._safe_cycles = 0
+        layout = self.loop.layout
+        self._plant_p_cols = [list(layout.p_buses).index(p.bus) for p in prep.plants]
+        self._no_setpoint_p = self.loop.setpoint_p_kw.copy()  # the loop's "no cap"
         #: ``on_cycle(runner, record)`` after every cycle (``run`` prints a line from it).
         self.on_cycle: Callable[[Runner, CycleRecord], None] | None = None
         #: Highest |V| [pu] of the newest row (NaN before the first).
@@ -553,6 +568,8 @@ class Runner:
         if not triggered:
             self._next_cycle = second + self.period_s
         rec = self._guarded_cycle(second, triggered=triggered)
+        if self._safe:
+            rec = self._safe_cycle(rec)
         now = self._now()
         if triggered:
             self._event(
@@ -563,7 +580,7 @@ class Runner:
                 data={"reason": triggered, "second": int(second)},
             )
         valid_until = now + self.site.actuation.validity_s
-        setpoints = self._setpoints(rec, valid_until)
+        setpoints = [] if rec.status == "safe" else self._setpoints(rec, valid_until)
         ts = pd.Timestamp(second, unit="s", tz="UTC")
         assert self._actuator is not None and self._log is not None
         try:
@@ -587,6 +604,58 @@ class Runner:
             except Exception:  # an observer must not stop control
                 log.exception("the on_cycle callback failed")
 
+    def _start_safe(self) -> None:
+        """Safe mode: no seed, no checkpoint, no twin. The estimator starts empty and
+        learns online; no setpoint is sent (the inverters keep their own behaviour) until
+        every plant's Kp intervals are narrower than ``safe_half_width``."""
+        old = self.loop.estimator
+        layout = self.loop.layout
+        est = self.prep.scenario.estimation
+        options: dict[str, Any] = {"method": old.method, "noise_window": old.noise_window}
+        if old.method == "sf":
+            options.update(tau_min=est.tau_min, tau_max=est.tau_max)
+        else:
+            options.update(forgetting=est.forgetting)
+        self.loop.estimator = RecursiveLeastSquares(layout.n_features, layout.n_outputs, **options)
+        self.loop.prewhitener = None
+        self._seed_estimator = self.loop.estimator.state()
+        self._safe = True
+        self._event(
+            self._now(),
+            "warning",
+            "safe mode: no seed and no checkpoint; the estimator learns online and no "
+            f"setpoint is sent until every plant's Kp half-widths are below "
+            f"{self.safe_half_width:g} pu/kW",
+            source="run",
+        )
+
+    def _safe_cycle(self, rec: CycleRecord) -> CycleRecord:
+        """A cycle in safe mode: leave it if the plants' intervals are usable, else record
+        it as ``safe`` and keep "no setpoint" in force."""
+        # the plants' Kp: curtailment is the lever that must be known; a wide Kq interval
+        # only makes the robust controller use less reactive power
+        hw = rec.dkp_pu_per_kw[:, self._plant_p_cols].ravel()
+        usable = not rec.fallback and hw.size > 0 and bool(np.isfinite(hw).all())
+        if usable and float(hw.max()) < self.safe_half_width:
+            self._safe = False
+            self._event(
+                self._now(),
+                "info",
+                f"safe mode ends: the plants' Kp half-widths are at most {float(hw.max()):.3g} "
+                "pu/kW; the controller's setpoints go out from this cycle",
+                source="run",
+            )
+            return rec
+        self._safe_cycles += 1
+        self.loop.setpoint_p_kw = self._no_setpoint_p.copy()
+        self.loop.setpoint_q_kvar = np.zeros_like(self._no_setpoint_p)
+        return dataclasses.replace(
+            rec,
+            status="safe",
+            p_kw=self._no_setpoint_p.copy(),
+            q_kvar=np.zeros_like(self._no_setpoint_p),
+        )
+
     def _guarded_cycle(self, second: int, *, triggered: TriggerReason = "") -> CycleRecord:
         """The loop's cycle, rolled back if it left implausible estimates behind.
 
@@ -600,14 +669,17 @@ class Runner:
         p_before, q_before = loop.setpoint_p_kw.copy(), loop.setpoint_q_kvar.copy()
         rec = loop.cycle(second, triggered=triggered)
         limit = self.limits.max_coefficient
-        problem = estimate_problem(
-            {"Kp": rec.kp_pu_per_kw, "Kq": rec.kq_pu_per_kvar}, max_coefficient=limit
-        ) or estimator_state_problem(loop.estimator.state())
+        problem = estimator_state_problem(loop.estimator.state())
+        if problem is None and not self._safe:
+            # (in safe mode nothing is sent: an empty estimator may wander while it learns)
+            problem = estimate_problem(
+                {"Kp": rec.kp_pu_per_kw, "Kq": rec.kq_pu_per_kvar}, max_coefficient=limit
+            )
         hw = np.concatenate([rec.dkp_pu_per_kw.ravel(), rec.dkq_pu_per_kvar.ravel()])
-        if problem is None:
+        known = hw[~np.isnan(hw)]
+        if problem is None and not self._safe:
             # a half-width beyond the limit is implausible when one cycle made it so (the
             # seed of a short recording may start wide: that is honest, not damage)
-            known = hw[~np.isnan(hw)]
             previous = self._last_half_widths
             if not np.isfinite(known).all():
                 problem = "a half-width is infinite"
@@ -754,6 +826,9 @@ class Runner:
 
     def _resume(self, lg: RunLog) -> None:
         cp = lg.checkpoint(CHECKPOINT)
+        if cp is None and self.safe_start and self.seed is None:
+            self._start_safe()
+            return
         if cp is None:
             where = "the scenario's previous day" if self.seed is None else self.seed.source
             self._event(
@@ -1078,6 +1153,8 @@ class Runner:
             "cycle_ms_p50": _percentile(self._cycle_ms, 50),
             "frame_to_wire_ms_p50": _percentile(self._latency_ms, 50),
             "frame_to_wire_ms_p99": _percentile(self._latency_ms, 99),
+            "safe_cycles": self._safe_cycles,
+            "safe_mode": self._safe,
             "estimates_rejected": self._estimates_rejected,
             "checkpoints_refused": self._checkpoints_refused,
             "values_held_out": int(self._gate.held_out.sum()),
