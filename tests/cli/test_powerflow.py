@@ -32,3 +32,26 @@ def test_bad_injections_are_all_reported():
 def test_unknown_network_is_a_clear_error(capsys):
     assert main(["powerflow", "--network", "nowhere"]) == 1
     assert "neither a built-in network nor a pandapower JSON file" in capsys.readouterr().err
+
+
+def test_base_network_adds_and_none_replaces(tmp_path, capsys):
+    """--p adds to the net's own loads by default; --base none solves --p alone."""
+    import pandapower.networks as pn
+
+    net = pn.panda_four_load_branch()
+    path = tmp_path / "four.json"
+    pp.to_json(net, str(path))
+    name = str(net.bus.name.iloc[-1])
+    args = ["powerflow", "--network", str(path), "--p", f"{name}=5"]
+    assert main(args) == 0
+    added = capsys.readouterr().out
+    assert main([*args, "--base", "none"]) == 0
+    alone = capsys.readouterr().out
+    assert "own loads and generators included" in added
+    assert "left out (--base none)" in alone
+    row_added = next(line for line in added.splitlines() if line.startswith(name))
+    row_alone = next(line for line in alone.splitlines() if line.startswith(name))
+    load_kw = -1000.0 * float(net.load.p_mw[net.load.bus == net.bus.index[-1]].sum())
+    assert float(row_alone.split()[1]) == pytest.approx(5.0)
+    assert float(row_added.split()[1]) == pytest.approx(5.0 + load_kw)
+    assert "[pu/kW]" in added and "[pu/MW]" not in added

@@ -13,11 +13,16 @@ from voltsense.grid.network import Network
 
 EPILOG = """\
 injections use the generator sign (positive = into the grid), in kW and kvar.
+A pandapower network's own loads, static generators and storage (p_mw, q_mvar times
+scaling, in service) are part of the snapshot: --p and --q ADD to them by default
+(--base network); --base none solves the --p/--q injections alone, replacing them.
+Coefficients are printed in pu/kW and pu/kvar, the unit of every voltsense file.
 
 examples:
   voltsense powerflow
   voltsense powerflow --network desl-microgrid --p B11=20 --p B09=15 --p B03=-10 --vm-slack 1.02
   voltsense powerflow --network cigre-lv-residential --p "Bus R11=30"
+  voltsense powerflow --network my-grid.json --base none --p "Bus 7=-8"
 """
 
 
@@ -42,14 +47,22 @@ def register(subparsers: Any) -> None:
         action="append",
         default=[],
         metavar="BUS=KW",
-        help="active power injection at a bus [kW] (repeatable)",
+        help="active power injection at a bus [kW], generator sign, added to the net's own "
+        "(see --base; repeatable)",
     )
     parser.add_argument(
         "--q",
         action="append",
         default=[],
         metavar="BUS=KVAR",
-        help="reactive power injection at a bus [kvar] (repeatable)",
+        help="reactive power injection at a bus [kvar], generator sign (see --base; repeatable)",
+    )
+    parser.add_argument(
+        "--base",
+        choices=("network", "none"),
+        default="network",
+        help="network: --p/--q add to the net's own loads and generators; none: they replace "
+        "them (default: %(default)s)",
     )
     parser.add_argument(
         "--vm-slack",
@@ -87,7 +100,7 @@ def parse_injections(network: Network, items: list[str], what: str) -> np.ndarra
 def coefficient_tables(
     network: Network, p_kw: np.ndarray, q_kvar: np.ndarray, vm_slack_pu: float | None
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
-    """Voltages, Kp [pu/MW] and Kq [pu/Mvar] tables for one snapshot."""
+    """Voltages, Kp [pu/kW] and Kq [pu/kvar] tables for one snapshot."""
     result = network.power_flow(p_kw, q_kvar, vm_slack_pu=vm_slack_pu, strict=True)
     sens = network.sensitivities(result)
     names = list(network.bus_names)
@@ -100,8 +113,8 @@ def coefficient_tables(
         },
         index=pd.Index(names, name="bus"),
     )
-    kp = pd.DataFrame(sens.kp_pu_per_kw[1:, 1:] * 1000.0, index=names[1:], columns=names[1:])
-    kq = pd.DataFrame(sens.kq_pu_per_kvar[1:, 1:] * 1000.0, index=names[1:], columns=names[1:])
+    kp = pd.DataFrame(sens.kp_pu_per_kw[1:, 1:], index=names[1:], columns=names[1:])
+    kq = pd.DataFrame(sens.kq_pu_per_kvar[1:, 1:], index=names[1:], columns=names[1:])
     return voltages, kp, kq
 
 
@@ -109,19 +122,29 @@ def run(args: argparse.Namespace) -> int:
     from voltsense.grid.catalog import load_network
 
     network = load_network(args.network)
-    p = network.p_kw + parse_injections(network, args.p, "p")
-    q = network.q_kvar + parse_injections(network, args.q, "q")
+    base = getattr(args, "base", "network")
+    p_base = network.p_kw if base == "network" else np.zeros(network.n_bus)
+    q_base = network.q_kvar if base == "network" else np.zeros(network.n_bus)
+    p = p_base + parse_injections(network, args.p, "p")
+    q = q_base + parse_injections(network, args.q, "q")
     voltages, kp, kq = coefficient_tables(network, p, q, args.vm_slack)
+    own = bool(np.any(network.p_kw) or np.any(network.q_kvar))
+    said = "included" if base == "network" else "left out (--base none)"
     with pd.option_context(
         "display.width", 200, "display.max_columns", 50, "display.float_format", "{:.4f}".format
     ):
         print(
             f"{network.name}: {network.n_bus} buses, slack {network.slack} "
-            f"(slack row: the injection that balances the network)\n"
+            "(slack row: the injection that balances the network)"
+            + (f"; the net's own loads and generators {said}" if own else "")
+            + "\n"
         )
         print(voltages.to_string())
-        print("\nKp = d|v_i|/dp_j [pu/MW] (rows i, columns j):")
+    with pd.option_context(
+        "display.width", 200, "display.max_columns", 50, "display.float_format", "{:.4e}".format
+    ):
+        print("\nKp = d|v_i|/dp_j [pu/kW] (rows i, columns j):")
         print(kp.to_string())
-        print("\nKq = d|v_i|/dq_j [pu/Mvar]:")
+        print("\nKq = d|v_i|/dq_j [pu/kvar]:")
         print(kq.to_string())
     return 0
