@@ -82,21 +82,56 @@ def register(subparsers: Any) -> None:
 
 
 def _progress(quiet: bool) -> Any:
+    """A tqdm factory counting in units people read: hours of the simulated day, or
+    controllers (the runs of ``--controller all`` in parallel processes)."""
     if quiet:
         return None
 
     def factory(total: int, description: str) -> Any:
+        if description == "controllers":
+            return tqdm(
+                total=total,
+                desc=f"{total} controllers in parallel",
+                unit=" controller",
+                leave=False,
+                file=sys.stderr,
+                mininterval=0.5,
+                bar_format="{desc}: {n}/{total} done [{elapsed}]",
+            )
         return tqdm(
             total=total,
             desc=description,
-            unit="s",
-            unit_scale=True,
             leave=False,
             file=sys.stderr,
             mininterval=0.5,
+            unit_scale=1 / 3600,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:.2f} h of the day "
+            "simulated [{elapsed}<{remaining}]",
         )
 
     return factory
+
+
+class _Step:
+    """One line on stderr around a step without its own progress bar (``--quiet``: silent)."""
+
+    def __init__(self, quiet: bool, text: str) -> None:
+        self.quiet, self.text = quiet, text
+
+    def __enter__(self) -> _Step:
+        import time
+
+        self.start = time.perf_counter()
+        if not self.quiet:
+            print(f"{self.text} ...", file=sys.stderr, flush=True)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import time
+
+        if not self.quiet and exc[0] is None:
+            took = time.perf_counter() - self.start
+            print(f"{self.text}: done in {took:.1f} s", file=sys.stderr, flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -111,15 +146,23 @@ def run(args: argparse.Namespace) -> int:
     )
 
     outputs = check_outputs(getattr(args, "outputs", "full"))  # demo passes no --outputs
-    prep = prepare(args.scenario, overrides=args.overrides)
+    quiet = bool(args.quiet)
+    with _Step(
+        quiet,
+        f"preparing {args.scenario}: network, the day's inputs, the uncontrolled day, "
+        "the least-squares seed from the previous day",
+    ):
+        prep = prepare(args.scenario, overrides=args.overrides)
     names = list(CONTROLLER_NAMES) if args.controller == "all" else [args.controller]
     workers = args.workers if getattr(args, "workers", None) else (os.cpu_count() or 1)
-    results = simulate_many(prep, names, workers=workers, progress=_progress(args.quiet))
+    results = simulate_many(prep, names, workers=workers, progress=_progress(quiet))
+    with _Step(quiet, f"writing {outputs} outputs to {args.out}"):
+        if args.controller == "all":
+            write_all(args.out, results, outputs=outputs)
+        else:
+            write_run(args.out, results[names[0]], outputs=outputs)
     if args.controller == "all":
-        write_all(args.out, results, outputs=outputs)
         print(comparison_table(results).to_string(index=False, float_format="{:.4g}".format))
-    else:
-        write_run(args.out, results[names[0]], outputs=outputs)
     head = results.get("robust") or results[names[0]]
     summary = {
         k: head.metrics[k] for k in ("controller", "voltage", "voltage_no_control", "curtailment")
