@@ -141,6 +141,7 @@ class LogReader:
         self._error: str | None = None
         self._count_cursor = -1
         self._n_cycles = 0
+        self._n_triggered = 0
         self._reasons: dict[str, int] = {}
 
     # -- connection ------------------------------------------------------------------------
@@ -245,6 +246,8 @@ class LogReader:
             ).fetchall():
                 d = _loads(detail)
                 self._n_cycles += 1
+                if d.get("triggered"):
+                    self._n_triggered += 1
                 if bool(d.get("fallback", status == "fallback")):
                     reason = str(d.get("reason") or "unknown")
                     self._reasons[reason] = self._reasons.get(reason, 0) + 1
@@ -503,6 +506,7 @@ class LogReader:
             "frames_rejected": None,
             "cycles": None,
             "fallbacks": None,
+            "triggered_cycles": None,
             "fallback_reasons": {},
             "setpoints_sent": None,
             "setpoints_acked": None,
@@ -515,6 +519,7 @@ class LogReader:
         doc.update(
             cycles=self._n_cycles,
             fallbacks=sum(self._reasons.values()),
+            triggered_cycles=self._n_triggered,
             fallback_reasons=dict(sorted(self._reasons.items())),
             setpoints_sent=int(sent),
             setpoints_acked=int(acked),

@@ -1132,6 +1132,7 @@ class Runner:
             "cycles": lc.cycles - self._cycles_at_start,
             "fallbacks": lc.fallbacks - self._fallbacks_at_start,
             "fallback_reasons": dict(lc.fallback_reasons),
+            "triggered_cycles": lc.triggered_cycles,
             "cycles_total": lc.cycles,
             "rls_updates": lc.rls_updates,
             "setpoints_sent": int(act.get("setpoints_sent", 0)),

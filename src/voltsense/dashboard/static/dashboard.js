@@ -186,7 +186,7 @@
     const k = state.counters || {};
     $("counters-source").textContent = k.source === "run" ? "(live, this run)" : "(from the log)";
     for (const name of ["frames_received", "frames_rejected", "cycles", "fallbacks",
-      "setpoints_sent", "setpoints_acked"]) {
+      "triggered_cycles", "setpoints_sent", "setpoints_acked"]) {
       const node = $(`counter-${name}`);
       node.textContent = int(k[name]);
       node.dataset.value = k[name] == null ? "" : String(k[name]);
