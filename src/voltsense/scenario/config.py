@@ -632,6 +632,10 @@ class Scenario:
     inputs: InputSettings = _key(InputSettings(), "series read from files")
     source: str = field(default="<dict>", compare=False, repr=False, metadata={"internal": True})
     base_dir: str = field(default=".", compare=False, repr=False, metadata={"internal": True})
+    #: Names of the [[pv]] plants made from the net's sgens (``grid.sgens = "pv"``).
+    network_plants: tuple[str, ...] = field(
+        default=(), compare=False, repr=False, metadata={"internal": True}
+    )
 
     # -- convenience ----------------------------------------------------------------------
 
@@ -676,9 +680,11 @@ class Scenario:
         """A copy with ``KEY=VALUE`` overrides applied and validated again."""
         from voltsense.scenario.validate import parse_scenario
 
-        return parse_scenario(
-            self.to_dict(), overrides=overrides, source=self.source, base_dir=self.base_dir
-        )
+        data = self.to_dict()
+        if self.network_plants:
+            # made from the net's sgens: made again (or not) from the overridden [grid]
+            data["pv"] = [p for p in data.get("pv", []) if p["name"] not in self.network_plants]
+        return parse_scenario(data, overrides=overrides, source=self.source, base_dir=self.base_dir)
 
     def resolve_input(self, path: str) -> Path:
         """An ``[inputs]`` path resolved against the scenario file's directory."""

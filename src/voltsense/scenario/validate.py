@@ -43,7 +43,9 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
         else:
             extra = network_plants(s, source)
             if extra:
-                s = dataclasses.replace(s, pv=(*s.pv, *extra))
+                s = dataclasses.replace(
+                    s, pv=(*s.pv, *extra), network_plants=tuple(p.name for p in extra)
+                )
             check_profiles(s, source, problems)
 
     def check_bus(key: str, bus: str, *, not_slack: bool = False) -> None:
