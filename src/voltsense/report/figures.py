@@ -320,14 +320,14 @@ def all_figures(result: SimulationResult, out: Path, *, tz: str | None = "site")
     ``tz``: the time axis's zone, ``"site"`` (the scenario's ``site.timezone``, the default)
     or an IANA name such as ``"UTC"``.
     """
-    paths: list[Path | None] = [
+    paths: list[Path | plt.Figure | None] = [
         coefficient_figure(result, out / "coefficients.png", tz=tz),
         voltage_figure(result, out / "voltages.png", tz=tz),
         pv_figure(result, out / "pv.png", tz=tz),
         uncontrollable_figure(result, out / "uncontrollable.png", tz=tz),
         cycle_time_figure(result, out / "cycle_time.png"),
     ]
-    return [p for p in paths if p is not None]
+    return [p for p in paths if isinstance(p, Path)]
 
 
 def figure_names(paths: Sequence[Path]) -> list[str]:
