@@ -45,10 +45,13 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> SiteConfig:
 @pytest.fixture(scope="module")
 def recording(prep: Prepared, site: SiteConfig) -> pd.DataFrame:
     emulator = Emulator(prep, site, start_s=43200 + 60)
+    # the same 15 minutes of the day whenever the test runs: from the clock's anchor on
+    anchor = emulator.twin_clock.anchor_soc
+    assert emulator.twin_clock.position(anchor) == 60
     net = prep.network
     rows = []
     for k in range(900):
-        st = emulator.state(SOC0 + k)
+        st = emulator.state(anchor + k)
         row: dict[str, Any] = {"timestamp": pd.Timestamp(SOC0 + k, unit="s", tz="UTC")}
         for b in prep.pmu_buses:
             row[f"vm_pu.{b}"] = st.vm_pu[net.index(b)]
@@ -71,10 +74,26 @@ def test_the_estimator_is_seeded_from_the_recording(
     scenario_seed = RecursiveLeastSquares.from_state(prep.seed_state).coef
     row = {name: k for k, name in enumerate(layout.feature_names)}
     col = {name: k for k, name in enumerate(layout.output_names)}
-    # the excited injections: the recording's seed agrees with the scenario's (the same grid)
-    for feature, output in (("p_kw.B03", "vm_pu.B03"), ("p_kw.B05", "vm_pu.B05")):
-        got, want = coef[row[feature], col[output]], scenario_seed[row[feature], col[output]]
-        assert got == pytest.approx(want, rel=0.2)
+    # the true coefficients at the recording's first second (the network, for the test only)
+    net = prep.network
+    first = recording.iloc[0]
+    p_all = np.zeros(len(net.bus_names))
+    q_all = np.zeros(len(net.bus_names))
+    for b in prep.injection_buses:
+        p_all[net.index(b)] = first[f"p_kw.{b}"]
+        q_all[net.index(b)] = first[f"q_kvar.{b}"]
+    flow = net.power_flow(p_all, q_all, vm_slack_pu=float(first[f"vm_pu.{prep.pmu_buses[0]}"]))
+    true = net.sensitivities(flow)
+    # a load of constant power factor: only Kp + r Kq is identifiable (r = dq/dp of the load)
+    for bus in ("B03", "B05"):
+        dp = recording[f"p_kw.{bus}"].diff().to_numpy()[1:]
+        dq = recording[f"q_kvar.{bus}"].diff().to_numpy()[1:]
+        r = float(dp @ dq / (dp @ dp))
+        i, j = net.index(bus), net.index(bus)
+        want = true.kp_pu_per_kw[i, j] + r * true.kq_pu_per_kvar[i, j]
+        out = col[f"vm_pu.{bus}"]
+        got = coef[row[f"p_kw.{bus}"], out] + r * coef[row[f"q_kvar.{bus}"], out]
+        assert got == pytest.approx(want, rel=0.15), bus
     # the PV plants were not probed: nothing learnt about them, unlike the scenario's seed
     pv = coef[row["p_kw.B11"], col["vm_pu.B11"]]
     assert abs(pv) < 0.2 * scenario_seed[row["p_kw.B11"], col["vm_pu.B11"]]
