@@ -355,3 +355,48 @@ def test_record_with_probing_then_run_seeded_from_it(
     v_max = prep.scenario.control.v_max_pu
     late = [st for soc, st in states.items() if soc >= int(cycles["timestamp"].iloc[2].timestamp())]
     assert late and max(float(st.vm_pu.max()) for st in late) <= v_max + 1e-3
+
+
+@pytest.mark.timeout(150)
+def test_kill_9_of_record_loses_no_committed_row_and_a_restart_appends(
+    site: SiteConfig, tmp_path: Path, emulator_thread: None
+) -> None:
+    import os
+    import signal
+    import sqlite3
+    import time
+
+    out = tmp_path / "killed.parquet"
+    log_path = Path(f"{out}.sqlite")
+    cmd = [sys.executable, "-m", "voltsense", "record", "--site", site.source, "--out", str(out)]
+
+    def committed() -> int:
+        if not log_path.exists():
+            return 0
+        try:
+            con = sqlite3.connect(f"file:{log_path}?mode=ro", uri=True)
+            n = con.execute("select count(distinct t_ns) from measurements").fetchone()[0]
+            con.close()
+            return int(n)
+        except sqlite3.Error:
+            return 0
+
+    first = subprocess.Popen([*cmd, "--duration", "60"], stderr=subprocess.DEVNULL)
+    end = time.monotonic() + 60
+    while committed() < 4 and time.monotonic() < end:
+        time.sleep(0.2)
+    before = committed()
+    assert before >= 4
+    os.kill(first.pid, signal.SIGKILL)
+    first.wait(10)
+    assert not out.exists()  # killed before the export: the rows are in the log
+    con = sqlite3.connect(log_path)
+    assert con.execute("pragma integrity_check").fetchone()[0] == "ok"
+    con.close()
+    again = subprocess.run([*cmd, "--duration", "4"], capture_output=True, text=True, timeout=90)
+    assert again.returncode == 0, again.stderr[-2000:]
+    table = pd.read_parquet(out)
+    assert len(table) >= before + 3  # the first run's committed rows, then the new ones
+    assert table["timestamp"].is_monotonic_increasing
+    with RunLog(log_path, readonly=True) as lg:
+        assert len(lg.sessions()) == 2
