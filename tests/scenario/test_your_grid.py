@@ -15,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from voltsense import ConfigError
 from voltsense.cli.main import main
 from voltsense.grid.catalog import load_network
 from voltsense.scenario.new import feeder_ends, write_new_scenario
@@ -132,3 +133,47 @@ def test_outputs_light_stays_small(grid, tmp_path) -> None:
     assert {"metrics.json", "report.html", "coefficients.parquet"} <= names
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
     assert size < LIGHT_LIMIT_BYTES
+
+
+def test_scenario_new_command_line(grid, tmp_path, capsys) -> None:
+    """The ``scenario new`` action (cli/scenario.py adds it with add_new_parser)."""
+    import argparse
+
+    from voltsense.scenario.new import add_new_parser
+
+    net_path, _ = grid
+    ends = feeder_ends(load_network(str(net_path)))
+    parser = argparse.ArgumentParser()
+    add_new_parser(parser.add_subparsers())
+    out = tmp_path / "cli.toml"
+    args = parser.parse_args(
+        [
+            "new",
+            "--network",
+            str(net_path),
+            "--pv",
+            f"{ends[0]}=20",
+            "--pmu",
+            "auto",
+            "--date",
+            "2016-01-05",
+            "--out",
+            str(out),
+        ]
+    )
+    assert args.func(args) == 0
+    said = capsys.readouterr().out
+    assert "1 controllable" in said and "'simbench'" in said and "2016-01-05" in said
+    with pytest.raises(ConfigError, match="unknown bus 'nowhere'"):
+        bad = parser.parse_args(
+            [
+                "new",
+                "--network",
+                str(net_path),
+                "--pv",
+                "nowhere=5",
+                "--out",
+                str(tmp_path / "bad.toml"),
+            ]
+        )
+        bad.func(bad)

@@ -210,3 +210,77 @@ def write_new_scenario(
     text = HEADER.format(network=Path(network_file).name) + scenario.to_toml(comments=True)
     out_path.write_text(text, encoding="utf-8")
     return out_path
+
+
+# ----------------------------------------------------------------------------------------
+# Command line: ``voltsense scenario new`` (cli/scenario.py calls add_new_parser(actions))
+# ----------------------------------------------------------------------------------------
+
+NEW_EPILOG = """\
+writes a complete, commented scenario for a pandapower network saved with
+pandapower.to_json: the default scenario's site, weather, slack, sensors, control and
+estimation settings; the net's own loads and generators ([grid] loads, sgens, storage,
+profiles); the --pv plants (controllable); PMUs (--pmu auto: the slack, its LV side, the
+plants' buses and the feeder ends).
+
+examples:
+  voltsense scenario new --network rural1.json --pv "LV1.101 Bus 13=30:pq" \\
+      --pv "LV1.101 Bus 5=25" --profiles simbench --date 2016-07-18 --out rural1.toml
+  voltsense scenario new --network mine.json --pmu "Bus 0,Bus 7,Bus 12" --out mine.toml
+"""
+
+
+def add_new_parser(actions: Any) -> Any:
+    """Add the ``new`` action to the ``scenario`` subcommand's ``actions``."""
+    import argparse
+
+    parser = actions.add_parser(
+        "new",
+        help="write a complete scenario for your own pandapower network",
+        epilog=NEW_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--network", required=True, metavar="FILE.json", help="pandapower JSON")
+    parser.add_argument(
+        "--pv",
+        action="append",
+        default=[],
+        metavar="BUS=KWP[:p|:pq]",
+        help="a controllable plant (p: P only, the default; pq: four-quadrant); repeatable",
+    )
+    parser.add_argument(
+        "--pmu",
+        default="auto",
+        metavar="auto|BUS,...",
+        help="PMU buses: auto (slack, its LV side, plants, feeder ends) or a comma list",
+    )
+    parser.add_argument(
+        "--profiles",
+        default="",
+        metavar="simbench|constant|FILE",
+        help="grid.profiles (default: simbench when the net has SimBench profiles)",
+    )
+    parser.add_argument("--date", default=None, metavar="YYYY-MM-DD", help="the simulated day")
+    parser.add_argument("--out", required=True, metavar="FILE.toml", help="scenario to write")
+    parser.set_defaults(func=run_new)
+    return parser
+
+
+def run_new(args: Any) -> int:
+    """``voltsense scenario new``: write the scenario and say what it holds."""
+    pmu: str | list[str] = (
+        "auto" if args.pmu == "auto" else [b.strip() for b in args.pmu.split(",") if b.strip()]
+    )
+    path = write_new_scenario(
+        args.out, args.network, pv=args.pv, pmu=pmu, profiles=args.profiles, date=args.date
+    )
+    from voltsense.scenario.loader import load_scenario
+
+    s = load_scenario(path)
+    ctrl = [p.name for p in s.pv if p.controllable]
+    print(
+        f"{path}: {len(s.bus_names)} buses, {len(s.pv)} PV plants ({len(ctrl)} controllable), "
+        f"{len(s.measurement.pmu_buses)} PMUs, profiles {s.grid.profiles!r}, {s.time.date}"
+    )
+    print(f"next: voltsense simulate --scenario {path} --controller all")
+    return 0
