@@ -79,7 +79,8 @@ def pgm_model(network: Network) -> tuple[Any, Any]:
     rest of each diagonal a ``shunt``; every node is rated ``U_BASE_V`` so that per-unit
     values carry over. A transformer's phase shift is taken out of the pair
     (``y = −sqrt(Y_ij Y_ji)``, the root with a positive real part): magnitudes of a radial
-    network do not depend on it. Returns ``(model, gen ids)``; the source is id 0's node.
+    network do not depend on it. Returns ``(model, (sym_gen ids, source id))``; the source
+    feeds bus 0.
     """
     from power_grid_model import ComponentType, PowerGridModel, initialize_array
 
