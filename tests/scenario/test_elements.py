@@ -139,3 +139,18 @@ def test_builtin_scenarios_are_unchanged_by_the_nets_elements() -> None:
     a = build_series(cigre, cigre.time.date).p_kw
     b = build_series(with_net, cigre.time.date).p_kw
     assert np.all(b.sum(axis=1) < a.sum(axis=1) - 100.0)  # the benchmark's ~190 kW more load
+
+
+def test_set_grid_network_resets_like_extends(caplog) -> None:
+    net = str(FOUR_BUS / "net.json")
+    with caplog.at_level(logging.WARNING):
+        scenario = load_scenario(
+            "desl-2022-07-18", overrides=[f"grid.network={net}", "grid.profiles=constant"]
+        )
+    assert [p.name for p in scenario.pv] == ["S1"]
+    assert any("are reset: pv, load, prosumer" in r.getMessage() for r in caplog.records)
+    # keys the same --set items give are kept (and checked)
+    with pytest.raises(ConfigError, match=r"measurement.pmu_buses\[0\]: unknown bus 'B01'"):
+        load_scenario(
+            "desl-2022-07-18", overrides=[f"grid.network={net}", "measurement.pmu_buses=B01"]
+        )

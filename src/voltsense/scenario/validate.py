@@ -14,6 +14,7 @@ from voltsense.grid.catalog import is_builtin
 from voltsense.scenario.config import Scenario
 from voltsense.scenario.elements import check_profiles, network_plants, scenario_source
 from voltsense.scenario.overrides import apply_override, deepcopy_plain
+from voltsense.scenario.refit import fit_to_network, override_child
 from voltsense.scenario.schema import parse_table
 
 __all__ = ["parse_scenario"]
@@ -151,11 +152,6 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
     # measurement
     m = s.measurement
     pmu = m.pmu_buses or buses
-    if not skip_buses and slack not in pmu:
-        # The slack is always measured (the loop's reference and, with
-        # estimation.slack_regressor, a regressor); on a net whose slack is the MV side of
-        # the substation, that PMU stands for the substation's MV voltage measurement.
-        pmu = (slack, *pmu)
     device_buses = {bus for _, _, bus in devices}
     injection_default = tuple(b for b in buses if b in device_buses)
     inj = m.injection_buses or injection_default
@@ -166,6 +162,11 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
             if b in seen:
                 problems.append(f"{key}[{i}]: {b!r} is listed twice")
             seen.add(b)
+    if not skip_buses and slack not in pmu:
+        # The slack is always measured (the loop's reference and, with
+        # estimation.slack_regressor, a regressor); on a net whose slack is the MV side of
+        # the substation, that PMU stands for the substation's MV voltage measurement.
+        pmu = (slack, *pmu)
     if not skip_buses and slack in inj:
         problems.append(
             f"measurement.injection_buses: {slack!r} is the slack bus, whose "
@@ -280,6 +281,9 @@ def parse_scenario(
     problems: list[str] = []
     raw = deepcopy_plain(dict(data))
     raw.pop("extends", None)
+    child = override_child(overrides)
+    if "grid" in child:
+        raw = fit_to_network(raw, child, base_dir=base_dir, source=source)
     for item in overrides:
         apply_override(raw, item, problems, root=Scenario)
     invalid: set[str] = set()
