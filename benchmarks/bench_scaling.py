@@ -3,8 +3,11 @@
 For each grid: the twin's day of 86 400 power flows (batched), and the model-based truth
 coefficients at the day's 2 880 cycles (timed on 288 snapshots, scaled; the whole inverse, and
 only the 6 x 5 a loop needs with ``coefficients_at``), beside
-power-grid-model's batch on the same day (one thread). For the two built-in scenarios
-(DESL 14 buses, CIGRE LV 44) also the whole closed-loop day with ``robust``, prepare included.
+power-grid-model's batch on the same day (one thread); and the whole closed-loop day with
+``robust``, prepare included: the built-in scenarios for DESL and CIGRE LV, and for each
+SimBench grid a scenario made as docs/your-grid.md makes one (two plants at feeder ends, the
+grid's loads and PV on SimBench profiles, PMUs at the slack, the LV side, plants and feeder
+ends).
 
 ``python benchmarks/bench_scaling.py --plot PATH`` also draws the figure of docs/performance.md.
 """
@@ -12,6 +15,7 @@ power-grid-model's batch on the same day (one thread). For the two built-in scen
 from __future__ import annotations
 
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -39,14 +43,41 @@ CYCLES = 2_880
 SENS_SAMPLE = 288
 
 
-def _grids() -> list[tuple[str, Network]]:
-    out = [("DESL", desl_microgrid()), ("CIGRE LV", cigre_lv_residential())]
+def _grids() -> list[tuple[str, Network, str]]:
+    """(label, network, scenario): a built-in scenario's name, or a SimBench code."""
+    out = [
+        ("DESL", desl_microgrid(), "desl-2022-07-18"),
+        ("CIGRE LV", cigre_lv_residential(), "cigre-lv-residential"),
+    ]
     for code in SIMBENCH:
         try:
-            out.append((code.split("--")[0], Network.from_pandapower(peers.simbench_net(code))))
+            network = Network.from_pandapower(peers.simbench_net(code))
         except ConfigError as exc:
             print(f"{code}: not importable ({exc})")
+            continue
+        out.append((code.split("--")[0], network, code))
     return out
+
+
+def _simbench_scenario(code: str, folder: Path) -> str:
+    """A scenario for a SimBench grid as docs/your-grid.md makes one (two plants at feeder
+    ends, SimBench profiles), written to ``folder``."""
+    import pandapower as pp
+
+    from voltsense.grid.catalog import load_network
+    from voltsense.scenario.new import feeder_ends, write_new_scenario
+
+    path = folder / f"{code}.json"
+    pp.to_json(peers.simbench_net(code), str(path))
+    ends = feeder_ends(load_network(str(path)))
+    toml = write_new_scenario(
+        folder / f"{code}.toml",
+        path,
+        pv=[f"{ends[-1]}=30:pq", f"{ends[-2]}=25"],
+        profiles="simbench",
+        date="2016-07-18",
+    )
+    return str(toml)
 
 
 REPEAT = 2  # best of: the least disturbed by other load
@@ -75,7 +106,8 @@ def run(plot: str | None = None) -> None:
         f"{'grid':14s} {'buses':>5s} {'flow day [s]':>12s} {'pgm day [s]':>11s} "
         f"{'truth 2880 [s]':>14s} {'needed [s]':>12s} {'closed loop [s]':>15s}"
     )
-    for label, network in _grids():
+    folder = Path(tempfile.mkdtemp(prefix="bench-scaling-"))
+    for label, network, scenario in _grids():
         peak = 15.0 if network.n_bus < 20 else 4.0
         p, q, vm0 = peers.day_of_injections(network, np.random.default_rng(0), peak)
         network.power_flow(p[:10], q[:10], vm_slack_pu=vm0[:10])
@@ -100,11 +132,12 @@ def run(plot: str | None = None) -> None:
                 network.ybus, s, s_base_mva=network.s_base_mva, outputs=outs, inputs=ins
             )
         needed = (time.perf_counter() - start) / len(snaps) * CYCLES
-        loop = float("nan")
         if label == "DESL":
-            loop = min(_closed_loop_day("desl-2022-07-18") for _ in range(2))
+            loop = min(_closed_loop_day(scenario) for _ in range(2))
         elif label == "CIGRE LV":
-            loop = _closed_loop_day("cigre-lv-residential")
+            loop = _closed_loop_day(scenario)
+        else:
+            loop = _closed_loop_day(_simbench_scenario(scenario, folder))
         rows.append((label, network.n_bus, flow, pgm, truth, needed, loop))
         print(
             f"{label:14s} {network.n_bus:5d} {flow:12.2f} {pgm:11.2f} {truth:14.2f} "
