@@ -27,7 +27,8 @@ body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; 
        color: #222; }
 h1 { font-size: 1.6em; } h2 { margin-top: 1.6em; border-bottom: 1px solid #ddd; }
 .scroll { overflow-x: auto; max-width: 100%; }
-table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.82em; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.82em; display: block;
+        overflow-x: auto; max-width: 100%; }
 th { white-space: normal; max-width: 9em; vertical-align: bottom; }
 th, td { border: 1px solid #ccc; padding: 3px 6px; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
