@@ -29,15 +29,18 @@ import datetime as dt
 import logging
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
 from voltsense.errors import ConfigError, InputDataError
-from voltsense.grid.catalog import NetworkSource, network_source
 from voltsense.scenario.config import PVPlantSettings, Scenario
 from voltsense.scenario.profiles import ou_process, stream
+
+if TYPE_CHECKING:  # the grid package is imported where a network is needed, not before
+    from voltsense.grid.catalog import NetworkSource
 
 __all__ = [
     "element_injections",
@@ -57,6 +60,8 @@ SIMBENCH_TIME_FORMAT = "%d.%m.%Y %H:%M"
 
 def scenario_source(scenario: Scenario) -> NetworkSource:
     """The scenario network with its net's elements and profiles (cached per file)."""
+    from voltsense.grid.catalog import network_source
+
     return network_source(scenario.grid.network, scenario.base_dir)
 
 

@@ -10,8 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from voltsense.errors import ConfigError
-from voltsense.grid.catalog import is_builtin
-from voltsense.scenario.config import Scenario
+from voltsense.scenario.config import NETWORK_BUSES, Scenario
 from voltsense.scenario.elements import check_profiles, network_plants, scenario_source
 from voltsense.scenario.overrides import apply_override, deepcopy_plain
 from voltsense.scenario.refit import fit_to_network, override_child
@@ -31,7 +30,7 @@ def _validate(s: Scenario, problems: list[str], *, skip_buses: bool = False) -> 
     slack = buses[0]
     allowed_buses = ", ".join(buses)
     first_unknown: list[str] = []
-    if not skip_buses and is_builtin(s.grid.network):
+    if not skip_buses and s.grid.network in NETWORK_BUSES:
         # Built-in nets carry no sgens and no SimBench profiles (CIGRE's loads are read at
         # build time): nothing to load here, so validating stays cheap.
         check_profiles(s, None, problems)
