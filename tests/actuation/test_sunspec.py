@@ -50,11 +50,24 @@ def test_map_matches_the_sunspec_model_definitions(model: Any) -> None:
     theirs = [(p["name"], p["type"], p["size"], p.get("sf")) for p in points[2:]]
     mine = [(p.name, p.type, p.size, p.sf) for p in model.points]
     assert mine == theirs
-    assert model.length == sum(p["size"] for p in points[2:])
-    assert "groups" not in mdef["group"]  # no repeating groups in these models
-    # Writable points are a subset of those SunSpec defines as read-write.
+    groups = mdef["group"].get("groups", [])
     rw = {p["name"] for p in points if p.get("access") == "RW"}
+    # Writable points are a subset of those SunSpec defines as read-write.
     assert {p.name for p in model.points if p.writable} <= rw
+    if not groups:  # models 1..123: no repeating groups
+        assert model.curve == () and model.n_curves == 0
+        assert model.length == sum(p["size"] for p in points[2:])
+        return
+    # models 126, 132: a curve group of SunSpec's 20 points that repeats to fill L (count 0);
+    # voltsense exposes one
+    (group,) = groups
+    assert group["count"] == 0 and model.n_curves == 1
+    theirs_curve = [(p["name"], p["type"], p["size"], p.get("sf")) for p in group["points"]]
+    assert [(p.name, p.type, p.size, p.sf) for p in model.curve] == theirs_curve
+    fixed = sum(p["size"] for p in points[2:])
+    assert model.length == fixed + sum(p["size"] for p in group["points"])
+    rw_curve = {p["name"] for p in group["points"] if p.get("access") == "RW"}
+    assert {p.name for p in model.curve if p.writable} <= rw_curve
 
 
 def test_value_encoding_round_trip() -> None:
@@ -105,9 +118,9 @@ def test_pysunspec2_scans_the_server_and_reads_every_model() -> None:
 
         info = await asyncio.to_thread(scan)
         await server.close()
-        assert info["models"] == [1, 103, 120, 121, 123]
+        assert info["models"] == [1, 103, 120, 121, 123, 126, 132]
         assert all(e == "" for e in info["errors"].values()), info["errors"]
-        assert info["lengths"] == {1: 66, 103: 50, 120: 26, 121: 30, 123: 24}
+        assert info["lengths"] == {1: 66, 103: 50, 120: 26, 121: 30, 123: 24, 126: 64, 132: 64}
         assert (info["Mn"], info["SN"]) == ("voltsense", "PV2")
         assert info["W"] == pytest.approx(12340.0)
         assert info["VAr"] == pytest.approx(-2500.0)
@@ -242,7 +255,7 @@ def test_client_writes_setpoints_that_pysunspec2_reads_back() -> None:
         assert isinstance(client, Actuator)
         info = await client.connect()
         assert info.w_max_w == pytest.approx(27000.0)
-        assert [m[0] for m in info.models] == [1, 103, 120, 121, 123]
+        assert [m[0] for m in info.models] == [1, 103, 120, 121, 123, 126, 132]
         import time
 
         d = await client.write_setpoint(Setpoint("PV2", 9.87, -4.321, valid_until=time.time() + 90))

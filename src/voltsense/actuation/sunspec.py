@@ -1,7 +1,7 @@
 """SunSpec Modbus TCP: the inverter-side server (emulator) and the controller-side client.
 
-Register map: :mod:`voltsense.actuation.sunspec_map` (models 1, 103, 120, 121, 123 at
-40000). Control goes through model 123 *Immediate Controls*:
+Register map: :mod:`voltsense.actuation.sunspec_map` (models 1, 103, 120, 121, 123, 126,
+132 at 40000). Control goes through model 123 *Immediate Controls*:
 
 * active power: ``WMaxLim_Ena = 1`` and ``WMaxLimPct`` [% of ``WMax``] cap the output
   (``WMaxLim_Ena = 0``: no cap) — exactly the semantics of a voltsense setpoint,
@@ -29,6 +29,12 @@ exception 2 and counted as ``rejected_readonly``; out-of-range values (limits be
 0..100 %, reactive percentages beyond ±100 %, enums other than 0/1) with exception 3 as
 ``rejected_out_of_range``. Time windows and ramp times are stored but the emulated
 inverter applies setpoints at once.
+
+The local safety net (:mod:`voltsense.actuation.sunspec_curves`): models 132 (volt-watt)
+and 126 (volt-var), one curve of up to four points each, written by
+:meth:`SunSpecInverterClient.write_curves` and applied by the emulator
+(:attr:`SunSpecServer.curves`); a curve is checked as a whole on every write (voltages
+increasing, values in range) and refused like a control.
 """
 
 from __future__ import annotations
@@ -55,20 +61,38 @@ from voltsense.actuation.base import (
     Setpoint,
     check_bind_host,
 )
+from voltsense.actuation.sunspec_curves import (
+    CurvePoints,
+    CurveStatus,
+    CurveUnsupportedError,
+    CurveWrite,
+    CurveWriteError,
+    curve_header_registers,
+    curve_points_registers,
+    curve_problems,
+    decode_curve,
+    volt_var_curve,
+    volt_watt_curve,
+)
 from voltsense.actuation.sunspec_map import (
     BASE_ADDRESS,
     COMMON,
     CONTROLS,
+    CURVE_POINTS,
     END_MODEL_ID,
     INVERTER_THREE_PHASE,
     MODELS,
     NAMEPLATE,
     SETTINGS,
     SUNS_MARKER,
+    VOLT_VAR,
+    VOLT_WATT,
     ModelLayout,
+    Point,
     decode_value,
     encode_value,
 )
+from voltsense.control.safety_net import SafetyNetCurves
 from voltsense.errors import ConfigError, ProtocolError
 
 __all__ = [
@@ -102,6 +126,8 @@ _SF = {
     "VRef_SF": -1,
     "VRefOfs_SF": -1,
     "ECPNomHz_SF": -2,
+    "V_SF_curve": -2,  # curve voltages [% VRef]: steps of 0.01 % (0.1 mV pu)
+    "DeptRef_SF": -2,  # curve watts and vars [%]: steps of 0.01 %
 }
 
 
@@ -176,17 +202,24 @@ class _Image:
         for model in MODELS:
             i = self.start[model.model_id] - BASE_ADDRESS
             self.regs[i : i + 2] = [model.model_id, model.length]
-            for p in model.points:
-                self.set(model, p.name, None)
+            for off, p in model.slots():
+                self.regs[i + off : i + off + p.size] = encode_value(p, None)
         self.regs[-2:] = [END_MODEL_ID, 0]
 
-    def index(self, model: ModelLayout, name: str) -> int:
-        return self.start[model.model_id] - BASE_ADDRESS + model.offset(name)
+    def index(self, model: ModelLayout, name: str, curve: int | None = None) -> int:
+        return self.start[model.model_id] - BASE_ADDRESS + model.offset(name, curve)
 
-    def set(self, model: ModelLayout, name: str, value: int | str | None) -> None:
-        p = model.point(name)
-        i = self.index(model, name)
+    def set(
+        self, model: ModelLayout, name: str, value: int | str | None, curve: int | None = None
+    ) -> None:
+        p = model.point(name, curve)
+        i = self.index(model, name, curve)
         self.regs[i : i + p.size] = encode_value(p, value)
+
+    def model_regs(self, model: ModelLayout, regs: list[int] | None = None) -> list[int]:
+        """The registers of ``model`` from its ``ID`` register."""
+        i = self.start[model.model_id] - BASE_ADDRESS
+        return (self.regs if regs is None else regs)[i : i + 2 + model.length]
 
     def get(self, model: ModelLayout, name: str, regs: list[int] | None = None) -> int | None:
         p = model.point(name)
@@ -259,6 +292,7 @@ class SunSpecServer:
                 "rejected_wrong_unit",
                 "rejected_coil_function",
                 "rejected_outside_map",
+                "curves_accepted",
             ),
             0,
         )
@@ -338,6 +372,30 @@ class SunSpecServer:
             img.set(c, sf_name, _SF[sf_name])
         img.set(c, "WMaxLimPct", _raw_value(100.0, _SF["WMaxLimPct_SF"]))
         img.set(c, "OutPFSet", _raw_value(1.0, _SF["OutPFSet_SF"]))
+        self._fill_curves()
+
+    def _fill_curves(self) -> None:
+        """Models 126 and 132: one curve, disabled and empty, writable point by point."""
+        img = self._image
+        self._curve_models = tuple(m for m in (VOLT_VAR, VOLT_WATT) if m.model_id in img.start)
+        for model in self._curve_models:  # a P-only plant refuses volt-var writes
+            for name in ("ActCrv", "ModEna", "WinTms", "RvrtTms", "RmpTms"):
+                img.set(model, name, 0)
+            img.set(model, "NCrv", model.n_curves)
+            img.set(model, "NPt", CURVE_POINTS)
+            img.set(model, "V_SF", _SF["V_SF_curve"])
+            img.set(model, "DeptRef_SF", _SF["DeptRef_SF"])
+            for k in range(1, model.n_curves + 1):
+                img.set(model, "ActPt", 0, k)
+                img.set(model, "DeptRef", 2 if model is VOLT_WATT else 1, k)
+                img.set(model, "ReadOnly", 0, k)
+        # which registers a write may touch: the writable points of the curve models
+        self._curve_writable: dict[int, set[int]] = {}
+        for model in self._curve_models:
+            first = img.start[model.model_id] - BASE_ADDRESS
+            self._curve_writable[model.model_id] = {
+                first + off + r for off, p in model.slots() if p.writable for r in range(p.size)
+            }
 
     def update_measurements(
         self,
@@ -468,9 +526,18 @@ class SunSpecServer:
         valid_until = now + min(active) if active else None
         return Setpoint(plant=self.plant, p_kw=p_kw, q_kvar=q_kvar + 0.0, valid_until=valid_until)
 
-    def _apply_write(self, address: int, values: Sequence[int]) -> None:
-        """Validate and apply one write request; raise :class:`_WriteRejected` if refused."""
+    def _apply_write(self, address: int, values: Sequence[int]) -> str:
+        """Validate and apply one write request; raise :class:`_WriteRejected` if refused.
+
+        Returns what was written: ``"setpoint"`` (model 123) or ``"curve"`` (126, 132).
+        """
         img, c = self._image, CONTROLS
+        for curve_model in self._curve_models:
+            start = img.start[curve_model.model_id] - BASE_ADDRESS
+            first_reg = address - BASE_ADDRESS
+            if start <= first_reg < start + 2 + curve_model.length:
+                self._apply_curve_write(curve_model, first_reg, values)
+                return "curve"
         lo = img.index(c, "Conn_WinTms")
         hi = img.index(c, "VArPct_Ena")  # last writable register
         first = address - BASE_ADDRESS
@@ -495,6 +562,45 @@ class SunSpecServer:
             _log.exception("SunSpec %s: on_setpoint failed for %s", self.plant, setpoint)
             raise _WriteRejected(ExcCodes.DEVICE_FAILURE, "apply_failed", str(exc)) from exc
         self._setpoint = setpoint
+        return "setpoint"
+
+    def _apply_curve_write(self, model: ModelLayout, first: int, values: Sequence[int]) -> None:
+        """A write into model 126 or 132: every register writable, the curve valid as a whole."""
+        img = self._image
+        touched = range(first, first + len(values))
+        writable = self._curve_writable[model.model_id]
+        if not all(r in writable for r in touched) or (
+            model is VOLT_VAR and not self.rating.q_capable
+        ):
+            raise _WriteRejected(
+                ExcCodes.ILLEGAL_ADDRESS,
+                "readonly",
+                f"write to registers {BASE_ADDRESS + first}..{BASE_ADDRESS + touched[-1]}: "
+                f"model {model.model_id} accepts writes to its controls and curve points only"
+                + ("" if self.rating.q_capable else " (no volt-var on a P-only plant)"),
+            )
+        candidate = list(img.regs)
+        candidate[first : first + len(values)] = [int(v) & 0xFFFF for v in values]
+        problems = curve_problems(model, img.model_regs(model, candidate))
+        if problems:
+            reason = "unsupported" if any(r == "unsupported" for r, _ in problems) else None
+            raise _WriteRejected(
+                ExcCodes.ILLEGAL_VALUE,
+                reason or "out_of_range",
+                f"model {model.model_id}: " + "; ".join(d for _, d in problems),
+            )
+        img.regs = candidate
+        _log.info("SunSpec %s: model %d curve now %s", self.plant, model.model_id, self.curves)
+
+    @property
+    def curves(self) -> dict[int, CurvePoints]:
+        """The enabled curves by model id (132 volt-watt, 126 volt-var); empty: none."""
+        out = {}
+        for model in self._curve_models:
+            active = decode_curve(model, self._image.model_regs(model))
+            if active is not None:
+                out[model.model_id] = active
+        return out
 
     async def _action(
         self,
@@ -535,7 +641,7 @@ class SunSpecServer:
         if set_values is not None and function_code in _WRITE_CODES:
             self._counts["writes"] += 1
             try:
-                self._apply_write(address, [int(v) for v in set_values])
+                kind = self._apply_write(address, [int(v) for v in set_values])
             except _WriteRejected as exc:
                 self._counts[f"rejected_{exc.reason}"] += 1
                 self._warn.log(
@@ -547,7 +653,7 @@ class SunSpecServer:
                     exc,
                 )
                 return exc.code
-            self._counts["setpoints_accepted"] += 1
+            self._counts[f"{kind}s_accepted"] += 1
         else:
             self._counts["reads"] += 1
         # The image is authoritative: mirror it into pymodbus's store before it answers.
@@ -733,6 +839,10 @@ class SunSpecInverterClient:
                 "exceptions",
                 "reconnects",
                 "unknown_plant",
+                "curves_written",
+                "curves_failed",
+                "curves_unsupported",
+                "curve_mismatches",
             ),
             0,
         )
@@ -972,6 +1082,157 @@ class SunSpecInverterClient:
             return self._done(Delivery(setpoint, "acked", attempts, rtt_s=rtt))
         _log.warning("SunSpec setpoint for %s failed: %s", self.plant, error)
         return self._done(Delivery(setpoint, "failed", attempts, error=error))
+
+    # -- the local safety net (models 132, 126) ----------------------------------------
+    async def write_curves(
+        self, curves: SafetyNetCurves | None, *, s_kva: float | None = None
+    ) -> CurveWrite:
+        """Write the safety net's curves to the inverter, enable them and read them back.
+
+        Volt-watt goes to model 132, volt-var (if ``curves.volt_var`` and this client
+        controls reactive power) to model 126, as :mod:`voltsense.actuation.sunspec_curves`
+        describes; ``curves=None`` disables both where the inverter has them. Per model,
+        the curve's points go in one request and ``ActCrv = 1``, ``ModEna = 1`` (timers 0:
+        no revert) in a second; then the model is read back and compared register for
+        register. A timeout, a lost connection or a read-back that differs is retried
+        (``retries``); a Modbus exception (the inverter refused the values) fails at once.
+
+        Parameters
+        ----------
+        curves : SafetyNetCurves or None
+        s_kva : float, optional
+            The plant's rating [kVA], which ``q_share`` refers to (default ``WMax``).
+
+        Returns
+        -------
+        CurveWrite
+            ``written``, ``unsupported`` (no model 132: no curve, control goes on) or
+            ``failed``; counted (``curves_written``, ``curves_unsupported``,
+            ``curves_failed``) and logged. :meth:`CurveWrite.raise_for_status` turns it
+            into a typed error.
+        """
+        where = f"SunSpec inverter {self.plant}"
+        attempts = 0
+        written: dict[int, CurvePoints] = {}
+        skipped: dict[int, str] = {}
+
+        def finish(status: CurveStatus, error: str = "") -> CurveWrite:
+            self._counts[f"curves_{status}"] += 1
+            if status == "written":
+                _log.info("%s: safety net %s", where, written or "disabled")
+            else:
+                _log.warning("%s: safety net %s: %s", where, status, error)
+            return CurveWrite(self.plant, status, written, skipped, attempts, error)
+
+        info = self._info
+        while info is None:
+            attempts += 1
+            try:
+                info = await self._discover()
+            except _AttemptFailed as exc:
+                if not exc.retry or attempts > self._retries:
+                    return finish("failed", str(exc))
+                self._counts["retries"] += 1
+            except ProtocolError as exc:
+                return finish("failed", str(exc))
+        found = {m[0]: m for m in info.models}
+        plan: list[tuple[ModelLayout, CurvePoints | None]] = []
+        if VOLT_WATT.model_id not in found:
+            if curves is None:
+                return finish("written")
+            return finish("unsupported", f"no model 132 (volt-watt); has {list(found)}")
+        plan.append((VOLT_WATT, None if curves is None else volt_watt_curve(curves)))
+        if not self._reactive:
+            skipped[VOLT_VAR.model_id] = "the plant does not control reactive power"
+        elif VOLT_VAR.model_id not in found:
+            if curves is not None and curves.volt_var:
+                skipped[VOLT_VAR.model_id] = "the inverter has no model 126 (volt-var)"
+        elif curves is None or not curves.volt_var:
+            plan.append((VOLT_VAR, None))
+            if curves is not None:
+                skipped[VOLT_VAR.model_id] = "volt_var = false: disabled"
+        else:
+            rating = info.w_max_w / 1000.0 if s_kva is None else s_kva
+            vv = volt_var_curve(
+                curves, s_kva=rating, w_max_w=info.w_max_w, var_max_var=info.var_max_var
+            )
+            plan.append((VOLT_VAR, vv))
+        for model, points in plan:
+            attempts = 0
+            while True:
+                attempts += 1
+                try:
+                    got = await self._write_curve(found[model.model_id], model, points)
+                except _AttemptFailed as exc:
+                    if not exc.retry or attempts > self._retries:
+                        return finish("failed", f"model {model.model_id}: {exc}")
+                    self._counts["retries"] += 1
+                    continue
+                except CurveWriteError as exc:
+                    unsupported = isinstance(exc, CurveUnsupportedError)
+                    return finish("unsupported" if unsupported else "failed", str(exc))
+                if got is not None:
+                    written[model.model_id] = got
+                break
+        return finish("written")
+
+    async def _write_curve(
+        self, entry: tuple[int, int, int], model: ModelLayout, points: CurvePoints | None
+    ) -> CurvePoints | None:
+        """One attempt at one curve model: write, enable (or disable), read back, compare."""
+        mid, addr, length = entry
+        fixed = sum(p.size for p in model.points)
+        if length < fixed + model.curve_length:
+            raise CurveUnsupportedError(
+                f"model {mid} has length {length}; need at least {fixed + model.curve_length} "
+                "(one curve)"
+            )
+        regs = await self._read_model(entry)
+
+        def get(name: str, curve: int | None = None, source: list[int] = regs) -> int | None:
+            p: Point = model.point(name, curve)
+            off = model.offset(name, curve)
+            value = decode_value(p, source[off : off + p.size])
+            return value if isinstance(value, int) else None
+
+        writes: list[tuple[int, list[int]]] = []
+        if points is not None:
+            n_curves, n_points = get("NCrv") or 0, get("NPt") or 0
+            v_sf, y_sf = get("V_SF"), get("DeptRef_SF")
+            if n_curves < 1 or n_points < len(points.v_pct):
+                raise CurveUnsupportedError(
+                    f"model {mid}: NCrv={n_curves}, NPt={n_points}; need a curve of "
+                    f"{len(points.v_pct)} points"
+                )
+            if v_sf is None or y_sf is None:
+                raise CurveUnsupportedError(f"model {mid}: V_SF or DeptRef_SF not implemented")
+            if get("ReadOnly", 1) == 1:
+                raise CurveUnsupportedError(f"model {mid}: curve 1 is read-only")
+            writes.append(
+                (
+                    model.offset("ActPt", 1),
+                    curve_points_registers(model, points, v_sf=v_sf, y_sf=y_sf),
+                )
+            )
+        header = curve_header_registers(enabled=points is not None, active_curve=int(bool(points)))
+        writes.append((model.offset("ActCrv"), header))
+        for off, block in writes:
+            await self._request("write", addr + off, block)
+        back = await self._read_model(entry)
+        for off, block in writes:
+            if back[off : off + len(block)] != block:
+                self._counts["curve_mismatches"] += 1
+                raise _AttemptFailed(
+                    f"read back {back[off : off + len(block)]} at {addr + off}, wrote {block}",
+                    retry=True,
+                )
+        if points is None:
+            return None
+        got = decode_curve(model, back)
+        if got is None:
+            self._counts["curve_mismatches"] += 1
+            raise _AttemptFailed(f"model {mid}: the curve read back is not enabled", retry=True)
+        return got
 
     def _done(self, delivery: Delivery) -> Delivery:
         status: DeliveryStatus = delivery.status

@@ -11,6 +11,12 @@ order:
   ``OutPFSet``/``OutPFSet_Ena``, ``VArWMaxPct``/``VArMaxPct``/``VArAvalPct``,
   ``VArPct_Mod``, ``VArPct_Ena`` with their time-window, revert and ramp timers and the
   scale factors ``WMaxLimPct_SF``, ``OutPFSet_SF``, ``VArPct_SF``);
+* model 126, *static volt-var* and model 132, *volt-watt* (the local safety net,
+  :mod:`voltsense.actuation.sunspec_curves`): a header (``ActCrv``, ``ModEna``, timers,
+  ``NCrv``, ``NPt``, ``V_SF``, ``DeptRef_SF``, ``RmpIncDec_SF``) and ``NCrv`` repeated
+  curve groups of SunSpec's fixed 20 points each (``ActPt``, ``DeptRef``, ``V1``, ``W1``
+  or ``VAr1``, ... ``V20``, ``CrvNam``, ramps, ``ReadOnly``); voltsense exposes one curve
+  (``NCrv = 1``) and supports :data:`CURVE_POINTS` points of it (``NPt``);
 * the end marker ``0xFFFF`` with length 0.
 
 Point names, order and sizes follow the SunSpec Information Model; the test suite checks
@@ -30,10 +36,13 @@ from voltsense.errors import InputDataError, VoltsenseError
 
 __all__ = [
     "BASE_ADDRESS",
+    "CURVE_POINTS",
     "END_MODEL_ID",
     "MODELS",
     "NOT_IMPLEMENTED",
     "SUNS_MARKER",
+    "VOLT_VAR",
+    "VOLT_WATT",
     "ModelLayout",
     "Point",
     "PointType",
@@ -48,7 +57,16 @@ SUNS_MARKER = (0x5375, 0x6E53)  # "SunS"
 END_MODEL_ID = 0xFFFF
 
 PointType = Literal[
-    "uint16", "int16", "enum16", "sunssf", "pad", "acc32", "uint32", "bitfield32", "string"
+    "uint16",
+    "int16",
+    "enum16",
+    "bitfield16",
+    "sunssf",
+    "pad",
+    "acc32",
+    "uint32",
+    "bitfield32",
+    "string",
 ]
 
 #: The "not implemented" value per point type (strings: all registers 0).
@@ -56,6 +74,7 @@ NOT_IMPLEMENTED: dict[str, int] = {
     "uint16": 0xFFFF,
     "int16": 0x8000,
     "enum16": 0xFFFF,
+    "bitfield16": 0xFFFF,
     "sunssf": 0x8000,
     "pad": 0x8000,
     "acc32": 0,
@@ -109,33 +128,64 @@ class ModelLayout:
     name : str
         SunSpec group name.
     points : tuple of Point
-        Points after the ``ID`` and ``L`` header, in register order.
+        Fixed points after the ``ID`` and ``L`` header, in register order.
+    curve : tuple of Point
+        Points of the repeating group (the curve of models 126 and 132), if any.
+    n_curves : int
+        How many repeating groups follow the fixed points (``NCrv``).
     """
 
     model_id: int
     name: str
     points: tuple[Point, ...]
+    curve: tuple[Point, ...] = ()
+    n_curves: int = 0
+
+    @property
+    def curve_length(self) -> int:
+        """Registers of one repeating group (0 without one)."""
+        return sum(p.size for p in self.curve)
 
     @property
     def length(self) -> int:
         """``L``: registers after the two header registers."""
-        return sum(p.size for p in self.points)
+        return sum(p.size for p in self.points) + self.n_curves * self.curve_length
 
-    def offset(self, name: str) -> int:
-        """Offset of point ``name`` from the model's ``ID`` register (``ID`` = 0, ``L`` = 1)."""
+    def offset(self, name: str, curve: int | None = None) -> int:
+        """Offset of point ``name`` from the model's ``ID`` register (``ID`` = 0, ``L`` = 1).
+
+        ``curve`` (1-based) picks a point of that repeating group; ``None``, a fixed point.
+        """
         off = 2
-        for p in self.points:
+        if curve is not None:
+            if not 1 <= curve <= self.n_curves:
+                raise UnknownPointError(
+                    f"model {self.model_id} has no curve {curve}; it has {self.n_curves}"
+                )
+            off += sum(p.size for p in self.points) + (curve - 1) * self.curve_length
+        for p in self.points if curve is None else self.curve:
             if p.name == name:
                 return off
             off += p.size
-        raise UnknownPointError(f"model {self.model_id} has no point {name!r}")
+        where = "" if curve is None else f" in curve {curve}"
+        raise UnknownPointError(f"model {self.model_id} has no point {name!r}{where}")
 
-    def point(self, name: str) -> Point:
-        """The point called ``name``."""
-        for p in self.points:
+    def point(self, name: str, curve: int | None = None) -> Point:
+        """The point called ``name`` (of repeating group ``curve`` if given)."""
+        for p in self.points if curve is None else self.curve:
             if p.name == name:
                 return p
         raise UnknownPointError(f"model {self.model_id} has no point {name!r}")
+
+    def slots(self) -> tuple[tuple[int, Point], ...]:
+        """Every register-holding point as ``(offset, point)``: fixed, then each curve's."""
+        out: list[tuple[int, Point]] = []
+        off = 2
+        for group in (self.points, *([self.curve] * self.n_curves)):
+            for p in group:
+                out.append((off, p))
+                off += p.size
+        return tuple(out)
 
 
 def _u(name: str, sf: str | None = None, *, w: bool = False) -> Point:
@@ -323,8 +373,54 @@ CONTROLS = ModelLayout(
     ),
 )
 
+#: Curve points voltsense's server supports per curve (``NPt``; SunSpec's groups hold 20).
+CURVE_POINTS = 4
+
+
+def _curve_header() -> tuple[Point, ...]:
+    return (
+        _u("ActCrv", w=True),
+        Point("ModEna", "bitfield16", 1, None, True),
+        _u("WinTms", w=True),
+        _u("RvrtTms", w=True),
+        _u("RmpTms", w=True),
+        _u("NCrv"),
+        _u("NPt"),
+        _sf("V_SF"),
+        _sf("DeptRef_SF"),
+        _sf("RmpIncDec_SF"),
+    )
+
+
+def _curve(y: str, ramp: str) -> tuple[Point, ...]:
+    pairs: list[Point] = []
+    for k in range(1, 21):
+        pairs += [_u(f"V{k}", "V_SF", w=True), _i(f"{y}{k}", "DeptRef_SF", w=True)]
+    return (
+        _u("ActPt", w=True),
+        _e("DeptRef", w=True),
+        *pairs,
+        Point("CrvNam", "string", 8, None, True),
+        _u(ramp, w=True),
+        _u("RmpDecTmm", "RmpIncDec_SF", w=True),
+        _u("RmpIncTmm", "RmpIncDec_SF", w=True),
+        _e("ReadOnly"),
+    )
+
+
+VOLT_VAR = ModelLayout(126, "volt_var", _curve_header(), _curve("VAr", "RmpTms"), n_curves=1)
+VOLT_WATT = ModelLayout(132, "volt_watt", _curve_header(), _curve("W", "RmpPt1Tms"), n_curves=1)
+
 #: The models of the map, in register order.
-MODELS: tuple[ModelLayout, ...] = (COMMON, INVERTER_THREE_PHASE, NAMEPLATE, SETTINGS, CONTROLS)
+MODELS: tuple[ModelLayout, ...] = (
+    COMMON,
+    INVERTER_THREE_PHASE,
+    NAMEPLATE,
+    SETTINGS,
+    CONTROLS,
+    VOLT_VAR,
+    VOLT_WATT,
+)
 
 
 def layout(model_id: int) -> ModelLayout:
