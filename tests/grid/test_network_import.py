@@ -101,3 +101,39 @@ def test_network_pickles_without_its_factorisation():
     clone = pickle.loads(pickle.dumps(network))
     after = clone.power_flow(p, p)
     np.testing.assert_array_equal(before.vm_pu, after.vm_pu)
+
+
+def test_the_nets_own_elements_with_scaling_names_and_fused_buses():
+    """injection_elements: generator sign, scaling, out-of-service left out, fused buses."""
+    from voltsense.grid.catalog import network_source
+    from voltsense.grid.from_pandapower import injection_elements
+
+    net = pp.create_empty_network()
+    b = [pp.create_bus(net, vn_kv=0.4, name=f"N{k}") for k in range(4)]
+    pp.create_ext_grid(net, b[0])
+    pp.create_line(net, b[0], b[1], 0.1, "NAYY 4x150 SE")
+    pp.create_line(net, b[1], b[2], 0.1, "NAYY 4x150 SE")
+    pp.create_switch(net, b[2], b[3], et="b", closed=True)  # N3 fused into N2
+    pp.create_load(net, b[1], p_mw=0.01, q_mvar=0.002, scaling=0.5, name="L")
+    pp.create_load(net, b[3], p_mw=0.004, name="L")  # duplicate name: falls back to the index
+    pp.create_load(net, b[2], p_mw=0.5, name="off", in_service=False)
+    pp.create_sgen(net, b[3], p_mw=0.02, sn_mva=0.025, type="PV", name="S", profile="PV3")
+    pp.create_storage(net, b[1], p_mw=0.003, max_e_mwh=0.01, name="B")
+    network = Network.from_pandapower(net)
+    el = injection_elements(
+        net, pandapower_bus=network.pandapower_bus, bus_names=network.bus_names
+    ).set_index("name")
+    assert list(el.index) == ["load 0", "load 1", "S", "B"]
+    assert el.loc["load 0", "p_kw"] == pytest.approx(-5.0)
+    assert el.loc["load 0", "q_kvar"] == pytest.approx(-1.0)
+    assert el.loc["load 1", "bus"] == "N2"  # on the fused bus
+    assert el.loc["S", "p_kw"] == pytest.approx(20.0) and el.loc["S", "sn_kva"] == 25.0
+    assert el.loc["S", "profile"] == "PV3" and el.loc["S", "type"] == "PV"
+    assert el.loc["B", "p_kw"] == pytest.approx(-3.0)
+    # the per-bus sums are the network's own injections
+    by_bus = el.groupby("bus")["p_kw"].sum()
+    for bus, value in by_bus.items():
+        assert network.p_kw[network.bus_names.index(bus)] == pytest.approx(value)
+    assert not len(network_source("desl-microgrid").elements)
+    cigre = network_source("cigre-lv-residential").elements
+    assert set(cigre["table"]) == {"load"} and len(cigre) > 0
