@@ -38,6 +38,13 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
                                      #   that one cycle grew tenfold past it,
                                      #   is refused: the estimator is rolled back
 
+    [safety_net]                     # the curves run writes to each SunSpec inverter; all
+    enabled = true                   #   optional: a key not given takes the scenario's
+    offset_pu = 0.0005               #   [control.safety_net] value (defaults shown)
+    width_pu = 0.004
+    volt_var = true
+    q_share = 0.44
+
     [[pmu]]
     name = "PMU-B01"                 # optional, default "PMU-<bus>"
     bus = "B01"
@@ -68,6 +75,7 @@ addresses) nor ``run`` leaves the machine by accident.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -76,13 +84,16 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import date, datetime, time
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import tomli_w
 
 from voltsense.actuation.base import is_loopback_host
 from voltsense.actuation.messages import MIN_KEY_BYTES, PLANT_NAME_BYTES
 from voltsense.errors import ConfigError
+
+if TYPE_CHECKING:
+    from voltsense.scenario.config import SafetyNetSettings
 
 __all__ = [
     "PMU_RATES",
@@ -110,6 +121,7 @@ _TOP_KEYS = (
     "security",
     "actuation",
     "limits",
+    "safety_net",
     "pmu",
     "inverter",
 )
@@ -226,6 +238,9 @@ class SiteConfig:
     key : bytes or None
         The shared setpoint key (not shown in ``repr``); ``None`` when no inverter uses UDP
         and no key is configured.
+    safety_net : dict
+        The ``[safety_net]`` keys the file gives, validated against the scenario schema's
+        ``[control.safety_net]`` (:meth:`safety_net_settings` fills in the rest).
     """
 
     source: str
@@ -239,6 +254,14 @@ class SiteConfig:
     actuation: ActuationSettings = field(default_factory=ActuationSettings)
     key: bytes | None = field(default=None, repr=False)
     limits: Limits = field(default_factory=Limits)
+    safety_net: dict[str, Any] = field(default_factory=dict)
+
+    def safety_net_settings(self, scenario: SafetyNetSettings | None = None) -> SafetyNetSettings:
+        """The curves to write: ``[safety_net]`` over the scenario's ``[control.safety_net]``
+        (``None``: over its defaults), one place for the defaults."""
+        from voltsense.scenario.config import SafetyNetSettings
+
+        return dataclasses.replace(scenario or SafetyNetSettings(), **self.safety_net)
 
     @property
     def override_items(self) -> tuple[str, ...]:
@@ -467,6 +490,7 @@ def parse_site(
 
     actuation = _actuation(p, _table(p, "actuation", data.get("actuation")))
     limits = _limits(p, _table(p, "limits", data.get("limits")))
+    safety_net = _safety_net(p, data.get("safety_net"))
     pmus = _pmus(p, data.get("pmu"), allow)
     inverters = _inverters(p, data.get("inverter"), allow)
     _endpoint_clashes(p, pmus, inverters)
@@ -490,7 +514,26 @@ def parse_site(
         actuation=actuation,
         key=key,
         limits=limits,
+        safety_net=safety_net,
     )
+
+
+def _safety_net(p: _Problems, value: Any) -> dict[str, Any]:
+    """``[safety_net]``: the keys given, checked by the scenario schema of
+    ``[control.safety_net]`` (names the key and its allowed values)."""
+    if value is None:
+        return {}  # the scenario package is imported only for a site that has the table
+    table = _table(p, "safety_net", value)
+    from voltsense.scenario.config import SafetyNetSettings
+    from voltsense.scenario.schema import parse_table
+
+    problems: list[str] = []
+    parsed = parse_table(SafetyNetSettings, table, "safety_net.", problems, set())
+    for problem in problems:
+        key, _, message = problem.partition(": ")
+        p.add(key, message.replace("allowed in [safety_net]", "allowed"))
+    known = {f.name for f in dataclasses.fields(SafetyNetSettings)}
+    return {k: getattr(parsed, k) for k in table if k in known} if not problems else {}
 
 
 def _resolve_scenario(p: _Problems, scenario: str, base: Path) -> str:
