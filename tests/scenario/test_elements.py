@@ -154,3 +154,26 @@ def test_set_grid_network_resets_like_extends(caplog) -> None:
         load_scenario(
             "desl-2022-07-18", overrides=[f"grid.network={net}", "measurement.pmu_buses=B01"]
         )
+
+
+def test_a_profile_file_in_kw(tmp_path: Path) -> None:
+    """p_kw.<table>.<name> columns: kW in pandapower's sign; q follows at the same pf."""
+    import pandas as pd
+
+    for f in ("net.json", "scenario.toml"):
+        shutil.copy(FOUR_BUS / f, tmp_path / f)
+    stamps = pd.date_range("2022-07-17", "2022-07-19", freq="1h", tz="UTC")
+    pd.DataFrame(
+        {
+            "timestamp": stamps.strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "p_kw.load.L1": 2.0,  # L1: 0.010 MW x scaling 0.5 = 5 kW in the net
+            "p_kw.load.1": 8.0,  # L2 by its index
+            "q_kvar.load.1": 1.0,
+        }
+    ).to_csv(tmp_path / "profiles.csv", index=False)
+    scenario = load_scenario(tmp_path / "scenario.toml", overrides=["grid.profile_variability=0"])
+    series = build_series(scenario, scenario.time.date)
+    assert series.p_kw[3600, 1] == pytest.approx(-2.0 - 2.0)  # L1 consumes 2 kW, ST 2 kW
+    assert series.q_kvar[3600, 1] == pytest.approx(-2.0 * 0.3)  # L1 keeps its pf
+    assert series.p_kw[3600, 2] == pytest.approx(-8.0 + 3.0)  # L2, and the CHP (no column)
+    assert series.q_kvar[3600, 2] == pytest.approx(-1.0)

@@ -109,7 +109,8 @@ class GridSettings:
         "what drives the net's own elements: 'constant' (their p_mw, q_mvar all day), "
         "'simbench' (the net's SimBench profiles, the same month and day of the profile year, "
         "read on the site's clock), or a CSV/Parquet file of per-element multipliers, columns "
-        "<table>.<name or index> such as load.Load 1, sgen.3 (relative to this file)",
+        "<table>.<name or index> such as load.Load 1, sgen.3, or kW p_kw.<table>.<name> "
+        "(pandapower's sign; relative to this file)",
     )
     profile_variability: float = _key(
         0.03,

@@ -13,7 +13,9 @@ A pandapower net brings its loads (``net.load``), static generators (``net.sgen`
   the profile year (2016 for SimBench), so any date of a year can be simulated;
 * a CSV/Parquet file with a ``timestamp`` column (naive = UTC, like every voltsense input) and
   columns ``<table>.<name>`` or ``<table>.<index>`` of multipliers (``load.LV1.101 Load 1``,
-  ``sgen.3``), at any resolution.
+  ``sgen.3``), or ``p_kw.<table>.<name>`` (and optionally ``q_kvar.<table>.<name>``) in kW
+  and kvar in the element's pandapower sign (a load's consumption positive), at any
+  resolution.
 
 Profiles are interpolated linearly to 1 s between their samples. Loads then get a seeded
 fluctuation, ``(1 + x(t))`` with ``x`` an Ornstein-Uhlenbeck process (relative std
@@ -241,22 +243,47 @@ def _file_samples(
     out: dict[int, tuple[FloatArray, FloatArray]] = {}
     missing: list[str] = []
     used: set[str] = set()
-    for k, row in enumerate(el.itertuples(index=False)):
-        col = None
-        for key in (f"{row.table}.{row.name}", f"{row.table}.{row.element}"):
-            if key in columns:
-                col = key
-                break
-        if col is None:
-            missing.append(f"{row.table} {row.name!r}")
-            continue
-        used.add(col)
+
+    def series(col: str) -> FloatArray:
         values = pd.to_numeric(frame[columns[col]], errors="coerce").to_numpy(dtype=float)
         ok = np.isfinite(values)
         if not ok.any():
             raise InputDataError(f"{path}: column {col!r} has no usable value")
-        filled = np.interp(seconds, seconds[ok], values[ok])
-        out[k] = (filled, filled)
+        return np.asarray(np.interp(seconds, seconds[ok], values[ok]), dtype=float)
+
+    for k, row in enumerate(el.itertuples(index=False)):
+        keys = (f"{row.table}.{row.name}", f"{row.table}.{row.element}")
+        col = next((c for c in keys if c in columns), None)
+        p_col = next((f"p_kw.{c}" for c in keys if f"p_kw.{c}" in columns), None)
+        q_col = next((f"q_kvar.{c}" for c in keys if f"q_kvar.{c}" in columns), None)
+        if col is not None:
+            used.add(col)
+            filled = series(col)
+            out[k] = (filled, filled)
+        elif p_col is not None:
+            # kW in the element's pandapower sign (a load's consumption positive), as a
+            # multiplier of its own p_mw (and q_mvar, unless a q_kvar column is given)
+            own = -1.0 if row.table in ("load", "storage") else 1.0
+            p_own, q_own = own * float(row.p_kw), own * float(row.q_kvar)
+            if p_own == 0.0:
+                raise InputDataError(
+                    f"{path}: column {p_col!r}: kW columns need the element's p_mw != 0 "
+                    f"(it is 0); give a multiplier column {keys[0]!r} instead"
+                )
+            used.add(p_col)
+            mp = series(p_col) / p_own
+            mq = mp
+            if q_col is not None:
+                used.add(q_col)
+                if q_own == 0.0:
+                    raise InputDataError(
+                        f"{path}: column {q_col!r}: the element's q_mvar is 0, so kvar "
+                        "cannot scale it; give its q_mvar in the net"
+                    )
+                mq = series(q_col) / q_own
+            out[k] = (mp, mq)
+        else:
+            missing.append(f"{row.table} {row.name!r}")
     unknown = sorted(c for c in columns if c != "timestamp" and c not in used and "." in c)
     if unknown:
         log.warning("%s: column(s) matching no element of the net: %s", path, ", ".join(unknown))
