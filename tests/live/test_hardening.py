@@ -426,7 +426,8 @@ def test_absurd_voltages_are_rejected_and_do_not_reach_the_estimator(
 @pytest.mark.timeout(60)
 def test_sunspec_refuses_coil_functions_and_counts_requests_outside_the_map() -> None:
     """``write_coil(40187, True)`` used to set WMaxLimPct to 0.01 %; now refused
-    (ILLEGAL_FUNCTION) and counted, like writes and reads outside the map."""
+    (ILLEGAL_FUNCTION) and counted, like writes and reads outside the map; a broadcast
+    (unit 0) used to get a reply: now it gets none and is not applied."""
     from pymodbus.client import AsyncModbusTcpClient
 
     from voltsense.actuation.sunspec import InverterRating, SunSpecServer
@@ -454,20 +455,22 @@ def test_sunspec_refuses_coil_functions_and_counts_requests_outside_the_map() ->
                 errors.append(response.isError())
             good = await client.read_holding_registers(40000, count=2, device_id=1)
             errors.append(good.isError())
-            broadcast = await client.write_register(40187, 1, device_id=0)
-            errors.append(broadcast.isError())
+            # a broadcast (unit 0) must get no reply at all, and not be applied
+            silent = await client.write_register(40187, 1, device_id=0, no_response_expected=True)
+            errors.append(silent is None)
+            after = await client.read_holding_registers(40000, count=2, device_id=1)
+            errors.append(after.isError())
         finally:
             client.close()
             await server.close()
         return server.counters, got, errors
 
     counters, got, errors = asyncio.run(asyncio.wait_for(scenario(), 30))
-    assert errors == [True, True, True, True, True, False, True]
+    assert errors == [True, True, True, True, True, False, True, False]
     assert got == []  # nothing applied
     assert counters["rejected_coil_function"] == 3
     assert counters["rejected_outside_map"] == 2
-    # a broadcast (unit 0) is never applied (it still gets an exception reply, see docs)
-    assert counters["rejected_wrong_unit"] == 1
+    assert counters["rejected_wrong_unit"] == 1 and counters["broadcasts_unanswered"] == 1
 
 
 def test_every_site_rate_gets_a_pmu_configuration_the_emulator_can_serve() -> None:

@@ -292,6 +292,7 @@ class SunSpecServer:
                 "rejected_wrong_unit",
                 "rejected_coil_function",
                 "rejected_outside_map",
+                "broadcasts_unanswered",
                 "curves_accepted",
             ),
             0,
@@ -661,6 +662,14 @@ class SunSpecServer:
         current_registers[offset : offset + len(self._image.regs)] = self._image.regs
         return None
 
+    def _trace_packet(self, sending: bool, data: bytes) -> bytes:
+        """Drop the reply to a broadcast (unit id 0, byte 6 of the MBAP header): Modbus
+        answers no broadcast, and this server applies none (counted as a wrong unit)."""
+        if sending and len(data) >= 7 and data[6] == 0:
+            self._counts["broadcasts_unanswered"] += 1
+            return b""
+        return data
+
     async def _wrong_unit(
         self,
         function_code: int,
@@ -689,7 +698,9 @@ class SunSpecServer:
             simdata=[SimData(0, values=0, count=65535, datatype=DataType.REGISTERS)],
             action=self._wrong_unit,
         )
-        server = ModbusTcpServer([device, others], address=(host, port))
+        server = ModbusTcpServer(
+            [device, others], address=(host, port), trace_packet=self._trace_packet
+        )
         await server.serve_forever(background=True)
         self._server = server
         return self.address
