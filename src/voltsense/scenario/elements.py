@@ -88,9 +88,12 @@ def network_plants(scenario: Scenario, source: NetworkSource) -> tuple[PVPlantSe
     for row in el[el["table"] == "sgen"].itertuples(index=False):
         if not is_pv_sgen(str(row.type)) or row.name in named:
             continue
+        if row.bus == source.network.slack:
+            skipped.append(f"{row.name} (at the slack, which fixes its own voltage)")
+            continue
         kwp = float(row.p_kw)
         if not kwp > 0:
-            skipped.append(str(row.name))
+            skipped.append(f"{row.name} (p_mw <= 0)")
             continue
         s_kva = float(row.sn_kva) if np.isfinite(row.sn_kva) and row.sn_kva > 0 else kwp
         out.append(
@@ -104,7 +107,7 @@ def network_plants(scenario: Scenario, source: NetworkSource) -> tuple[PVPlantSe
         )
     if skipped:
         log.warning(
-            "grid.sgens = 'pv': sgen(s) with p_mw <= 0 are no plant and are left out: %s",
+            "grid.sgens = 'pv': sgen(s) left out (p_mw <= 0, or at the slack): %s",
             ", ".join(skipped),
         )
     return tuple(out)
