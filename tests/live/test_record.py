@@ -400,3 +400,13 @@ def test_kill_9_of_record_loses_no_committed_row_and_a_restart_appends(
     assert table["timestamp"].is_monotonic_increasing
     with RunLog(log_path, readonly=True) as lg:
         assert len(lg.sessions()) == 2
+
+
+def test_the_example_site_says_what_its_pmus_stream(prep: Prepared) -> None:
+    example = Path(__file__).resolve().parents[2] / "examples" / "site-loopback.toml"
+    site = load_site(example)
+    layouts, _ = site_layouts(site)
+    assert layouts == stream_layouts(
+        site, network=prep.network, injection_buses=prep.injection_buses
+    )
+    assert all(m.port < 32768 for m in site.pmus) and all(v.port < 32768 for v in site.inverters)
