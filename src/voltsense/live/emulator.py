@@ -16,7 +16,12 @@ solves the power flow and keeps the true state. The site's endpoints see it as h
 * one inverter endpoint per ``[[inverter]]``: an authenticated UDP
   :class:`~voltsense.actuation.udp.SetpointReceiver` or a SunSpec Modbus
   :class:`~voltsense.actuation.sunspec.SunSpecServer` (whose model 103 shows what the plant
-  delivers); accepted setpoints apply from the next second.
+  delivers); accepted setpoints apply from the next second. A SunSpec inverter also applies
+  the volt-watt and volt-var curves written to it (models 132, 126; the local safety net,
+  :class:`~voltsense.actuation.sunspec_curves.WrittenCurves`) on the twin's voltage at its
+  bus: each second is settled to the steady state of curves and grid
+  (:func:`~voltsense.control.safety_net.settle`), and the curves only lower what the
+  setpoints in force allow.
 
 Counters (:attr:`Emulator.counters`) are JSON-ready: ``frames_sent``,
 ``setpoints_accepted``, ``setpoints_rejected`` and more.
@@ -41,9 +46,16 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from voltsense.actuation.base import Setpoint
-from voltsense.actuation.simulated import PlantCapability, SimulatedActuator
+from voltsense.actuation.simulated import (
+    DeliveredInjection,
+    PlantCapability,
+    SimulatedActuator,
+    deliver_injection,
+)
 from voltsense.actuation.sunspec import InverterRating, SunSpecServer
+from voltsense.actuation.sunspec_curves import WrittenCurves
 from voltsense.actuation.udp import SetpointReceiver
+from voltsense.control.safety_net import settle
 from voltsense.errors import ConfigError, VoltsenseError
 from voltsense.live.c37118 import AnalogChannel, ConfigFrame, PhasorSample
 from voltsense.live.channels import (
@@ -246,6 +258,8 @@ class Emulator:
         try:
             res = prep.network.power_flow(p, q, vm_slack_pu=float(day.vm_slack_pu[pos]))
             ok = bool(np.all(res.converged))
+            if ok:
+                res, delivered, p, q = self._under_curves(soc, pos, res, delivered, p, q)
         except VoltsenseError as exc:
             log.warning("twin power flow at position %d failed: %s", pos, exc)
             ok = False
@@ -274,6 +288,81 @@ class Emulator:
         for old in [s for s in self._states if s < soc - 4]:
             del self._states[old]
         return state
+
+    def written_curves(self) -> WrittenCurves | None:
+        """The curves the SunSpec inverters have enabled, per plant (None: none at all)."""
+        plants = self.prep.plants
+        curves = [self._sunspec[p.name].curves if p.name in self._sunspec else {} for p in plants]
+        if not any(curves):
+            return None
+        return WrittenCurves(
+            volt_watt=[c.get(132) for c in curves],
+            volt_var=[c.get(126) for c in curves],
+            s_kva=[p.s_kva for p in plants],
+            q_max_kvar=[
+                InverterRating(s_kva=p.s_kva, pf_min=p.pf_min, q_capable=p.q_control).q_max_kvar
+                for p in plants
+            ],
+            q_capable=[p.q_control for p in plants],
+        )
+
+    def _under_curves(
+        self,
+        soc: int,
+        pos: int,
+        res: Any,
+        delivered: DeliveredInjection,
+        p: FloatArray,
+        q: FloatArray,
+    ) -> tuple[Any, DeliveredInjection, FloatArray, FloatArray]:
+        """The second's steady state under the written curves, if a plant's voltage reaches
+        one (else everything as it was); counted in ``safety_net_seconds``."""
+        net = self.written_curves()
+        if net is None:
+            return res, delivered, p, q
+        prep, day = self.prep, self.prep.inputs.day
+        vm_plants = np.asarray(res.vm_pu, dtype=float)[self._plant_bus]
+        if not net.acts(vm_plants[None, :])[0]:
+            return res, delivered, p, q
+        caps = self.actuator.setpoints(now=float(soc))
+        p_mpp = np.asarray(day.p_mpp_kw[pos], dtype=float)
+        plants = prep.plants
+        vm_slack = float(day.vm_slack_pu[pos])
+
+        def totals(pv_p: FloatArray, pv_q: FloatArray) -> tuple[FloatArray, FloatArray]:
+            return with_pv(
+                day.p_kw[pos],
+                day.q_kvar[pos],
+                p_pv_kw=pv_p,
+                q_pv_kvar=pv_q,
+                bus_index=prep.inputs.plant_bus_index,
+            )
+
+        def solve(pv_p: FloatArray, pv_q: FloatArray) -> FloatArray:
+            p_tot, q_tot = totals(pv_p[0], pv_q[0])
+            r = prep.network.power_flow(p_tot, q_tot, vm_slack_pu=vm_slack)
+            return np.atleast_2d(np.asarray(r.vm_pu, dtype=float))[:, self._plant_bus]
+
+        def deliver(cap: FloatArray, q_cap: FloatArray) -> tuple[FloatArray, FloatArray]:
+            out = deliver_injection(
+                cap,
+                q_cap,
+                p_mpp[None, :],
+                s_kva=np.array([x.s_kva for x in plants]),
+                pf_min=np.array([x.pf_min for x in plants]),
+                q_capable=np.array([x.q_control for x in plants]),
+            )
+            return out.p_kw, out.q_kvar
+
+        settled = settle(net, solve, deliver, caps.p_kw[None, :], caps.q_kvar[None, :], p_mpp)
+        if not settled.converged:
+            self._n["safety_net_unsettled_seconds"] += 1
+        pv_p, pv_q = settled.p_kw[0], settled.q_kvar[0]
+        if np.any(pv_p < delivered.p_kw - 1e-9) or np.any(pv_q < delivered.q_kvar - 1e-9):
+            self._n["safety_net_seconds"] += 1
+        p_tot, q_tot = totals(pv_p, pv_q)
+        res = prep.network.power_flow(p_tot, q_tot, vm_slack_pu=vm_slack)
+        return res, DeliveredInjection(p_kw=pv_p, q_kvar=pv_q), p_tot, q_tot
 
     def _report(self, t_ns: int) -> _Report:
         """Measured phasors at reporting instant ``t_ns`` (drawn once, shared by the PMUs)."""
@@ -509,6 +598,8 @@ class Emulator:
         out["twin_seconds"] = self._n["twin_seconds"]
         out["power_flow_failures"] = self._n["power_flow_failures"]
         out["tick_errors"] = self._n["tick_errors"]
+        out["safety_net_seconds"] = self._n["safety_net_seconds"]
+        out["safety_net_unsettled_seconds"] = self._n["safety_net_unsettled_seconds"]
         last = self._last_state
         out["twin_second_of_day"] = (
             None if last is None else int(self.prep.scenario.time.start_s + last.position)

@@ -51,6 +51,7 @@ from voltsense.actuation.base import (
 )
 from voltsense.actuation.sunspec import SunSpecInverterClient
 from voltsense.actuation.udp import SequenceCounter, UdpSetpointSender
+from voltsense.control.safety_net import SafetyNetCurves
 from voltsense.errors import ConfigError, VoltsenseError
 from voltsense.estimation import RecursiveLeastSquares
 from voltsense.estimation.identifiability import collinear_injections
@@ -79,7 +80,7 @@ from voltsense.live.plausibility import (
 from voltsense.live.seed import SeedState, seed_from_recording
 from voltsense.live.site import SiteConfig, check_site_against
 from voltsense.loop import ControlLoop, CycleRecord, TriggerReason
-from voltsense.simulation.engine import Prepared, build_loop
+from voltsense.simulation.engine import CENTRAL_CONTROLLERS, Prepared, build_loop
 from voltsense.simulation.twin_sensors import mpp_forecaster
 
 __all__ = ["LIVE_CONTROLLERS", "Runner"]
@@ -983,6 +984,63 @@ class Runner:
                     f"SN {info.serial}, WMax {info.w_max_w:.0f} W",
                     source=f"sunspec.{client.plant}",
                 )
+        await self._write_safety_net()
+
+    async def _write_safety_net(self) -> None:
+        """Write the local curves (``[safety_net]`` over the scenario's) to every SunSpec
+        inverter; say which inverters get none. A failure is an event: control goes on."""
+        sc = self.prep.scenario
+        settings = self.site.safety_net_settings(sc.control.safety_net)
+        # as in simulate: the curves belong to the central controllers ("none" has none)
+        wanted = settings.enabled and self.controller in CENTRAL_CONTROLLERS
+        curves = (
+            SafetyNetCurves.above(
+                sc.control.v_max_pu,
+                offset_pu=settings.offset_pu,
+                width_pu=settings.width_pu,
+                q_share=settings.q_share,
+                volt_var=settings.volt_var,
+            )
+            if wanted
+            else None
+        )
+        plants = {p.name: p for p in self.prep.plants}
+        for inv in self.site.inverters:
+            if inv.protocol != "sunspec" and wanted:
+                self._event(
+                    self._now(),
+                    "warning",
+                    f"inverter {inv.name} ({inv.protocol}): no safety-net curve (only SunSpec "
+                    "inverters get one)",
+                    source=f"{inv.protocol}.{inv.plant}",
+                )
+        for client in self._sunspec:
+            result = await client.write_curves(curves, s_kva=plants[client.plant].s_kva)
+            data: dict[str, Any] = {
+                "status": result.status,
+                "curves": {
+                    str(m): {"v_pct": list(c.v_pct), "y_pct": list(c.y_pct), "dept_ref": c.dept_ref}
+                    for m, c in result.curves.items()
+                },
+                "skipped": {str(m): why for m, why in result.skipped.items()},
+            }
+            if result.status == "written":
+                what = (
+                    ", ".join(
+                        f"model {m} {c.v_pct[0]:.2f}-{c.v_pct[-1]:.2f} % VRef"
+                        for m, c in sorted(result.curves.items())
+                    )
+                    or "disabled"
+                )
+                message = f"SunSpec inverter {client.plant}: safety net written, read back: {what}"
+                severity: Severity = "info"
+            else:
+                message = (
+                    f"SunSpec inverter {client.plant}: no safety-net curve ({result.status}): "
+                    f"{result.error}"
+                )
+                severity = "warning"
+            self._event(self._now(), severity, message, source=f"sunspec.{client.plant}", data=data)
 
     async def _housekeeping(self) -> None:
         """Emit rows whose waiting time passed, run cycles data never triggered, commit."""
@@ -1151,6 +1209,9 @@ class Runner:
             "sequence_persist_errors": int(act.get("sequence_persist_errors", 0)),
             "ack_socket_rejected": int(act.get("acks_rejected", 0)),
             "send_failures": int(act.get("send_failures", 0)),
+            "curves_written": int(act.get("curves_written", 0)),
+            "curves_unsupported": int(act.get("curves_unsupported", 0)),
+            "curves_failed": int(act.get("curves_failed", 0)),
             "cycle_ms_p50": _percentile(self._cycle_ms, 50),
             "frame_to_wire_ms_p50": _percentile(self._latency_ms, 50),
             "frame_to_wire_ms_p99": _percentile(self._latency_ms, 99),
