@@ -177,3 +177,26 @@ def test_a_profile_file_in_kw(tmp_path: Path) -> None:
     assert series.q_kvar[3600, 1] == pytest.approx(-2.0 * 0.3)  # L1 keeps its pf
     assert series.p_kw[3600, 2] == pytest.approx(-8.0 + 3.0)  # L2, and the CHP (no column)
     assert series.q_kvar[3600, 2] == pytest.approx(-1.0)
+
+
+def test_set_addresses_the_nets_plants_even_with_dots_in_names(tmp_path: Path) -> None:
+    scenario = load_scenario(
+        FOUR_BUS / "scenario.toml", overrides=["pv.S1.controllable=true", "pv.S1.kwp=18"]
+    )
+    assert [(p.name, p.kwp, p.controllable) for p in scenario.pv] == [("S1", 18.0, True)]
+    assert scenario.network_plants == ("S1",)
+    # again through with_overrides: made again from the net, the --set items applied again
+    again = scenario.with_overrides(["pv.0.surface_tilt=30"])
+    assert [(p.kwp, p.controllable, p.surface_tilt) for p in again.pv] == [(20.0, False, 30.0)]
+    # SimBench-style names hold dots
+    import pandapower as pp
+
+    net = pp.from_json(str(FOUR_BUS / "net.json"))
+    net.sgen.loc[net.sgen.name == "S1", "name"] = "LV1.101 SGen 1"
+    pp.to_json(net, str(tmp_path / "net.json"))
+    shutil.copy(FOUR_BUS / "profiles.csv", tmp_path / "profiles.csv")
+    shutil.copy(FOUR_BUS / "scenario.toml", tmp_path / "scenario.toml")
+    dotted = load_scenario(
+        tmp_path / "scenario.toml", overrides=["pv.LV1.101 SGen 1.controllable=true"]
+    )
+    assert [(p.name, p.controllable) for p in dotted.pv] == [("LV1.101 SGen 1", True)]

@@ -29,16 +29,16 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
 from voltsense.errors import ConfigError, InputDataError
-from voltsense.scenario.config import PVPlantSettings, Scenario
+from voltsense.scenario.config import NETWORK_BUSES, PVPlantSettings, Scenario
 from voltsense.scenario.profiles import ou_process, stream
 
 if TYPE_CHECKING:  # the grid package is imported where a network is needed, not before
@@ -49,6 +49,7 @@ __all__ = [
     "is_pv_sgen",
     "network_plants",
     "profiled_elements",
+    "raw_network_plants",
     "scenario_source",
 ]
 
@@ -82,6 +83,14 @@ def network_plants(scenario: Scenario, source: NetworkSource) -> tuple[PVPlantSe
     if scenario.grid.sgens != "pv" or not len(source.elements):
         return ()
     named = {p.name for p in scenario.pv}
+    return _plants_from(source, named, controllable=scenario.grid.sgen_controllable, warn=False)
+
+
+def _plants_from(
+    source: NetworkSource, named: set[Any], *, controllable: bool, warn: bool = True
+) -> tuple[PVPlantSettings, ...]:
+    if not len(source.elements):
+        return ()
     el = source.elements
     out = []
     skipped = []
@@ -102,15 +111,54 @@ def network_plants(scenario: Scenario, source: NetworkSource) -> tuple[PVPlantSe
                 bus=str(row.bus),
                 kwp=kwp,
                 s_kva=s_kva,
-                controllable=scenario.grid.sgen_controllable,
+                controllable=controllable,
             )
         )
-    if skipped:
+    if skipped and warn:
         log.warning(
             "grid.sgens = 'pv': sgen(s) left out (p_mw <= 0, or at the slack): %s",
             ", ".join(skipped),
         )
     return tuple(out)
+
+
+def raw_network_plants(raw: Mapping[str, Any], *, base_dir: str | Path) -> list[dict[str, Any]]:
+    """:func:`network_plants` on a raw scenario mapping, as ``[[pv]]`` tables.
+
+    Used before ``--set`` items are applied, so that they can address the net's plants
+    (``--set pv."LV1.101 SGen 1".controllable=true`` or by index). Empty when the mapping's
+    network is a built-in one, cannot be read (the validation says why) or ``grid.sgens`` is
+    not ``"pv"``.
+    """
+    grid = raw.get("grid")
+    if not isinstance(grid, Mapping):
+        return []
+    network = grid.get("network")
+    if not isinstance(network, str) or network in NETWORK_BUSES:
+        return []
+    if grid.get("sgens", "pv") != "pv":
+        return []
+    from voltsense.grid.catalog import network_source
+
+    try:
+        source = network_source(network, base_dir)
+    except ConfigError:
+        return []
+    pv = raw.get("pv")
+    named = {t.get("name") for t in pv if isinstance(t, Mapping)} if isinstance(pv, list) else set()
+    controllable = grid.get("sgen_controllable", False) is True
+    out = []
+    for plant in _plants_from(source, named, controllable=controllable):
+        out.append(
+            {
+                "name": plant.name,
+                "bus": plant.bus,
+                "kwp": plant.kwp,
+                "s_kva": plant.s_kva,
+                "controllable": plant.controllable,
+            }
+        )
+    return out
 
 
 def profiled_elements(scenario: Scenario, source: NetworkSource) -> pd.DataFrame:

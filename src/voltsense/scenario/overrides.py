@@ -115,9 +115,15 @@ def apply_override(raw: dict[str, Any], item: str, problems: list[str], *, root:
                 return
             sel = parts[i + 1]
             target = None
-            for j, t in enumerate(items):
-                if isinstance(t, dict) and (t.get("name") == sel or str(j) == sel):
-                    target = t
+            width = 1
+            # a name may hold dots (SimBench's 'LV1.101 SGen 1'): the longest match wins
+            for w in range(len(parts) - 1 - (i + 1), 0, -1):
+                candidate = ".".join(parts[i + 1 : i + 1 + w])
+                for j, t in enumerate(items):
+                    if isinstance(t, dict) and (t.get("name") == candidate or str(j) == candidate):
+                        target, sel, width = t, candidate, w
+                        break
+                if target is not None:
                     break
             if target is None:
                 names = [t.get("name") for t in items if isinstance(t, dict)]
@@ -128,7 +134,7 @@ def apply_override(raw: dict[str, Any], item: str, problems: list[str], *, root:
                 )
                 return
             node, cls, path = target, aot, f"{path}{name}.{sel}."
-            i += 2
+            i += 1 + width
             continue
         if not last:
             problems.append(f"--set {key}: {path + name!r} is not a table")

@@ -11,7 +11,12 @@ from typing import Any
 
 from voltsense.errors import ConfigError
 from voltsense.scenario.config import NETWORK_BUSES, Scenario
-from voltsense.scenario.elements import check_profiles, network_plants, scenario_source
+from voltsense.scenario.elements import (
+    check_profiles,
+    network_plants,
+    raw_network_plants,
+    scenario_source,
+)
 from voltsense.scenario.overrides import apply_override, deepcopy_plain
 from voltsense.scenario.refit import fit_to_network, override_child
 from voltsense.scenario.schema import parse_table
@@ -283,6 +288,14 @@ def parse_scenario(
     child = override_child(overrides)
     if "grid" in child:
         raw = fit_to_network(raw, child, base_dir=base_dir, source=source)
+    # The net's own PV sgens as [[pv]] tables before the --set items, which may address them
+    # (whether they exist depends on the [grid] the --set items leave).
+    trial = deepcopy_plain(raw)
+    for item in overrides:
+        apply_override(trial, item, [], root=Scenario)
+    made = raw_network_plants(trial, base_dir=base_dir)
+    if made and isinstance(raw.get("pv", []), list):
+        raw["pv"] = [*raw.get("pv", []), *made]
     for item in overrides:
         apply_override(raw, item, problems, root=Scenario)
     invalid: set[str] = set()
@@ -290,6 +303,16 @@ def parse_scenario(
     scenario = dataclasses.replace(parsed, source=source, base_dir=str(base_dir))
     cross: list[str] = []
     scenario = _validate(scenario, cross, skip_buses="grid.network" in invalid or "grid" in invalid)
+    if made:
+        kept = {p.name for p in scenario.pv}
+        scenario = dataclasses.replace(
+            scenario,
+            network_plants=tuple(
+                dict.fromkeys(
+                    [*(p["name"] for p in made if p["name"] in kept), *scenario.network_plants]
+                )
+            ),
+        )
     # a cross-key problem that mentions a key already reported as broken adds nothing
     problems += [c for c in cross if not any(_mentions(c, k) for k in invalid)]
     if problems:
