@@ -210,3 +210,33 @@ def test_run_writes_the_curve_and_it_limits_an_excursion_while_setpoints_are_sta
     p_other, p_other_free = out["p_other_kw"]
     assert math.isclose(p_other, p_other_free, abs_tol=1e-9)
     assert out["emulator"]["safety_net_seconds"] >= 1
+
+
+@pytest.mark.live
+@pytest.mark.timeout(180)
+def test_an_inverter_down_at_start_gets_its_curve_when_it_comes_back(tmp_path: Path) -> None:
+    """The first write fails (nothing listens yet): a warning, control goes on, and the write
+    is tried again until the inverter answers."""
+    path = tmp_path / "site.toml"
+    overrides = {**WINDOW, "control.period_s": PERIOD_S, "measurement.errors": False}
+    path.write_text(site_text(free_ports(9), tmp_path / "run.sqlite", overrides))
+    site = load_site(path)
+    prep = prepared(site)
+
+    async def main() -> tuple[dict[str, Any], dict[int, Any]]:
+        runner = Runner(prep, site, stale_after_s=3.0)
+        task = asyncio.create_task(runner.run(duration_s=7.0))
+        await asyncio.sleep(1.0)  # the first write has failed by now
+        async with Emulator(prep, site, start_s=43200 + 60) as emulator:
+            counters = await task
+            return counters, emulator._sunspec["PV2"].curves
+
+    counters, curves = asyncio.run(main())
+    assert set(curves) == {126, 132}
+    assert counters["curves_written"] == 1 and counters["curves_failed"] >= 1
+    with RunLog(site.log_path, readonly=True) as lg:
+        events = lg.events()
+    messages = [str(m) for m in events["message"] if "safety" in str(m)]
+    failed = [i for i, m in enumerate(messages) if "PV2: no safety-net curve (failed)" in m]
+    written = [i for i, m in enumerate(messages) if "PV2: safety net written" in m]
+    assert failed and written and failed[0] < written[0], messages

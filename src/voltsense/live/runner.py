@@ -986,9 +986,11 @@ class Runner:
                 )
         await self._write_safety_net()
 
-    async def _write_safety_net(self) -> None:
+    async def _write_safety_net(self, *, retry_s: float = 2.0, retry_max_s: float = 60.0) -> None:
         """Write the local curves (``[safety_net]`` over the scenario's) to every SunSpec
-        inverter; say which inverters get none. A failure is an event: control goes on."""
+        inverter; say which inverters get none. A failure is an event: control goes on, and
+        the write is tried again after ``retry_s``, doubling up to ``retry_max_s`` [s], until
+        it succeeds or the run stops (an inverter without the models is not retried)."""
         sc = self.prep.scenario
         settings = self.site.safety_net_settings(sc.control.safety_net)
         # as in simulate: the curves belong to the central controllers ("none" has none)
@@ -1014,33 +1016,47 @@ class Runner:
                     "inverters get one)",
                     source=f"{inv.protocol}.{inv.plant}",
                 )
-        for client in self._sunspec:
-            result = await client.write_curves(curves, s_kva=plants[client.plant].s_kva)
-            data: dict[str, Any] = {
-                "status": result.status,
-                "curves": {
-                    str(m): {"v_pct": list(c.v_pct), "y_pct": list(c.y_pct), "dept_ref": c.dept_ref}
-                    for m, c in result.curves.items()
-                },
-                "skipped": {str(m): why for m, why in result.skipped.items()},
-            }
-            if result.status == "written":
-                what = (
-                    ", ".join(
-                        f"model {m} {c.v_pct[0]:.2f}-{c.v_pct[-1]:.2f} % VRef"
-                        for m, c in sorted(result.curves.items())
-                    )
-                    or "disabled"
+        pending = list(self._sunspec)
+        while pending:
+            pending = [c for c in pending if not await self._write_curves(c, curves, plants)]
+            if pending:
+                await asyncio.sleep(retry_s)
+                retry_s = min(2.0 * retry_s, retry_max_s)
+
+    async def _write_curves(
+        self,
+        client: SunSpecInverterClient,
+        curves: SafetyNetCurves | None,
+        plants: dict[str, Any],
+    ) -> bool:
+        """One inverter's curves, logged as an event; False if it is worth trying again."""
+        result = await client.write_curves(curves, s_kva=plants[client.plant].s_kva)
+        data: dict[str, Any] = {
+            "status": result.status,
+            "curves": {
+                str(m): {"v_pct": list(c.v_pct), "y_pct": list(c.y_pct), "dept_ref": c.dept_ref}
+                for m, c in result.curves.items()
+            },
+            "skipped": {str(m): why for m, why in result.skipped.items()},
+        }
+        if result.status == "written":
+            what = (
+                ", ".join(
+                    f"model {m} {c.v_pct[0]:.2f}-{c.v_pct[-1]:.2f} % VRef"
+                    for m, c in sorted(result.curves.items())
                 )
-                message = f"SunSpec inverter {client.plant}: safety net written, read back: {what}"
-                severity: Severity = "info"
-            else:
-                message = (
-                    f"SunSpec inverter {client.plant}: no safety-net curve ({result.status}): "
-                    f"{result.error}"
-                )
-                severity = "warning"
-            self._event(self._now(), severity, message, source=f"sunspec.{client.plant}", data=data)
+                or "disabled"
+            )
+            message = f"SunSpec inverter {client.plant}: safety net written, read back: {what}"
+            severity: Severity = "info"
+        else:
+            message = (
+                f"SunSpec inverter {client.plant}: no safety-net curve ({result.status}): "
+                f"{result.error}"
+            )
+            severity = "warning"
+        self._event(self._now(), severity, message, source=f"sunspec.{client.plant}", data=data)
+        return result.status != "failed"
 
     async def _housekeeping(self) -> None:
         """Emit rows whose waiting time passed, run cycles data never triggered, commit."""
