@@ -156,7 +156,7 @@ def _plot(rows: list[tuple[str, int, float, float, float, float, float]], path: 
 
     buses = np.array([r[1] for r in rows], dtype=float)
     order = np.argsort(buses)
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = plt.subplots(figsize=(9.0, 4.0))
     for k, name in ((2, "voltsense: 86 400 power flows"), (3, "power-grid-model: same batch")):
         ax.plot(buses[order], np.array([r[k] for r in rows])[order], "o-", label=name)
     ax.plot(
@@ -179,7 +179,7 @@ def _plot(rows: list[tuple[str, int, float, float, float, float, float]], path: 
     ax.set_xlabel("buses")
     ax.set_ylabel("seconds per day")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
