@@ -73,10 +73,10 @@ def test_a_voltage_pushed_above_the_threshold_triggers_a_logged_cycle(tmp_path: 
     ]
     assert triggered, f"no triggered cycle in {details}"
     assert triggered[0][1] == "overvoltage"
-    assert triggered[0][0].second % PERIOD_S != 0  # between the regular cycles
+    assert int(triggered[0][0].timestamp()) % PERIOD_S != 0  # between the regular cycles
     regular = [
         ts for ts, d in zip(cycles["timestamp"], details, strict=True) if not d.get("triggered")
     ]
-    assert all(ts.second % PERIOD_S == 0 for ts in regular)
+    assert all(int(ts.timestamp()) % PERIOD_S == 0 for ts in regular)
     messages = " ".join(str(m) for m in events["message"])
     assert "triggered between the regular cycles (overvoltage)" in messages

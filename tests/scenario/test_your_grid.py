@@ -136,18 +136,15 @@ def test_outputs_light_stays_small(grid, tmp_path) -> None:
 
 
 def test_scenario_new_command_line(grid, tmp_path, capsys) -> None:
-    """The ``scenario new`` action (cli/scenario.py adds it with add_new_parser)."""
-    import argparse
-
-    from voltsense.scenario.new import add_new_parser
+    """``voltsense scenario new`` through the real command line."""
+    from voltsense.cli.main import main
 
     net_path, _ = grid
     ends = feeder_ends(load_network(str(net_path)))
-    parser = argparse.ArgumentParser()
-    add_new_parser(parser.add_subparsers())
     out = tmp_path / "cli.toml"
-    args = parser.parse_args(
+    code = main(
         [
+            "scenario",
             "new",
             "--network",
             str(net_path),
@@ -161,19 +158,20 @@ def test_scenario_new_command_line(grid, tmp_path, capsys) -> None:
             str(out),
         ]
     )
-    assert args.func(args) == 0
+    assert code == 0 and out.exists()
     said = capsys.readouterr().out
     assert "1 controllable" in said and "'simbench'" in said and "2016-01-05" in said
-    with pytest.raises(ConfigError, match="unknown bus 'nowhere'"):
-        bad = parser.parse_args(
-            [
-                "new",
-                "--network",
-                str(net_path),
-                "--pv",
-                "nowhere=5",
-                "--out",
-                str(tmp_path / "bad.toml"),
-            ]
-        )
-        bad.func(bad)
+    code = main(
+        [
+            "scenario",
+            "new",
+            "--network",
+            str(net_path),
+            "--pv",
+            "nowhere=5",
+            "--out",
+            str(tmp_path / "bad.toml"),
+        ]
+    )
+    assert code == 1
+    assert "unknown bus 'nowhere'" in capsys.readouterr().err

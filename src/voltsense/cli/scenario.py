@@ -65,6 +65,10 @@ def register(subparsers: Any) -> None:
     p_keys = actions.add_parser("keys", help="list every scenario key with its default")
     p_keys.set_defaults(func=_keys)
 
+    from voltsense.scenario.new import add_new_parser
+
+    add_new_parser(actions)
+
     parser.set_defaults(func=lambda args: _usage(parser))
 
 
