@@ -5,7 +5,7 @@ measured in the same run on the same data:
 
 * a naive re-solve of batch LS (``numpy.linalg.lstsq``) on a 300-sample sliding
   window at every update, what one would do without a recursive estimator;
-* RLS-SF written literally from DESIGN, with an eigendecomposition at every update
+* RLS-SF written literally from docs/method.md, with an eigendecomposition at every update
   (our implementation uses the exact affine shortcut of the eigenvalue map instead).
 """
 

@@ -1,4 +1,4 @@
-"""The paper's estimation metrics on hand-computed cases (DESIGN section 2)."""
+"""The paper's estimation metrics on hand-computed cases (docs/method.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Estimation metrics of the paper's Table I, as DESIGN section 2 defines them.
+"""Estimation metrics of the paper's Table I, as docs/method.md defines them.
 
 * ``RMSE = ‖X_true − X̂‖₂ / ‖X_true‖₂`` over time (a relative error);
 * ``PICP = (1/M) Σ 1[X_true ∈ [lower, upper]]`` (coverage probability);

@@ -1,6 +1,6 @@
 """Calibration of the intervals on data that follow the linear model with Gaussian noise.
 
-DESIGN section 2: the 99 % interval must cover the true coefficient about 99 % of the
+docs/method.md: the 99 % interval must cover the true coefficient about 99 % of the
 time. Each example runs independent replications (11 features × 6 outputs, features
 in very different units) and pools the coverage of every coefficient.
 """

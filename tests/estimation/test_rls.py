@@ -32,7 +32,7 @@ def _reference_f(p, x, h, g, mu):
 
 
 def _reference_sf(p, x, h, g, tau_min, tau_max):
-    """DESIGN's RLS-SF with an eigendecomposition at every step."""
+    """The RLS-SF of docs/method.md with an eigendecomposition at every step."""
     e = g - h @ x
     gain = p @ h / (1.0 + h @ p @ h)
     x = x + np.outer(gain, e)
@@ -95,7 +95,7 @@ def test_rls_f_matches_the_paper_equations(seed: int, mu: float) -> None:
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), above=st.booleans())
 def test_rls_sf_matches_the_design_eigen_map(seed: int, above: bool) -> None:
-    """The fast affine path and the eigendecomposition path give DESIGN's map exactly."""
+    """The fast affine path and the eigendecomposition path give docs/method.md's map exactly."""
     rng = np.random.default_rng(seed)
     n, k = 5, 2
     tau_min, tau_max = 1e-3, 2.0

@@ -1,6 +1,6 @@
 """Independent pandapower models of the built-in networks, for open-loop voltage checks.
 
-The DESL microgrid is built here from the line table of DESIGN section 3 (not from
+The DESL microgrid is built here from the line table of docs/scenario.md (not from
 voltsense's own network code), so the checks do not depend on the code they help test.
 """
 

@@ -15,7 +15,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from voltsense import ConfigError
 from voltsense.cli.main import main
 from voltsense.grid.catalog import load_network
 from voltsense.scenario.new import feeder_ends, write_new_scenario

@@ -156,7 +156,7 @@ def test_cli_simulate_short_window(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_default_day_acceptance():
-    """DESIGN section 6 on the default day: the uncontrolled day violates, robust does not."""
+    """docs/simulation.md on the default day: the uncontrolled day violates, robust does not."""
     prep = prepare("desl-2022-07-18")
     robust = simulate(prep, "robust")
     m = robust.metrics

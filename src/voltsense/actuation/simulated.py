@@ -5,7 +5,7 @@ reactive-power setpoint as its converter allows at that ``p``:
 ``|q| <= sqrt(S² − p²)`` (apparent-power rating ``S``) and ``|q| <= ζ·p`` with
 ``ζ = sqrt(1 − PF_min²) / PF_min`` (minimum power factor); a P-only converter delivers
 ``q = 0``. Active power has priority: ``q`` never reduces ``p``. This is the
-feasible set of the robust controller (DESIGN §2), so an optimal setpoint is delivered
+feasible set of the robust controller (docs/method.md), so an optimal setpoint is delivered
 as computed and only infeasible requests are clipped.
 
 :func:`deliver_injection` is the pure, vectorised rule; :class:`SimulatedActuator` is the

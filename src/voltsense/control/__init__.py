@@ -1,4 +1,4 @@
-"""Voltage controllers: the robust Bertsimas–Sim QP and its baselines (DESIGN section 2).
+"""Voltage controllers: the robust Bertsimas–Sim QP and its baselines (docs/method.md).
 
 Build one with :func:`make_controller` (``"robust"``, ``"nonrobust"``, ``"oracle"``,
 ``"local"``, ``"none"``) and call ``controller.solve(ControlInputs(...))`` every period;

@@ -1,4 +1,4 @@
-"""An online disturbance margin for the voltage limits (beyond the paper; DESIGN section 2).
+"""An online disturbance margin for the voltage limits (beyond the paper; docs/method.md).
 
 The controller predicts the voltage by persistence of everything it does not control: it
 assumes the uncontrollable injections and the slack voltage stay where they are for the

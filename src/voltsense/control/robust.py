@@ -1,4 +1,4 @@
-"""The robust (Bertsimas–Sim) voltage controller of DESIGN section 2.
+"""The robust (Bertsimas–Sim) voltage controller of docs/method.md.
 
 :class:`RobustController` is formulated once for its plants and measured nodes and
 re-solved every cycle with new coefficients, half-widths, measurements and forecasts.

@@ -37,7 +37,7 @@ move the voltage, ``J = n_pv + n_q`` (a P-only plant's ``Kq`` multiplies ``Δq =
 
 ``y`` exists only if some node is protected.
 
-Rows (DESIGN section 2, errata applied: one protection term per coefficient)::
+Rows (docs/method.md, errata applied: one protection term per coefficient)::
 
     v + K̂p Δp + K̂q Δq + ξ z↑ + Σ gp↑ + Σ gq↑ − s ≤ v_max                    (budget nodes)
    −v − K̂p Δp − K̂q Δq + ξ z↓ + Σ gp↓ + Σ gq↓ − s ≤ −v_min

@@ -1,4 +1,4 @@
-"""Estimation of voltage sensitivity coefficients from measurements (DESIGN section 2).
+"""Estimation of voltage sensitivity coefficients from measurements (docs/method.md).
 
 * :func:`build_regressors`: first differences ``γ = Δ|v|``, ``h = [Δp, Δq, Δ|v_0|]``
   with gaps and NaN skipped, never interpolated;

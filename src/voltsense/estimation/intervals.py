@@ -3,7 +3,7 @@
 The estimators share one covariance factor ``P`` (features × features) between all
 outputs, scaled per output by the noise variance ``σ²_i``; the half-width of the
 two-sided interval at confidence ``α`` is ``z_α · sqrt(σ²_i P_jj)`` with ``z_α`` the
-standard normal quantile of ``(1 + α)/2`` (DESIGN section 2).
+standard normal quantile of ``(1 + α)/2`` (docs/method.md).
 """
 
 from __future__ import annotations

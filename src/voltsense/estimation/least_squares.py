@@ -1,6 +1,6 @@
 """Offline (batch) regularised least squares: the seed of the two-stage estimator.
 
-``X̂ = (HᵀH + λI)⁻¹ HᵀΓ`` and ``P = (HᵀH + λI)⁻¹`` (DESIGN section 2; the paper
+``X̂ = (HᵀH + λI)⁻¹ HᵀΓ`` and ``P = (HᵀH + λI)⁻¹`` (docs/method.md; the paper
 prints the solution without the inverse). The solution is computed from a QR
 factorisation of the column-equilibrated, ridge-augmented design matrix, never from
 an explicit inverse of the normal equations: features in different units (kW, kvar

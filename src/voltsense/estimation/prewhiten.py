@@ -1,6 +1,6 @@
 """Whitening of the MA(1) residuals that first differences create.
 
-The voltage model is regressed in first differences (DESIGN section 2). White sensor noise
+The voltage model is regressed in first differences (docs/method.md). White sensor noise
 ``n_t`` then enters every residual as ``n_t − n_{t−1}``: consecutive residuals are
 correlated (lag-1 autocorrelation near −0.5; about −0.45 on the default day). Ordinary
 (recursive) least squares on such rows is still consistent, but its covariance

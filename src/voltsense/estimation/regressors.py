@@ -1,7 +1,7 @@
 """Regressors of the voltage model from measurements: first differences.
 
 ``γ_t = |v(t)| − |v(t−1)|`` (one column per output bus) and
-``h_t = [Δp_kw, Δq_kvar, Δvm_slack_pu]`` (DESIGN section 2). Feature order: every
+``h_t = [Δp_kw, Δq_kvar, Δvm_slack_pu]`` (docs/method.md). Feature order: every
 ``Δp`` in injection-bus order, then every ``Δq``, then (optional, on by default) the
 slack-voltage change. A difference is used only when both endpoints are present:
 a NaN anywhere in either row, or a time step longer than ``max_step_s``, breaks the

@@ -3,7 +3,7 @@
 Both estimators track the coefficient matrix ``X`` (features × outputs) of ``γ ≈ h X``
 with one covariance factor ``P`` (features × features) shared by every output: all
 outputs have the same regressor row ``h``, so ``P`` and the gain are computed once per
-sample, whatever the number of outputs (DESIGN section 2).
+sample, whatever the number of outputs (docs/method.md).
 
 RLS-F (forgetting factor ``0 < μ ≤ 1``)::
 

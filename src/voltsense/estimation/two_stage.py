@@ -5,7 +5,7 @@ The paper seeds RLS with the LS solution on the previous day's measurements
 scale the RLS works with (the RMS of each regressor on the seed period), so that the
 RLS-SF eigenvalue bounds ``[τ_min, τ_max]`` mean the same whatever the units. For
 RLS-SF the seed covariance is mapped into ``[τ_min, τ_max]`` by clipping its
-eigenvalues in the scaled coordinates (DESIGN: the bounds hold when ``P₀`` starts
+eigenvalues in the scaled coordinates (docs/method.md: the bounds hold when ``P₀`` starts
 inside them).
 """
 

@@ -11,7 +11,8 @@ import pandapower.toolbox as pp_toolbox
 
 from voltsense.grid.network import Network
 
-# The published 14-node line table (docs/grid.md): totals (not per km) R [Ω], X [Ω], B [S] (pi model), ampacity [A].
+# The published 14-node line table (docs/grid.md): totals (not per km) R [Ω], X [Ω],
+# B [S] (pi model), ampacity [A].
 DESL_LINES: tuple[tuple[str, str, float, float, float, float], ...] = (
     ("B01", "B02", 0.01904, 0.0083566, 7.037e-6, 207),
     ("B02", "B03", 0.099, 0.00424115, 1.414e-6, 44),
@@ -58,7 +59,8 @@ def desl_pandapower() -> Any:
 
 
 def desl_microgrid() -> Network:
-    """The 14-bus DESL microgrid of the paper (docs/grid.md): buses ``B01`` … ``B14``, B01 the slack."""
+    """The 14-bus DESL microgrid of the paper (docs/grid.md): buses ``B01`` … ``B14``, B01 the
+    slack."""
     return Network.from_pandapower(desl_pandapower(), name="desl-microgrid")
 
 

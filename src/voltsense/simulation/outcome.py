@@ -1,4 +1,4 @@
-"""Control outcome metrics (DESIGN section 5): voltages, curtailment, cycle timing.
+"""Control outcome metrics (docs/simulation.md, "Outputs"): voltages, curtailment, cycle timing.
 
 Pure functions over arrays; the keys they return are those of ``metrics.json``.
 """

@@ -10,16 +10,23 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pandas as pd
 import pandapower as pp
+import pandas as pd
 
 net = pp.create_empty_network(name="four-bus", sn_mva=1.0)
 b = [pp.create_bus(net, vn_kv=0.4, name=f"N{k}") for k in range(4)]
 pp.create_ext_grid(net, bus=b[0], vm_pu=1.0)
 for f, t in ((0, 1), (1, 2), (2, 3)):
     pp.create_line_from_parameters(
-        net, b[f], b[t], length_km=0.1, r_ohm_per_km=0.3, x_ohm_per_km=0.08,
-        c_nf_per_km=200.0, max_i_ka=0.15, name=f"N{f}-N{t}",
+        net,
+        b[f],
+        b[t],
+        length_km=0.1,
+        r_ohm_per_km=0.3,
+        x_ohm_per_km=0.08,
+        c_nf_per_km=200.0,
+        max_i_ka=0.15,
+        name=f"N{f}-N{t}",
     )
 pp.create_load(net, b[1], p_mw=0.010, q_mvar=0.003, scaling=0.5, name="L1")
 pp.create_load(net, b[2], p_mw=0.004, q_mvar=0.001, name="L2")
