@@ -605,12 +605,12 @@ class ControlLoop:
 
     def _latest(self, values: FloatArray) -> FloatArray:
         """Latest finite value of each column of the window (NaN if none)."""
-        out = np.full(values.shape[1], np.nan)
-        for k in range(values.shape[1]):
-            finite = np.flatnonzero(np.isfinite(values[:, k]))
-            if finite.size:
-                out[k] = values[finite[-1], k]
-        return out
+        if values.shape[0] == 0:
+            return np.full(values.shape[1], np.nan)
+        rev = np.isfinite(values)[::-1]
+        last = values.shape[0] - 1 - rev.argmax(axis=0)
+        picked = values[last, np.arange(values.shape[1])]
+        return np.where(rev.any(axis=0), picked, np.nan)
 
     def _inputs(
         self,

@@ -573,13 +573,19 @@ def _closed_loop(
         )
         if end < n_t:
             # The twin's operating point at the cycle: the truth the estimates are judged by.
-            sens = network.sensitivities(last)
-            truth.append((end, sens))
-            kp_true = sens.kp_pu_per_kw[np.ix_(out_idx, bus_idx)]
-            kq_true = sens.kq_pu_per_kvar[np.ix_(out_idx, bus_idx)]
+            true_coefficients = None
+            if name == "oracle":  # the oracle decides on the truth: needed now
+                sens = network.sensitivities(last)
+                truth.append((end, sens))
+                true_coefficients = (
+                    sens.kp_pu_per_kw[np.ix_(out_idx, bus_idx)],
+                    sens.kq_pu_per_kvar[np.ix_(out_idx, bus_idx)],
+                )
+            else:  # judged after the run, in one batch
+                truth.append((end, last))
             record = loop.cycle(
                 end,
-                true_coefficients=(kp_true, kq_true) if name == "oracle" else None,
+                true_coefficients=true_coefficients,
                 triggered=triggered,
             )
             records.append(record)
@@ -593,6 +599,8 @@ def _closed_loop(
     if bar is not None:
         bar.close()
 
+    if name != "oracle" and truth:
+        truth = _batched_truth(network, truth)
     details_extra = {
         "safety_net_seconds": net_seconds,
         "safety_net_unsettled_seconds": net_unsettled,
@@ -616,37 +624,58 @@ def _closed_loop(
     )
 
 
+def _batched_truth(network: Network, snaps: Sequence[tuple[int, Any]]) -> list[tuple[int, Any]]:
+    """The truth coefficients of every cycle's snapshot, computed in one batch."""
+    from voltsense.grid.powerflow import PowerFlowResult
+    from voltsense.grid.sensitivity import Sensitivities
+
+    stack = [s for _, s in snaps]
+    batch = PowerFlowResult(
+        vm_pu=np.array([s.vm_pu for s in stack]),
+        va_degree=np.array([s.va_degree for s in stack]),
+        converged=np.array([s.converged for s in stack]),
+        iterations=np.array([s.iterations for s in stack]),
+        max_mismatch_kva=np.array([s.max_mismatch_kva for s in stack]),
+        p_kw=np.array([s.p_kw for s in stack]),
+        q_kvar=np.array([s.q_kvar for s in stack]),
+        vm_slack_pu=np.array([s.vm_slack_pu for s in stack]),
+    )
+    sens = network.sensitivities(batch)
+    return [
+        (sec, Sensitivities(sens.kp_pu_per_kw[k], sens.kq_pu_per_kvar[k], sens.kv0_pu_per_pu[k]))
+        for k, (sec, _) in enumerate(snaps)
+    ]
+
+
 def _coefficient_rows(
     prep: Prepared, records: Sequence[CycleRecord], truth: Sequence[tuple[int, Any]]
 ) -> pd.DataFrame:
     """Long-form estimates vs truth for every (output, injection) pair, per cycle."""
+    from voltsense.simulation.result import coefficient_frame
+
     index = prep.inputs.day.index
     lay = prep.layout
-    out_idx = prep.network.index(list(lay.output_buses))
-    rows: list[dict[str, Any]] = []
-    for rec, (second, sens) in zip(records, truth, strict=True):
-        ts = index[min(second, len(index) - 1)]
-        for kind, est, hw, true_full, wrt_buses in (
-            ("p", rec.kp_pu_per_kw, rec.dkp_pu_per_kw, sens.kp_pu_per_kw, lay.p_buses),
-            ("q", rec.kq_pu_per_kvar, rec.dkq_pu_per_kvar, sens.kq_pu_per_kvar, lay.q_buses),
-        ):
-            wrt_idx = prep.network.index(list(wrt_buses))
-            true = true_full[np.ix_(out_idx, wrt_idx)]
-            for i, bus in enumerate(lay.output_buses):
-                for j, wrt in enumerate(wrt_buses):
-                    rows.append(
-                        {
-                            "timestamp": ts,
-                            "name": coefficient_name(kind, bus, wrt),
-                            "kind": kind,
-                            "bus": bus,
-                            "wrt_bus": wrt,
-                            "coef": est[i, j],
-                            "half_width": hw[i, j],
-                            "true": true[i, j],
-                        }
-                    )
-    return pd.DataFrame(rows)
+    net = prep.network
+    out_idx = net.index(list(lay.output_buses))
+    p_idx = net.index(list(lay.p_buses))
+    q_idx = net.index(list(lay.q_buses))
+    n_out = len(out_idx)
+
+    def stack(values: list[Any], cols: int) -> FloatArray:
+        return np.array(values).reshape(len(values), n_out, cols)
+
+    return coefficient_frame(
+        index[[min(second, len(index) - 1) for second, _ in truth]],
+        output_buses=lay.output_buses,
+        p_buses=lay.p_buses,
+        q_buses=lay.q_buses,
+        kp=stack([r.kp_pu_per_kw for r in records], len(p_idx)),
+        dkp=stack([r.dkp_pu_per_kw for r in records], len(p_idx)),
+        kp_true=stack([s.kp_pu_per_kw[np.ix_(out_idx, p_idx)] for _, s in truth], len(p_idx)),
+        kq=stack([r.kq_pu_per_kvar for r in records], len(q_idx)),
+        dkq=stack([r.dkq_pu_per_kvar for r in records], len(q_idx)),
+        kq_true=stack([s.kq_pu_per_kvar[np.ix_(out_idx, q_idx)] for _, s in truth], len(q_idx)),
+    )
 
 
 def estimation_metrics(coefficients: pd.DataFrame, *, confidence: float) -> dict[str, Any]:
