@@ -13,16 +13,20 @@ status. --json prints the document of the dashboard's GET /api/state (docs/live.
 
   voltsense log show out/site-loopback.sqlite --json | jq .cycle.status
 
+'log report' writes one offline HTML page of the run: the measured voltages against the
+limits, the setpoints, the cycle times, fallbacks and triggered cycles, the latest events.
+
 examples:
   voltsense log show out/site-loopback.sqlite
   voltsense log show out/site-loopback.sqlite --json
+  voltsense log report out/site-loopback.sqlite --out out/live-report.html
 """
 
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "log",
-        help="inspect the SQLite log of a live run ('log show')",
+        help="inspect the SQLite log of a live run ('log show', 'log report')",
         description="Inspect the SQLite run log of 'voltsense run'.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -38,6 +42,18 @@ def register(subparsers: Any) -> None:
     show.add_argument("log", metavar="LOG", help="the run log (SQLite)")
     show.add_argument("--json", action="store_true", help="print the /api/state JSON document")
     show.set_defaults(func=run_show)
+    report = sub.add_parser(
+        "report",
+        help="one offline HTML page of the run",
+        description="Write one offline HTML page of a run from its log (read-only).",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    report.add_argument("log", metavar="LOG", help="the run log (SQLite)")
+    report.add_argument("--out", required=True, metavar="FILE.html", help="the page to write")
+    report.add_argument("--v-min", type=float, default=None, metavar="PU", help="limit drawn")
+    report.add_argument("--v-max", type=float, default=None, metavar="PU", help="limit drawn")
+    report.set_defaults(func=run_report)
     parser.set_defaults(func=lambda args: _usage(parser))
 
 
@@ -65,6 +81,18 @@ def run_show(args: argparse.Namespace) -> int:
         print(dumps(state))
         return 0
     print(format_state(state))
+    return 0
+
+
+def run_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from voltsense.report.live import write_live_report
+
+    out = write_live_report(
+        Path(args.log), Path(args.out), v_min_pu=args.v_min, v_max_pu=args.v_max
+    )
+    print(f"report: {out}")
     return 0
 
 
