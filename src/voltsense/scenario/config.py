@@ -507,9 +507,10 @@ class ControlSettings:
     )
     local: LocalControlSettings = _key(LocalControlSettings(), "IEEE 1547 local curves")
     sensor_margin_pu: float = _key(
-        0.0,
+        0.001,
         "tighten both limits by this allowance for the voltage transducers' ratio error "
-        "(the loop holds the measured voltage at the limit)",
+        "(the loop holds the measured voltage at the limit; chosen on the tuning days, "
+        "docs/control.md)",
         lo=0,
         hi=0.1,
         hi_open=True,
