@@ -45,11 +45,18 @@ def main() -> int:
     parser.add_argument("days", nargs="*", default=["slack", "cloud"], choices=list(DAYS))
     parser.add_argument("--controllers", default="robust,nonrobust,oracle")
     parser.add_argument("--variants", default="neither,trigger,both")
+    parser.add_argument(
+        "--sensor-margin",
+        type=float,
+        default=0.0,
+        help="control.sensor_margin_pu for every run (docs/control.md's tables: 0)",
+    )
     args = parser.parse_args()
     print("day     variant  controller  max_pu  at        s>1.04  longest  s>1.043  kWh    trig")
     for day in args.days:
         for variant in args.variants.split(","):
-            prep = prepare("desl-2022-07-18", overrides=DAYS[day] + VARIANTS[variant])
+            margin = [f"control.sensor_margin_pu={args.sensor_margin}"]
+            prep = prepare("desl-2022-07-18", overrides=DAYS[day] + VARIANTS[variant] + margin)
             for name in args.controllers.split(","):
                 r = simulate(prep, name)
                 vmax = np.nanmax(r.vm_pu, axis=1)

@@ -80,12 +80,19 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--seeds", type=int, default=EVALUATION["seeds"]["count"])
     parser.add_argument("--figure", type=Path, default=None)
+    parser.add_argument(
+        "--sensor-margin",
+        type=float,
+        default=0.0,
+        help="control.sensor_margin_pu for every run (docs/control.md's table: 0)",
+    )
     args = parser.parse_args()
     days = {**EVALUATION, "seeds": {"start": EVALUATION["seeds"]["start"], "count": args.seeds}}
     controllers = ["robust", "nonrobust"]
+    base = {"control.sensor_margin_pu": args.sensor_margin}
     runs = {
-        "trigger + net (default)": sweep(days, controllers, {}, args.out / "on", args.workers),
-        "neither": sweep(days, controllers, OFF, args.out / "off", args.workers),
+        "trigger + net (default)": sweep(days, controllers, base, args.out / "on", args.workers),
+        "neither": sweep(days, controllers, {**base, **OFF}, args.out / "off", args.workers),
     }
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         print(table(runs).round(4).to_string(index=False))
