@@ -643,13 +643,26 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def _check_out(out: Path) -> None:
+    """Create ``--out`` (before the work) or say in one line why it cannot be written."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".voltsense-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``voltsense estimate``."""
     start = time.perf_counter()
+    out: Path = args.out
+    _check_out(out)
     table = read_measurement_table(args.file)
     outcome = estimate_table(table, args)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     files = {
         "coefficients": write_coefficients(outcome.series, out, args.format, outcome.collinear).name
     }

@@ -307,6 +307,16 @@ def import_pandapower(net: Any) -> ImportedNetwork:
                 f"line {line.index[loop_k]} connects bus {pp_f[loop_k]} to itself "
                 "after switch fusion"
             )
+        zero = ~(np.abs(r + 1j * x) > 0) & ~self_loop
+        for z in np.flatnonzero(zero):
+            problems.append(
+                f"line {line.index[z]} ({pp_f[z]} to {pp_t[z]}) has zero series impedance "
+                f"(length_km={float(length[z])}, "
+                f"r_ohm_per_km={float(line['r_ohm_per_km'].iloc[z])}, "
+                f"x_ohm_per_km={float(line['x_ohm_per_km'].iloc[z])}): give it a length and an "
+                "impedance, or replace it by a bus-bus switch"
+            )
+        r = np.where(zero, 1.0, r)  # placeholders; the problems above stop the import
         y = line_admittance(r, x, g_s, b_s, vn_kv[f], s_base)
         add_branches(
             "line",

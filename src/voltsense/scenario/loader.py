@@ -36,6 +36,10 @@ def _parse_toml(text: str, source: str) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"not valid TOML: {exc}", source=source) from None
+    except RecursionError:
+        raise ConfigError(
+            "not a usable scenario: arrays or tables nested too deeply", source=source
+        ) from None
 
 
 def _merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
