@@ -65,6 +65,7 @@ def test_a_voltage_pushed_above_the_threshold_triggers_a_logged_cycle(tmp_path: 
     with RunLog(site.log_path, readonly=True) as lg:
         cycles = lg.cycles()
         events = lg.events()
+        counters = lg.checkpoint("counters")
     details = [json.loads(d) if isinstance(d, str) else d for d in cycles["detail"]]
     triggered = [
         (ts, d["triggered"])
@@ -78,5 +79,8 @@ def test_a_voltage_pushed_above_the_threshold_triggers_a_logged_cycle(tmp_path: 
         ts for ts, d in zip(cycles["timestamp"], details, strict=True) if not d.get("triggered")
     ]
     assert all(int(ts.timestamp()) % PERIOD_S == 0 for ts in regular)
+    # The session's counters are in the log for a dashboard started on the log alone.
+    assert counters is not None and counters.state["triggered_cycles"] >= 1
+    assert counters.state["cycles"] == len(cycles)
     messages = " ".join(str(m) for m in events["message"])
     assert "triggered between the regular cycles (overvoltage)" in messages

@@ -807,6 +807,8 @@ class Runner:
             },
             timestamp=ts,
         )
+        # The session's counters, so a dashboard started on the log alone shows them live.
+        lg.set_checkpoint("counters", self.counters, timestamp=ts)
         self._commit()
 
     def _on_delivery(self, delivery: Delivery) -> None:
