@@ -23,27 +23,32 @@ from voltsense import metrics as est_metrics
 from voltsense.actuation.simulated import deliver_injection
 from voltsense.control import (
     CONTROLLER_NAMES,
-    DisturbanceMargin,
     LocalInverterControl,
     LocalSettings,
     PlantSpec,
-    make_controller,
 )
-from voltsense.control.safety_net import SafetyNet, SafetyNetCurves, settle
+from voltsense.control.safety_net import SafetyNet, settle
 from voltsense.errors import ConfigError
-from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
+from voltsense.estimation import FeatureLayout
 from voltsense.estimation.decoupling import Decoupling
 from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
-from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.grid.catalog import load_network
 from voltsense.grid.network import Network
 from voltsense.loop import (
     ControlLoop,
     CycleRecord,
-    LoopSettings,
+    LoopSetup,
     MppForecaster,
     TriggerReason,
     TriggerSettings,
+    loop_setup,
+)
+from voltsense.loop import build_loop as build_setup_loop
+from voltsense.loop.setup import CENTRAL_CONTROLLERS as CENTRAL_CONTROLLERS  # re-exported
+from voltsense.loop.setup import (
+    controller_for,
+    safety_net_for,
+    trigger_for,
 )
 from voltsense.measurement.sensors import SensorModel
 from voltsense.scenario import Scenario, build_day, load_scenario
@@ -243,23 +248,7 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
 
 
 def _controller(prep: Prepared, name: str) -> Any:
-    c = prep.scenario.control
-    n_meas = len(prep.pmu_buses) - 1
-    capability = "soc" if c.capability == "cone" else "polygon"  # the scenario's words
-    qp = {"penalty": c.slack_penalty, "capability": capability, "n_sides": c.polygon_sides}
-    if name == "robust":
-        return make_controller(
-            name,
-            prep.plants,
-            n_meas,
-            xi=c.xi,
-            sign_prior=c.sign_prior,
-            nominal_floor=c.nominal_floor,
-            **qp,
-        )
-    if name in ("nonrobust", "oracle"):
-        return make_controller(name, prep.plants, n_meas, **qp)
-    return make_controller(name, prep.plants, n_meas)
+    return controller_for(_setup(prep), name)
 
 
 def _local_settings(scenario: Scenario) -> LocalSettings:
@@ -312,78 +301,52 @@ def build_loop(
 ) -> ControlLoop:
     """The control loop of controller ``name`` on a prepared scenario.
 
-    ``simulate`` and the live ``run`` both build their loop here, so that the two worlds
-    run the same loop with the same settings. ``forecaster`` replaces the twin's MPP
-    forecaster (live operation maps its clock to the scenario's solar geometry);
+    The scenario's setup as plain data (:func:`voltsense.loop.loop_setup`) into the one
+    builder of the loop (:func:`voltsense.loop.build_loop`), which the live ``run`` calls
+    with the setup of its site file. ``forecaster`` replaces the twin's MPP forecaster;
     ``stale_after_s`` is the loop's stale-data limit [s].
     """
-    sc = prep.scenario
-    period = sc.control.period_s
-    settings = LoopSettings(
-        period_s=period,
-        window_s=max(sc.control.window_s, period),
-        deadline_s=sc.control.deadline_s or float(period),
-        v_min_pu=sc.control.v_min_pu,
-        v_max_pu=sc.control.v_max_pu,
-        confidence=sc.control.confidence,
+    period = prep.scenario.control.period_s
+    return build_setup_loop(
+        _setup(prep),
+        name,
+        forecaster=(
+            forecaster if forecaster is not None else mpp_forecaster(prep.inputs, period_s=period)
+        ),
         stale_after_s=stale_after_s,
-        deadband_rel=sc.estimation.deadband_rel,
-        deadband_kw=sc.estimation.deadband_kw,
-        bridge_control_samples=sc.estimation.bridge_control_samples,
-        trigger=trigger_settings(sc, name),
-        sensor_margin_pu=sc.control.sensor_margin_pu,
     )
-    n_meas = len(prep.pmu_buses) - 1
-    margin = None
-    if sc.control.margin == "learned" and name != "none":
-        margin = DisturbanceMargin(
-            n_meas,
-            len(prep.plants),
-            method="unexplained",
-            horizon_s=float(sc.control.margin_window_s),
-            period_s=float(period),
-            quantile=sc.control.margin_quantile,
-            max_margin_pu=sc.control.margin_max_pu,
-        )
-    return ControlLoop(
+
+
+def _setup(prep: Prepared) -> LoopSetup:
+    """The loop's setup of a prepared scenario (plain data, :mod:`voltsense.loop.setup`)."""
+    return loop_setup(
         plants=prep.plants,
         pmu_buses=prep.pmu_buses,
         injection_buses=prep.injection_buses,
-        controller=_controller(prep, name),
-        estimator=RecursiveLeastSquares.from_state(prep.seed_state),
+        q_buses=prep.q_buses,
         layout=prep.layout,
-        mpp_forecaster=(
-            forecaster if forecaster is not None else mpp_forecaster(prep.inputs, period_s=period)
-        ),
-        settings=settings,
-        margin=margin,
-        prewhitener=(
-            None
-            if prep.whitener_state is None
-            else Prewhitener.from_state(
-                prep.whitener_state, prep.layout.n_features, prep.layout.n_outputs
-            )
-        ),
+        seed_state=prep.seed_state,
+        whitener_state=prep.whitener_state,
         decoupling=prep.decoupling,
+        control=prep.scenario.control,
+        estimation=prep.scenario.estimation,
     )
-
-
-CENTRAL_CONTROLLERS = ("robust", "nonrobust", "oracle")
-"""The controllers that send setpoints every period (and so can trigger extra cycles and
-have the local safety net under their setpoints)."""
 
 
 def trigger_settings(scenario: Scenario, controller: str) -> TriggerSettings:
     """The event trigger of ``controller`` from ``[control.trigger]`` (off for the others
     than :data:`CENTRAL_CONTROLLERS`)."""
     t = scenario.control.trigger
-    return TriggerSettings(
-        enabled=bool(t.enabled) and controller in CENTRAL_CONTROLLERS,
-        band_pu=t.band_pu,
-        rise_pu=t.rise_pu,
-        output_jump=t.output_jump,
-        min_interval_s=t.min_interval_s,
-        max_per_period=t.max_per_period,
+    return trigger_for(
+        TriggerSettings(
+            enabled=bool(t.enabled),
+            band_pu=t.band_pu,
+            rise_pu=t.rise_pu,
+            output_jump=t.output_jump,
+            min_interval_s=t.min_interval_s,
+            max_per_period=t.max_per_period,
+        ),
+        controller,
     )
 
 
@@ -392,20 +355,11 @@ def safety_net(
 ) -> SafetyNet | None:
     """The local curves under ``controller``'s setpoints from ``[control.safety_net]``, or
     None (disabled, or a controller that is not central)."""
-    s = scenario.control.safety_net
-    if not s.enabled or controller not in CENTRAL_CONTROLLERS:
-        return None
-    curves = SafetyNetCurves.above(
-        scenario.control.v_max_pu,
-        offset_pu=s.offset_pu,
-        width_pu=s.width_pu,
-        q_share=s.q_share,
-        volt_var=s.volt_var,
-    )
-    return SafetyNet(
-        curves,
-        s_kva=[p.s_kva for p in plants],
-        q_capable=[p.q_control for p in plants],
+    return safety_net_for(
+        scenario.control.safety_net,
+        v_max_pu=scenario.control.v_max_pu,
+        plants=plants,
+        controller=controller,
     )
 
 
