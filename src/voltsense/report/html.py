@@ -63,6 +63,13 @@ HEADERS = {
     "fallbacks": "fallbacks",
     "wall_s": "wall time [s]",
     "triggered_cycles": "triggered cycles",
+    "from_bus": "from",
+    "to_bus": "to",
+    "max_i_a": "ampacity [A]",
+    "max_loading_percent": "highest loading [%]",
+    "mean_loading_percent": "mean loading [%]",
+    "seconds_over_100": "time above 100 % [s]",
+    "time_of_max": "at",
 }
 
 
@@ -168,6 +175,7 @@ def write_report(
             "in coefficients.parquet.</p>",
             _table(table),
         ]
+    parts += _line_loading(result)
     parts.append("<h2>Figures</h2>")
     parts += [_img(p) for p in figures if p.exists()]
     parts += [
@@ -179,6 +187,35 @@ def write_report(
     ]
     path.write_text("\n".join(parts), encoding="utf-8")
     return path
+
+
+#: Lines shown in the report's line-loading table (all of them are in ``lines.csv``).
+LINES_SHOWN = 10
+
+
+def _line_loading(result: SimulationResult) -> list[str]:
+    """The most loaded lines of the twin against their ampacity (``lines.csv`` has all)."""
+    frame = result.line_loading
+    if not len(frame):
+        return []
+    over = frame[frame["seconds_over_100"] > 0]
+    shown = frame.head(LINES_SHOWN).copy()
+    shown["time_of_max"] = ["" if pd.isna(t) else f"{t:%H:%M:%S} UTC" for t in shown["time_of_max"]]
+    headline = (
+        f"{len(over)} of {len(frame)} lines above their ampacity for at least one second "
+        f"(the longest: {html.escape(str(over.sort_values('seconds_over_100').iloc[-1]['line']))}"
+        f", {int(over['seconds_over_100'].max())} s)"
+        if len(over)
+        else f"no line of {len(frame)} above its ampacity"
+    )
+    return [
+        "<h2>Line loading (the twin)</h2>",
+        f"<p class='note'>Current at the more loaded end of each line over its ampacity "
+        f"(pandapower's <code>loading_percent</code>, derating factor 1): {headline}. The "
+        f"{min(LINES_SHOWN, len(frame))} most loaded lines; all are in "
+        "<code>lines.csv</code>.</p>",
+        _table(shown.set_index("line")),
+    ]
 
 
 def _between_cycles(result: SimulationResult) -> str:

@@ -33,6 +33,7 @@ from voltsense.estimation import FeatureLayout
 from voltsense.estimation.decoupling import Decoupling
 from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
 from voltsense.grid.catalog import load_network
+from voltsense.grid.loading import LineModel, line_loading_summary
 from voltsense.grid.network import Network
 from voltsense.loop import (
     ControlLoop,
@@ -428,6 +429,9 @@ def _closed_loop(
     out_idx = prep.pmu_idx[1:]
     bar = progress(n_t, f"{sc.name} / {name}") if progress else None
     seconds = np.arange(n_t, dtype=np.int64)
+    lines = LineModel(network.lines, network.bus_names, network.vn_kv)
+    # float32 as in the Parquet files: 1e-5 % of loading is far below anything judged
+    loading = np.full((n_t, lines.n_line), np.nan, dtype=np.float32)
 
     net = safety_net(sc, plants, name)
     net_seconds = 0
@@ -477,6 +481,8 @@ def _closed_loop(
                 p_pv[base], q_pv[base] = settled.p_kw, settled.q_kvar
                 res, p_tot, q_tot = flow(everything, p_pv[rows], q_pv[rows])
         vm[rows] = res.vm_pu
+        if lines.n_line:
+            loading[rows] = lines.loading_percent(res.vm_pu, res.va_degree)
         seen = sensors.measure(res.vm_pu, res.va_degree, p_tot, q_tot)
         vm_meas[rows], p_meas[rows], q_meas[rows] = seen.vm_pu, seen.p_kw, seen.q_kvar
         return res
@@ -575,6 +581,7 @@ def _closed_loop(
         loop,
         wall_start,
         details_extra,
+        line_loading_summary(lines, loading, day.index),
     )
 
 
@@ -710,6 +717,7 @@ def _result(
     loop: ControlLoop,
     wall_start: float,
     details_extra: dict[str, Any] | None = None,
+    line_loading: pd.DataFrame | None = None,
 ) -> SimulationResult:
     sc = prep.scenario
     day = prep.inputs.day
@@ -776,6 +784,9 @@ def _result(
             "cap_per_period": loop.trigger.counters.suppressed_cap,
         },
         **(details_extra or {}),
+        "lines_over_ampacity": (
+            0 if line_loading is None else int(np.sum(line_loading["seconds_over_100"] > 0))
+        ),
         "pmu_buses": list(prep.pmu_buses),
         "injection_buses": list(prep.injection_buses),
     }
@@ -808,4 +819,5 @@ def _result(
         coefficients=coefficients,
         metrics=metrics,
         details=details,
+        line_loading=pd.DataFrame() if line_loading is None else line_loading,
     )

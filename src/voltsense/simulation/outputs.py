@@ -7,6 +7,7 @@ How much is written is one of :data:`OUTPUTS`:
   ``report.html``);  what the sensors reported is only in ``measurements.parquet``, and under
   :func:`write_all` the controller-independent 1-s columns (slack and no-control voltages,
   uncontrollable injections, MPP) only in the top folder's ``day.parquet``;
+  ``lines.csv`` is the twin's line loading, one row per line;
 * ``"light"``: everything except the two 1-s files (``timeseries.parquet``,
   ``measurements.parquet``): what a sweep keeps of each run;
 * ``"metrics"``: ``metrics.json`` and ``details.json`` only.
@@ -181,6 +182,10 @@ def write_run(
         )
     written.append(write_parquet(result.cycles, out / "cycles.parquet"))
     written.append(write_parquet(result.coefficients, out / "coefficients.parquet"))
+    if len(result.line_loading):
+        lines_csv = out / "lines.csv"
+        result.line_loading.to_csv(lines_csv, index=False, float_format="%.6g")
+        written.append(lines_csv)
     figures = all_figures(result, out)
     written += figures
     written.append(

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -123,6 +123,10 @@ class SimulationResult:
     details : dict
         Everything else worth keeping (``details.json``): fallback reasons, cycles in which
         the controller's voltage slack was needed, counters, the measured buses.
+    line_loading : pandas.DataFrame
+        One row per line of the twin, the most loaded first
+        (:func:`voltsense.grid.loading.line_loading_summary`: ampacity [A], highest and mean
+        loading [%], seconds above 100 %, time of the highest loading); ``lines.csv``.
     """
 
     controller: str
@@ -153,6 +157,7 @@ class SimulationResult:
     coefficients: pd.DataFrame
     metrics: dict[str, Any]
     details: dict[str, Any]
+    line_loading: pd.DataFrame = field(default_factory=pd.DataFrame)
 
     def measurements(self) -> pd.DataFrame:
         """What the PMUs reported, in the table format ``voltsense estimate`` reads.
