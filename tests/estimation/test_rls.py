@@ -348,3 +348,87 @@ def test_half_width_shape_and_formula() -> None:
     assert hw.shape == (4, 3)
     ref = 2.5758293035489 * np.sqrt(np.outer(np.diag(est.estimate_covariance), est.noise_variance))
     np.testing.assert_allclose(hw, ref, rtol=1e-10)
+
+
+def _reference_joseph(q, p_before, h, gain, *, c_prev, drift_add):
+    """The estimate's covariance, written literally: ``(I − g hᵀ) Q (I − g hᵀ)ᵀ + g gᵀ``,
+    the MA(1) cross term of ``c_prev = ρ g_{t−1}`` and the drift allowance; returns the new
+    ``Q`` and the a-priori residual's variance factor."""
+    a = np.eye(len(h)) - np.outer(gain, h)
+    var = 1.0 + h @ q @ h
+    q = a @ q @ a.T + np.outer(gain, gain)
+    if c_prev is not None:
+        var -= 2.0 * (h @ c_prev)
+        ac = a @ c_prev
+        q = q + np.outer(ac, gain) + np.outer(gain, ac)
+    return q + drift_add(p_before), var
+
+
+@pytest.mark.parametrize(
+    ("method", "rho", "start_above"),
+    [("sf", 0.0, False), ("sf", -0.4, False), ("sf", 0.3, True), ("f", -0.5, False)],
+)
+def test_block_kernel_follows_the_written_out_equations(method, rho, start_above) -> None:
+    """The fused block update (one ``[X̂ | P | Q]`` array, one rank-3 product per row) gives
+    the estimator's equations written out with matrix products: coefficients, ``P``, ``Q``,
+    residuals and noise variance, to rounding; the MA(1) chain breaks where a row is not
+    contiguous, and RLS-SF started above ``τ_max`` goes through the exact eigen map."""
+    rng = np.random.default_rng(21)
+    n, k, steps = 4, 3, 60
+    h, g, _ = _model(rng, steps, n, k)
+    cont = rng.random(steps) > 0.2
+    tau_min, tau_max, mu, drift = 1e-4, 1.0, 0.98, 0.3
+    opts = {"tau_min": tau_min, "tau_max": tau_max} if method == "sf" else {"forgetting": mu}
+    p0 = (3.0 if start_above else 0.2) * np.eye(n)
+    est = RecursiveLeastSquares(
+        n,
+        k,
+        method=method,
+        initial_covariance=p0,
+        drift=drift,
+        residual_correlation=rho,
+        noise_window=1000,
+        **opts,
+    )
+    res = est.update(h, g, contiguous=cont)
+
+    p, q, x = p0.copy(), p0.copy(), np.zeros((n, k))
+    g_prev = None
+    ref_res, w2 = [], []
+    for t in range(steps):
+        hr = h[t]
+        if t == 0 or not cont[t]:
+            g_prev = None
+        e = g[t] - hr @ x
+        s = (mu if method == "f" else 1.0) + hr @ p @ hr
+        gain = p @ hr / s
+        if method == "f":
+            q, var = _reference_joseph(
+                q,
+                p,
+                hr,
+                gain,
+                c_prev=None if g_prev is None else rho * g_prev,
+                drift_add=lambda pb: drift * (1.0 / mu - 1.0) * pb,
+            )
+            p, x = _reference_f(p, x, hr, g[t], mu)
+        else:
+            q, var = _reference_joseph(
+                q,
+                p,
+                hr,
+                gain,
+                c_prev=None if g_prev is None else rho * g_prev,
+                drift_add=lambda pb: drift * tau_min * np.eye(n),
+            )
+            p, x = _reference_sf(p, x, hr, g[t], tau_min, tau_max)
+        g_prev = gain if rho else None
+        ref_res.append(e)
+        w2.append(e**2 / var)
+    np.testing.assert_allclose(res, np.array(ref_res), rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(est.coef, x, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(est.covariance, p, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(est.estimate_covariance, q, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(est.noise_variance, np.mean(w2, axis=0), rtol=1e-9)
+    p_now = est.scaled_covariance
+    assert np.array_equal(p_now, p_now.T)

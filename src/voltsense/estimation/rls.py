@@ -429,64 +429,37 @@ class RecursiveLeastSquares:
             else np.broadcast_to(np.asarray(contiguous, dtype=bool), (hb.shape[0],))
         )
         if single:
-            if not cont[0]:
-                self._g_prev = None
-            return self._run_one(h_arr / self._d, gb[0])
+            return self._run(hb / self._d, gb, cont, carry=True)[0]
         return self._run(hb / self._d, gb, cont)
 
-    def _run_one(self, hr: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.float64]:
-        """One row, with less per-call overhead than a block of one (same arithmetic)."""
-        p, x = self._p, self._x
-        k = p @ hr
-        is_f = self.method == "f"
-        mu = self.forgetting
-        s = float(hr @ k) + (mu if is_f else 1.0)
-        e = g - hr @ x
-        if not (math.isfinite(s) and math.isfinite(float(e @ e))):
-            self.n_skipped += 1
-            self._g_prev = None
-            return np.full(self.n_outputs, np.nan)
-        if not s > 0.0:
-            self._repair("non-positive innovation factor")
-            self.n_skipped += 1
-            self._g_prev = None
-            return np.full(self.n_outputs, np.nan)
-        x += k[:, None] * (e * (1.0 / s))
-        s_q = self._propagate(hr, k * (1.0 / s))
-        u = k * (1.0 / math.sqrt(s))
-        p -= u[:, None] * u
-        diag = p.reshape(-1)[:: self.n_features + 1]
-        if is_f:
-            if float(diag.sum()) / mu <= self.covariance_limit:
-                p *= 1.0 / mu
-            else:
-                self.n_limited += 1
-        elif self._fast:
-            p *= 1.0 - self.tau_min / self.tau_max
-            diag += self.tau_min
-        else:
-            self._selective_forgetting_exact()
-        self.n_updates += 1
-        w2 = e * e * (1.0 / s_q)
-        pos = self._buf_pos
-        self._buf_sum += w2 - self._buf[pos]
-        self._buf[pos] = w2
-        pos += 1
-        if pos == self.noise_window:
-            pos = 0
-            self._buf_sum = self._buf.sum(axis=0)  # once per window: no rounding drift
-        self._buf_pos = pos
-        if self._buf_filled < self.noise_window:
-            self._buf_filled += 1
-        self._since_check += 1
-        if self._since_check >= _CHECK_EVERY:
-            self._since_check = 0
-            self._check_positive_definite()
-        return e
-
     def _run(
-        self, hs: NDArray[np.float64], g: NDArray[np.float64], cont: NDArray[np.bool_]
+        self,
+        hs: NDArray[np.float64],
+        g: NDArray[np.float64],
+        cont: NDArray[np.bool_],
+        *,
+        carry: bool = False,
     ) -> NDArray[np.float64]:
+        """Process the (scaled) rows ``hs`` in order; the a-priori residuals (NaN: skipped).
+
+        ``carry``: the first row's MA(1) cross term follows the last update's gain when
+        ``cont[0]`` (a single row); a block starts its chain afresh.
+
+        The per-row cost is the number of numpy calls (issue 13), so ``X̂``, ``P`` and ``Q``
+        are worked on side by side in one array ``B = [X̂ | P | Q]`` (features ×
+        (outputs + 2 features)): one vector-matrix product gives ``h X̂``, ``hᵀP = (P h)ᵀ``
+        (``P`` is exactly symmetric) and ``w = hᵀQ``; one product gives ``h P hᵀ`` and
+        ``h Q hᵀ``; and one rank-3 product updates all three,
+
+            B ← B + [w, u, g] [[0, 0, −g], [0, −u, 0], [e, 0, a]]
+
+        that is ``X̂ + g eᵀ``, ``P − u uᵀ`` (``u = P h / √s``: exactly symmetric) and
+        ``Q − w gᵀ + g aᵀ`` with ``a = (1 + h Q hᵀ) g − w``: the Joseph form
+        ``Q − g wᵀ − w gᵀ + (1 + h Q hᵀ) g gᵀ``. With ``residual_correlation`` the MA(1)
+        term ``c̃ gᵀ + g c̃ᵀ`` enters as ``a + c̃`` and ``w − c̃``. RLS-SF's affine map and
+        the drift allowance are one multiply and one add on ``B`` (× 1 and + 0 on the
+        other entries, exact).
+        """
         rows = hs.shape[0]
         res = np.full((rows, self.n_outputs), np.nan)
         if rows == 0:
@@ -498,12 +471,27 @@ class RecursiveLeastSquares:
             logger.debug("RLS: skipped %d rows with NaN/inf", n_bad)
         idx = np.flatnonzero(good)
         innov = np.full(rows, np.nan)  # innovation factor s of each used row
-        p, x, q = self._p, self._x, self._q
-        n = self.n_features
-        diag = p.reshape(-1)[:: n + 1]  # a view on P's diagonal
-        q_diag = q.reshape(-1)[:: n + 1]
+        n, m = self.n_features, self.n_outputs
+        width = m + 2 * n
+        big = np.empty((n, width))
+        big[:, :m] = self._x
+        big[:, m : m + n] = self._p
+        big[:, m + n :] = self._q
+        x, p, q = big[:, :m], big[:, m : m + n], big[:, m + n :]
+        saved = self._x, self._p, self._q
+        # The rare paths (exact selective forgetting, a repair) work on self._p in place.
+        self._x, self._p, self._q = x, p, q
+        flat = big.reshape(-1)
+        diag = flat[m :: width + 1][:n]  # P's diagonal (a view)
+        q_diag = flat[m + n :: width + 1][:n]
         sqrt, isfinite = math.sqrt, math.isfinite
-        dot, multiply, subtract, add = np.dot, np.multiply, np.subtract, np.add
+        dot, multiply, subtract, add, negative = (
+            np.dot,
+            np.multiply,
+            np.subtract,
+            np.add,
+            np.negative,
+        )
         is_f = self.method == "f"
         mu = self.forgetting
         inv_mu = 1.0 / mu
@@ -512,79 +500,94 @@ class RecursiveLeastSquares:
         limit = self.covariance_limit
         rho = self.residual_correlation
         drift = self.drift
-        drift_sf = drift * tau_min if not is_f else 0.0
         drift_f = drift * (1.0 / mu - 1.0) if is_f else 0.0
         s_add = mu if is_f else 1.0
-        # Scratch arrays for the outer products: the arithmetic is that of the plain
-        # expressions (one product, then one in-place add or subtract, element by element),
-        # without a new temporary per operation (issue 13: RLS was ~20 µs per row).
-        outer = np.empty((n, n))
-        step = np.empty_like(x)
+        scale = np.ones((n, width))
+        scale[:, m : m + n] = keep
+        shift = np.zeros((n, width))
+        if not is_f:
+            shift.reshape(-1)[m :: width + 1][:n] = tau_min
+            shift.reshape(-1)[m + n :: width + 1][:n] = drift * tau_min
+        # Scratch: buf = [h X̂ | k | w | u | g]; [k; w] and [w; u; g] are views on it.
+        buf = np.empty(m + 4 * n)
+        v = buf[: m + 2 * n]
+        hx, k = buf[:m], buf[m : m + n]
+        w, u, gain = buf[m + n : m + 2 * n], buf[m + 2 * n : m + 3 * n], buf[m + 3 * n :]
+        k_and_w = buf[m : m + 2 * n].reshape(2, n)
+        left = buf[m + n :].reshape(3, n).T  # (n, 3): columns w, u, g
+        right = np.zeros((3, width))
+        minus_g = right[0, m + n :]
+        minus_u = right[1, m : m + n]
+        e_part, a_part = right[2, :m], right[2, m + n :]
+        quad = np.empty(2)  # [h P hᵀ, h Q hᵀ]
+        step = np.empty((n, width))
+        prev_gain = np.empty(n)
         trace = float(diag.sum())  # RLS-F: tracked exactly enough for the guard
-        previous = -2
+        previous = -1 if carry else -2
         g_prev = self._g_prev
-        for i in idx.tolist():
-            if not cont[i] or i != previous + 1:
-                g_prev = None  # chain broken (or a row skipped): no noise cross term
-            previous = i
-            hr = hs[i]
-            k = dot(p, hr)
-            s = float(dot(hr, k)) + s_add
-            if not (s > 0.0 and isfinite(s)):
-                self._g_prev = g_prev
-                self._repair("non-positive innovation factor")
-                self.n_skipped += 1
-                previous = -2
-                trace = float(diag.sum())
-                continue
-            e = g[i] - dot(hr, x)
-            res[i] = e
-            inv_s = 1.0 / s
-            multiply(k[:, None], e * inv_s, out=step)
-            x += step
-            # Joseph update of the estimate's covariance (see _propagate, same arithmetic)
-            gain = k * inv_s
-            w = dot(q, hr)
-            hqh = float(dot(hr, w))
-            var = 1.0 + hqh
-            multiply(gain[:, None], w, out=outer)
-            subtract(q, outer, out=q)
-            multiply(w[:, None], gain, out=outer)
-            subtract(q, outer, out=q)
-            multiply(gain[:, None], gain, out=outer)
-            outer *= hqh + 1.0
-            add(q, outer, out=q)
-            if rho and g_prev is not None:
-                c = rho * g_prev
-                hc = float(dot(hr, c))
-                var -= 2.0 * hc
-                ac = c - gain * hc
-                q += ac[:, None] * gain
-                q += gain[:, None] * ac
-            g_prev = gain
-            if drift:
-                if is_f:
+        try:
+            for i in idx.tolist():
+                if not cont[i] or i != previous + 1:
+                    g_prev = None  # chain broken (or a row skipped): no noise cross term
+                previous = i
+                hr = hs[i]
+                if rho and g_prev is gain:  # the gain buffer is about to be overwritten
+                    prev_gain[...] = gain
+                    g_prev = prev_gain
+                dot(hr, big, out=v)
+                dot(k_and_w, hr, out=quad)
+                hph, hqh = quad.tolist()
+                s = hph + s_add
+                if not (s > 0.0 and isfinite(s)):
+                    self._g_prev = None if g_prev is None else g_prev.copy()
+                    self._repair("non-positive innovation factor")
+                    self.n_skipped += 1
+                    previous = -2
+                    trace = float(diag.sum())
+                    continue
+                subtract(g[i], hx, out=e_part)
+                res[i] = e_part
+                inv_s = 1.0 / s
+                multiply(k, inv_s, out=gain)
+                multiply(k, 1.0 / sqrt(s), out=u)
+                negative(gain, out=minus_g)
+                negative(u, out=minus_u)
+                multiply(gain, hqh + 1.0, out=a_part)
+                subtract(a_part, w, out=a_part)
+                var = 1.0 + hqh
+                if rho and g_prev is not None:
+                    c = rho * g_prev  # Cov(X̃_{t−1}, n_t)/σ² = ρ g_{t−1}: in e_t and X̃_t
+                    hc = float(dot(hr, c))
+                    var -= 2.0 * hc
+                    cross = c - gain * hc  # (I − g hᵀ) c
+                    add(a_part, cross, out=a_part)
+                    subtract(w, cross, out=w)
+                g_prev = gain
+                innov[i] = max(var, 1e-12)
+                if drift and is_f:
                     q += drift_f * p
+                dot(left, right, out=step)
+                add(big, step, out=big)
+                if is_f:
+                    trace -= float(dot(u, u))
+                    if trace * inv_mu <= limit:
+                        p *= inv_mu
+                        trace *= inv_mu
+                    else:
+                        self.n_limited += 1
+                elif self._fast:
+                    multiply(big, scale, out=big)
+                    add(big, shift, out=big)
                 else:
-                    q_diag += drift_sf
-            innov[i] = max(var, 1e-12)
-            u = k * (1.0 / sqrt(s))
-            multiply(u[:, None], u, out=outer)
-            subtract(p, outer, out=p)
-            if is_f:
-                trace -= float(dot(u, u))
-                if trace * inv_mu <= limit:
-                    p *= inv_mu
-                    trace *= inv_mu
-                else:
-                    self.n_limited += 1
-            elif self._fast:
-                p *= keep
-                diag += tau_min
-            else:
-                self._g_prev = g_prev
-                self._selective_forgetting_exact()
-        self._g_prev = g_prev
+                    if drift:
+                        q_diag += drift * tau_min
+                    self._selective_forgetting_exact()
+        finally:
+            self._x, self._p, self._q = saved
+            saved[0][...] = x
+            saved[1][...] = p
+            saved[2][...] = q
+        self._g_prev = None if g_prev is None else g_prev.copy()
         used = np.isfinite(innov)
         n_used = int(used.sum())
         self.n_updates += n_used
@@ -595,35 +598,6 @@ class RecursiveLeastSquares:
             self._since_check = 0
             self._check_positive_definite()
         return res
-
-    def _propagate(self, hr: NDArray[np.float64], gain: NDArray[np.float64]) -> float:
-        """Joseph update of the estimate's covariance for the step ``X̂ += gain·e``.
-
-        Returns ``1 + h Q⁻ hᵀ``, the a-priori residual's variance over ``σ²``.
-        """
-        q = self._q
-        w = q @ hr
-        hqh = float(hr @ w)
-        var = 1.0 + hqh
-        # (I − g hᵀ) Q (I − g hᵀ)ᵀ + g gᵀ = Q − g wᵀ − w gᵀ + (hᵀQh + 1) g gᵀ
-        q -= gain[:, None] * w
-        q -= w[:, None] * gain
-        q += (hqh + 1.0) * (gain[:, None] * gain)
-        if self.residual_correlation and self._g_prev is not None:
-            # MA(1) noise: Cov(X̃_{t−1}, n_t)/σ² = ρ g_{t−1}; it enters e_t and X̃_t.
-            c = self.residual_correlation * self._g_prev
-            hc = float(hr @ c)
-            var -= 2.0 * hc
-            ac = c - gain * hc  # (I − g hᵀ) c
-            q += ac[:, None] * gain
-            q += gain[:, None] * ac
-        self._g_prev = gain.copy()
-        if self.drift:
-            if self.method == "sf":
-                q.reshape(-1)[:: self.n_features + 1] += self.drift * self.tau_min
-            else:
-                q += (self.drift * (1.0 / self.forgetting - 1.0)) * self._p
-        return max(var, 1e-12)
 
     def _selective_forgetting_exact(self) -> None:
         """Apply the SF eigenvalue map through an eigendecomposition of ``P̄`` (in place)."""

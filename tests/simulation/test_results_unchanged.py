@@ -1,0 +1,73 @@
+"""Speed work keeps the results (issue 13): the midday window's metrics against recorded ones.
+
+The reference values were recorded on main at 2003f82, before the cycle's speed-ups (the
+RLS kernel, the margin, the forecast, the controller's fast paths). A change that moves
+them on purpose (another issue's) records new ones here and says so in its commit.
+
+The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
+estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
+estimates' RMSE by ~1e-6 relative; a real change of behaviour moves them by far more.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from voltsense.simulation.engine import prepare, simulate
+
+MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
+
+RECORDED = {
+    "robust": {
+        "voltage.max_pu": 1.0414675265485767,
+        "voltage.min_pu": 0.9937859790023447,
+        "voltage.seconds_above_max": 31.0,
+        "voltage.violation_pu_s": 0.0427727068146011,
+        "curtailment.delivered_kwh": 14.211943486637033,
+        "curtailment.curtailed_kwh": 3.356156731309955,
+        "estimation.Kp[B09,B09].rmse": 0.02512155413512116,
+        "estimation.Kp[B09,B09].pinaw": 0.3907922677672289,
+        "estimation.Kp[B11,B03].rmse": 0.8093593927788723,
+    },
+    "nonrobust": {
+        "voltage.max_pu": 1.0414675265485767,
+        "voltage.min_pu": 0.9937787087489383,
+        "voltage.seconds_above_max": 31.0,
+        "voltage.violation_pu_s": 0.04276969048301682,
+        "curtailment.delivered_kwh": 14.216998027532505,
+        "curtailment.curtailed_kwh": 3.3511021904144833,
+        "estimation.Kp[B09,B09].rmse": 0.02671639224302343,
+        "estimation.Kp[B09,B09].pinaw": 0.38607676513242906,
+        "estimation.Kp[B11,B03].rmse": 0.8075497866655424,
+    },
+    "oracle": {
+        "voltage.min_pu": 0.9937884126642073,
+        "voltage.violation_pu_s": 0.042776955733183186,
+        "curtailment.curtailed_kwh": 3.3882941408320253,
+        "estimation.Kp[B09,B09].rmse": 0.020816981290390224,
+    },
+}
+#: Relative tolerance per metric family (see the module docstring).
+RTOL = {"voltage": 1e-8, "curtailment": 1e-6, "estimation": 1e-5}
+
+
+@pytest.fixture(scope="module")
+def midday():
+    return prepare("desl-2022-07-18", overrides=MIDDAY)
+
+
+def _get(metrics: dict[str, object], dotted: str) -> float:
+    family, rest = dotted.split(".", 1)
+    if family == "estimation":
+        name, field = rest.rsplit(".", 1)
+        return float(metrics[family][name][field])  # type: ignore[index]
+    return float(metrics[family][rest])  # type: ignore[index]
+
+
+@pytest.mark.parametrize("controller", sorted(RECORDED))
+def test_midday_metrics_equal_the_recorded_ones(midday, controller: str) -> None:
+    metrics = simulate(midday, controller).metrics
+    for dotted, expected in RECORDED[controller].items():
+        got = _get(metrics, dotted)
+        rtol = RTOL[dotted.split(".", 1)[0]]
+        assert got == pytest.approx(expected, rel=rtol, abs=0.0), dotted
