@@ -150,3 +150,56 @@ def test_bad_arguments() -> None:
     with pytest.raises(InputDataError, match="coefficients"):
         dm.update(np.ones(2), np.ones(1), np.ones(1))
         dm.margin(np.ones((3, 1)), np.ones((3, 1)))
+
+
+# ----------------------------------------------------------------- the fast paths (issue 13)
+@pytest.mark.parametrize("lag", [1, 2, 3, 7, 16, 30, 45])
+def test_excursions_by_row_are_the_excursions_bit_for_bit(lag: int) -> None:
+    from voltsense.control.margin import _max_excursions_by_row
+
+    rng = np.random.default_rng(lag)
+    w = np.cumsum(rng.normal(size=(300, 4)), axis=0)
+    w[100:140, 1] = 2.0  # ties
+    up, down = excursions(w, lag)
+    scratch = tuple(np.full((10, 400), np.nan) for _ in range(3))  # larger than needed
+    both = _max_excursions_by_row(w, lag, scratch)  # type: ignore[arg-type]
+    assert np.array_equal(both, np.concatenate([up, down], axis=1).T)
+    assert np.array_equal(_max_excursions_by_row(w, lag), both)
+
+
+@pytest.mark.parametrize("q", [0.5, 0.9, 0.99, 0.995, 0.999, 1.0])
+def test_upper_quantile_is_numpys_quantile_bit_for_bit(q: float) -> None:
+    from voltsense.control.margin import _upper_quantile
+
+    rng = np.random.default_rng(int(q * 1000))
+    for trial in range(60):
+        n = int(rng.integers(2, 5000))
+        x = rng.normal(size=(int(rng.integers(1, 13)), n))
+        if trial % 3 == 0:
+            x = np.round(x, 1)  # many ties
+        if trial % 4 == 0:
+            x = np.sort(x, axis=1)  # ascending rows: the strided sample sees the top
+        if trial % 5 == 0:
+            x[:, : n // 2] = 10.0  # half the row at the maximum
+        assert np.array_equal(_upper_quantile(x, q), np.quantile(x, q, axis=1)), (trial, n)
+
+
+def test_margin_of_a_full_ring_equals_the_excursions_path() -> None:
+    """The margin from the fast path (history without gaps, wrapped ring) equals the one
+    computed from :func:`excursions` and ``np.quantile`` directly."""
+    rng = np.random.default_rng(9)
+    dm = DisturbanceMargin(3, 2, horizon_s=600.0, quantile=0.995, min_windows=10)
+    n_t = 1000  # more than the ring holds: the history wraps
+    v = 1.0 + np.cumsum(rng.normal(0.0, 1e-4, (n_t, 3)), axis=0)
+    p = rng.uniform(0.0, 20.0, (n_t, 2))
+    q = rng.uniform(-5.0, 5.0, (n_t, 2))
+    for start in range(0, n_t, 30):
+        dm.update(v[start : start + 30], p[start : start + 30], q[start : start + 30])
+    kp = rng.uniform(0.0, 1e-3, (3, 2))
+    kq = rng.uniform(0.0, 5e-4, (3, 2))
+    m = dm.margin(kp, kq)
+    hv, hu = dm.history()
+    up, down = excursions(hv - hu @ np.concatenate([kp, kq], axis=1).T, dm.lag)
+    assert m.n_windows == up.shape[0] == 600
+    np.testing.assert_array_equal(m.upper_pu, np.clip(np.quantile(up, 0.995, axis=0), 0, 0.01))
+    np.testing.assert_array_equal(m.lower_pu, np.clip(np.quantile(down, 0.995, axis=0), 0, 0.01))

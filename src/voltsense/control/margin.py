@@ -32,7 +32,7 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -98,18 +98,99 @@ def excursions(
         up = end - origin
         return up, -up
     nan = np.isnan(arr)
-    hi = maximum_filter1d(np.where(nan, -np.inf, arr), size=lag, axis=0, origin=-(lag // 2))
-    lo = minimum_filter1d(np.where(nan, np.inf, arr), size=lag, axis=0, origin=-(lag // 2))
+    has_nan = bool(nan.any())
     # with this origin, hi[k] = max(arr[k : k+lag]); we want max(arr[t+1 : t+lag+1])
-    win_hi = hi[1 : t_len - lag + 1]
-    win_lo = lo[1 : t_len - lag + 1]
-    up = win_hi - origin
-    down = origin - win_lo
-    counts = np.cumsum(np.concatenate([np.zeros((1, *arr.shape[1:])), nan], axis=0), axis=0)
-    bad = (counts[lag + 1 :] - counts[: t_len - lag]) > 0  # NaN anywhere in [t, t+lag]
-    up = np.where(bad, np.nan, up)
-    down = np.where(bad, np.nan, down)
+    hi = maximum_filter1d(
+        np.where(nan, -np.inf, arr) if has_nan else arr, size=lag, axis=0, origin=-(lag // 2)
+    )
+    lo = minimum_filter1d(
+        np.where(nan, np.inf, arr) if has_nan else arr, size=lag, axis=0, origin=-(lag // 2)
+    )
+    up = hi[1 : t_len - lag + 1] - origin
+    down = origin - lo[1 : t_len - lag + 1]
+    if has_nan:
+        counts = np.cumsum(np.concatenate([np.zeros((1, *arr.shape[1:])), nan], axis=0), axis=0)
+        bad = (counts[lag + 1 :] - counts[: t_len - lag]) > 0  # NaN anywhere in [t, t+lag]
+        up = np.where(bad, np.nan, up)
+        down = np.where(bad, np.nan, down)
     return up, down
+
+
+def _max_excursions_by_row(
+    w: FloatArray, lag: int, scratch: tuple[FloatArray, FloatArray, FloatArray] | None = None
+) -> FloatArray:
+    """``excursions(w, lag, excursion="max")`` of a series without NaN, as one table with
+    the series along the rows: ``[up.T; down.T]``, shape ``(2 n, T − lag)``.
+
+    The same numbers: the window maxima are selections, taken here by doubling spans
+    (``max`` over ``2s`` samples from two overlapping spans of ``s``) instead of
+    :func:`scipy.ndimage.maximum_filter1d`, and the minima as maxima of ``−w``
+    (``t − min = t + max(−w)`` exactly), so one pass serves both directions.
+
+    ``scratch``: three arrays of at least ``(2 n, T)`` to work in (the result is a view on
+    one of them); allocating them anew each call costs more than the arithmetic.
+    """
+    t_len, n = w.shape
+    if scratch is None:
+        scratch = (np.empty((2 * n, t_len)), np.empty((2 * n, t_len)), np.empty((2 * n, t_len)))
+    z, spare, other = (a[: 2 * n, :t_len] for a in scratch)
+    z[:n] = w.T
+    np.negative(w.T, out=z[n:])
+    hi = z  # hi[:, i] = max(z[:, i : i + span]), i < length
+    length = t_len
+    span = 1
+    while 2 * span <= lag:
+        length -= span
+        np.maximum(hi[:, :length], hi[:, span : span + length], out=spare[:, :length])
+        hi, spare = spare, (other if hi is z else hi)
+        span *= 2
+    if span < lag:
+        length -= lag - span
+        shift = lag - span
+        np.maximum(hi[:, :length], hi[:, shift : shift + length], out=spare[:, :length])
+        hi, spare = spare, (other if hi is z else hi)
+    # hi[:, i] = max(z[:, i : i + lag]); the window of origin t is z[:, t + 1 : t + lag + 1]
+    out = spare[:, : t_len - lag]
+    np.subtract(hi[:, 1 : t_len - lag + 1], z[:, : t_len - lag], out=out)
+    return out
+
+
+def _upper_quantile(values: FloatArray, q: float) -> FloatArray:
+    """``np.quantile(values, q, axis=1)`` (method "linear"), the same numbers, faster for
+    ``q`` near 1 (issue 13: the margin's quantiles were a quarter of its cost).
+
+    Only the top of each row matters for a high quantile: a threshold from a strided
+    sample of each row keeps its largest values, and is checked to keep enough of them
+    (else every row goes through ``np.quantile``). The two order statistics the quantile
+    interpolates between are then selected among those, and ``np.quantile`` of the pair
+    at the same interpolation weight gives the value numpy computes from the whole row.
+    """
+    rows, n = values.shape
+    virtual = (n - 1) * q  # numpy's virtual index for "linear"
+    below = math.floor(virtual)
+    if n < 64 or below >= n - 1 or not np.isfinite(values).all():
+        return cast(FloatArray, np.quantile(values, q, axis=1))
+    need = n - below  # the order statistic `below` is the need-th largest (need >= 2)
+    stride = 8
+    sample = values[:, ::stride]
+    n_sample = sample.shape[1]
+    # the sample's k-th largest: about stride·k values of the row lie above it
+    k = min(n_sample, need // stride + 4)
+    thresh = np.partition(sample, n_sample - k, axis=1)[:, n_sample - k]
+    keep = values >= thresh[:, None]
+    counts = np.count_nonzero(keep, axis=1)
+    if np.any(counts < need):  # a threshold kept too few
+        return cast(FloatArray, np.quantile(values, q, axis=1))
+    top = values[keep]  # row by row
+    top = top[np.lexsort((top, np.repeat(np.arange(rows), counts)))]  # each row ascending
+    at = np.cumsum(counts) - need  # position of the order statistic `below` of each row
+    lo, hi = top[at], top[at + 1]
+    # numpy's linear interpolation (numpy.lib._function_base_impl._lerp), term for term
+    gamma = virtual - below
+    diff = hi - lo
+    if gamma >= 0.5:
+        return cast(FloatArray, hi - diff * (1.0 - gamma))
+    return cast(FloatArray, lo + diff * gamma)
 
 
 class DisturbanceMargin:
@@ -204,6 +285,13 @@ class DisturbanceMargin:
         self._u = np.full((self.capacity, 2 * n_pv), np.nan)
         self._next = 0  # total rows written
         self.n_samples = 0
+        # Work arrays of margin() (allocating them per call cost more than the arithmetic).
+        self._scratch_w = np.empty((self.capacity, n_meas))
+        self._scratch = (
+            np.empty((2 * n_meas, self.capacity)),
+            np.empty((2 * n_meas, self.capacity)),
+            np.empty((2 * n_meas, self.capacity)),
+        )
 
     def update(self, vm_pu: ArrayLike, p_kw: ArrayLike, q_kvar: ArrayLike) -> None:
         """Append one sample (``(n_meas,)``, ``(n_pv,)``, ``(n_pv,)``) or a block ``(T, ...)``.
@@ -257,9 +345,20 @@ class DisturbanceMargin:
         if len(v):
             self.update(v, u[:, : self.n_pv], u[:, self.n_pv :])
 
+    def _history_views(self) -> tuple[FloatArray, FloatArray]:
+        """:meth:`history` without the copy when the samples lie in one stretch."""
+        n = self.n_samples
+        first = (self._next - n) % self.capacity
+        if first + n <= self.capacity:
+            return self._v[first : first + n], self._u[first : first + n]
+        return self.history()
+
     def history(self) -> tuple[FloatArray, FloatArray]:
         """The buffered samples in time order: ``vm_pu (T, n_meas)``, ``u (T, 2 n_pv)``."""
         n = self.n_samples
+        first = (self._next - n) % self.capacity
+        if first + n <= self.capacity:  # one stretch of the ring
+            return self._v[first : first + n].copy(), self._u[first : first + n].copy()
         idx = (self._next - n + np.arange(n)) % self.capacity
         return self._v[idx], self._u[idx]
 
@@ -280,7 +379,7 @@ class DisturbanceMargin:
         zeros = np.zeros(self.n_meas)
         if self.method == "off":
             return Margin(zeros, zeros.copy(), 0)
-        v, u = self.history()
+        v, u = self._history_views()
         w = v
         if self.method == "unexplained" and self.n_pv:
             if kp_pu_per_kw is None or kq_pu_per_kvar is None:
@@ -295,17 +394,26 @@ class DisturbanceMargin:
                         f"{k.shape[1] // 2} per kind, expected ({self.n_meas}, {self.n_pv})"
                     )
                 if np.all(np.isfinite(k)):
-                    w = v - u @ k.T
+                    w = self._scratch_w[: v.shape[0]]
+                    np.matmul(u, k.T, out=w)
+                    np.subtract(v, w, out=w)  # v − u Kᵀ
                 else:
                     logger.warning("DisturbanceMargin: NaN coefficients; using raw changes")
-        up, down = excursions(w, self.lag, excursion=self.excursion)
-        valid = np.all(np.isfinite(up), axis=1) & np.all(np.isfinite(down), axis=1)
-        n_windows = int(valid.sum())
+        if self.excursion == "max" and w.shape[0] > self.lag and np.isfinite(w).all():
+            # No gap in the history: every window counts (issue 13: the common case, fast).
+            both = _max_excursions_by_row(w, self.lag, self._scratch)
+            n_windows = both.shape[1]
+        else:
+            up, down = excursions(w, self.lag, excursion=self.excursion)
+            valid = np.all(np.isfinite(up), axis=1) & np.all(np.isfinite(down), axis=1)
+            n_windows = int(valid.sum())
+            both = np.ascontiguousarray(np.concatenate([up[valid], down[valid]], axis=1).T)
         if n_windows < self.min_windows:
             init = np.full(self.n_meas, self.initial_margin_pu)
             return Margin(init, init.copy(), n_windows)
-        upper = np.quantile(up[valid], self.quantile, axis=0)
-        lower = np.quantile(down[valid], self.quantile, axis=0)
+        # Both quantiles at once, along the rows of the (2 n_meas, windows) table.
+        both_q = _upper_quantile(both, self.quantile)
+        upper, lower = both_q[: self.n_meas], both_q[self.n_meas :]
         return Margin(
             np.clip(upper, 0.0, self.max_margin_pu),
             np.clip(lower, 0.0, self.max_margin_pu),
