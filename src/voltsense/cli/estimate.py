@@ -25,15 +25,22 @@ import numpy as np
 import pandas as pd
 
 from voltsense.errors import ConfigError, InputDataError
+from voltsense.estimation.bias_compensation import BiasCompensatedLS
 from voltsense.estimation.defaults import DEFAULTS
 from voltsense.estimation.identifiability import (
     CollinearPair,
     collinear_injections,
     combination_estimates,
 )
-from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
+from voltsense.estimation.pipeline import (
+    Seeded,
+    measurement_regressors,
+    seed_bias_compensated,
+    seed_estimator,
+)
 from voltsense.estimation.regressors import FeatureLayout
-from voltsense.estimation.series import CoefficientSeries, track_coefficients
+from voltsense.estimation.rls import RecursiveLeastSquares
+from voltsense.estimation.series import CoefficientSeries, OnlineEstimator, track_coefficients
 from voltsense.measurement.table import MeasurementTable, read_measurement_table
 
 logger = logging.getLogger(__name__)
@@ -97,7 +104,11 @@ def register(subparsers: Any) -> None:
         help="slack bus (a vm_pu column), or 'none' (default: first vm_pu bus without p/q)",
     )
     parser.add_argument(
-        "--method", choices=["sf", "f"], default="sf", help="RLS-SF (default) or RLS-F"
+        "--method",
+        choices=["bc", "sf", "f"],
+        default="bc" if DEFAULTS.estimate_bias_compensation else DEFAULTS.method,
+        help="bc: bias-compensated least squares (errors in variables; the default), sf: "
+        "RLS-SF, f: RLS-F (the estimators simulate and run use; docs/estimation.md)",
     )
     parser.add_argument(
         "--every", default="30s", metavar="DURATION", help="reporting period (default 30s)"
@@ -143,10 +154,11 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--drift",
         type=float,
-        default=DEFAULTS.drift,
+        default=None,
         metavar="SHARE",
         help="random-walk allowance of the coefficients in their intervals, as a share of "
-        f"the forgetting (default {DEFAULTS.drift:g}; docs/estimation.md)",
+        f"the forgetting (default {DEFAULTS.bias_compensation_drift:g} with bc, "
+        f"{DEFAULTS.drift:g} with sf/f; docs/estimation.md)",
     )
     parser.add_argument(
         "--prewhiten",
@@ -179,12 +191,12 @@ def register(subparsers: Any) -> None:
         "--deadband",
         type=float,
         nargs=2,
-        default=(DEFAULTS.deadband_rel, DEFAULTS.deadband_kw),
+        default=None,
         metavar=("REL", "KW"),
-        help="noise deadband: set a 1-s change of P or Q below KW + REL*|P| to 0 before "
+        help="sf/f: noise deadband: set a 1-s change of P or Q below KW + REL*|P| to 0 before "
         "regression (against the bias when P, Q and |v| share PMU voltage noise; see "
         f"docs/estimation.md; default {DEFAULTS.deadband_rel:g} {DEFAULTS.deadband_kw:g}, "
-        "the scenarios' too; 0 0 = off)",
+        "the scenarios' too; 0 0 = off). bc: off (it estimates the noise instead)",
     )
     parser.add_argument(
         "--regularization",
@@ -274,6 +286,18 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         raise InputDataError(
             f"{rep.source}: no p_kw/q_kvar column with any change: nothing to estimate from"
         )
+    compensate = args.method == "bc"
+    deadband = args.deadband
+    if deadband is None:
+        deadband = (0.0, 0.0) if compensate else (DEFAULTS.deadband_rel, DEFAULTS.deadband_kw)
+    elif compensate and any(deadband):
+        raise ConfigError(
+            "--deadband applies to --method sf|f: the bias-compensated estimator needs the "
+            "noise it estimates (use --deadband 0 0 or choose --method sf)"
+        )
+    drift = args.drift
+    if drift is None:
+        drift = DEFAULTS.bias_compensation_drift if compensate else DEFAULTS.drift
     reg, decoupling, _ = measurement_regressors(
         table.vm_pu[outputs].to_numpy(),
         table.p_kw[p_buses].to_numpy().reshape(len(table.timestamp), len(p_buses)),
@@ -290,8 +314,8 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         # powers; the control loop does that, this command reports in the power basis.
         decouple=False,
         excitation_threshold_kw=args.excitation_threshold,
-        deadband_rel=args.deadband[0],
-        deadband_kw=args.deadband[1],
+        deadband_rel=deadband[0],
+        deadband_kw=deadband[1],
     )
     layout = reg.layout
     n_feat = layout.n_features
@@ -325,31 +349,40 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         )
     period_s = rep.sampling_period_s
     noise_window = max(round(window.total_seconds() / period_s), 2 * n_feat)
-    if args.method == "f" and (args.tau_min is not None or args.tau_max is not None):
+    if args.method != "sf" and (args.tau_min is not None or args.tau_max is not None):
         raise ConfigError("--tau-min/--tau-max apply to --method sf")
-    if args.method == "sf" and args.forgetting is not None:
+    if args.method != "f" and args.forgetting is not None:
         raise ConfigError("--forgetting applies to --method f")
-    if not (math.isfinite(args.drift) and 0.0 <= args.drift <= 1.0):
-        raise ConfigError(f"--drift {args.drift}: must lie in [0, 1]")
-    seeded = seed_estimator(
-        reg,
-        decoupling,
-        rows=slice(0, n_seed),
-        method=args.method,
-        forgetting=args.forgetting,
-        tau_min=args.tau_min,
-        tau_max=args.tau_max,
-        noise_window=noise_window,
-        relative_regularization=args.regularization,
-        prewhiten=args.prewhiten,
-        ma1_intervals=args.ma1_intervals,
-        drift=args.drift,
-    )
-    two = seeded.two_stage
-    est = two.estimator
+    if not (math.isfinite(drift) and 0.0 <= drift <= 1.0):
+        raise ConfigError(f"--drift {drift}: must lie in [0, 1]")
+    est: OnlineEstimator
+    seeded: Seeded | None = None
     h_online, g_online = reg.H[n_seed:], reg.Gamma[n_seed:]
-    if seeded.prewhitener is not None:
-        h_online, g_online = seeded.prewhitener.apply(h_online, g_online, reg.contiguous[n_seed:])
+    if compensate:
+        bc = seed_bias_compensated(reg, rows=slice(0, n_seed), drift=drift)
+        est = bc
+        seed_noise = bc.noise_variance
+    else:
+        seeded = seed_estimator(
+            reg,
+            decoupling,
+            rows=slice(0, n_seed),
+            method=args.method,
+            forgetting=args.forgetting,
+            tau_min=args.tau_min,
+            tau_max=args.tau_max,
+            noise_window=noise_window,
+            relative_regularization=args.regularization,
+            prewhiten=args.prewhiten,
+            ma1_intervals=args.ma1_intervals,
+            drift=drift,
+        )
+        est = seeded.two_stage.estimator
+        seed_noise = seeded.two_stage.seed.noise_variance
+        if seeded.prewhitener is not None:
+            h_online, g_online = seeded.prewhitener.apply(
+                h_online, g_online, reg.contiguous[n_seed:]
+            )
     seed_snapshot = (
         est.coef,
         est.half_width(args.confidence),
@@ -414,17 +447,12 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         "options": {
             "every_s": every.total_seconds(),
             "confidence": args.confidence,
-            "noise_window_samples": noise_window,
-            "forgetting": est.forgetting if args.method == "f" else None,
-            "tau_min": None if math.isnan(est.tau_min) else est.tau_min,
-            "tau_max": None if math.isnan(est.tau_max) else est.tau_max,
+            "noise_window_samples": None if compensate else noise_window,
+            **_estimator_options(est, seeded),
             "relative_regularization": args.regularization,
             "excitation_threshold_kw": args.excitation_threshold,
-            "deadband": list(args.deadband),
-            "drift": args.drift,
-            "prewhiten_theta": seeded.theta,
-            "residual_correlation": est.residual_correlation,
-            "residual_lag1_autocorrelation": seeded.rho1,
+            "deadband": list(deadband),
+            "drift": drift,
             "control_samples_bridged": reg.n_bridged,
         },
         "regressors": {
@@ -437,14 +465,12 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             "samples": n_seed,
             "start": times[0].isoformat(),
             "end": boundary.isoformat(),
-            "noise_std_pu": dict(
-                zip(outputs, np.sqrt(two.seed.noise_variance).tolist(), strict=True)
-            ),
+            "noise_std_pu": dict(zip(outputs, np.sqrt(seed_noise).tolist(), strict=True)),
         },
         "online": {
-            "samples": est.n_updates,
-            "skipped": est.n_skipped,
-            "covariance_repairs": est.n_repairs,
+            "samples": est.n_updates - (n_seed if compensate else 0),
+            "skipped": getattr(est, "n_skipped", 0),
+            "covariance_repairs": getattr(est, "n_repairs", 0),
             "periods": len(tracked.timestamp),
         },
         "final": final_summary(series),
@@ -459,6 +485,31 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         ],
     }
     return EstimateOutcome(series=series, summary=summary, collinear=collinear)
+
+
+def _estimator_options(est: OnlineEstimator, seeded: Seeded | None) -> dict[str, Any]:
+    """The estimator's own settings for ``summary.json``."""
+    if isinstance(est, BiasCompensatedLS):
+        solution = est.solution()
+        return {
+            "forgetting": est.forgetting,
+            "tau_min": None,
+            "tau_max": None,
+            "prewhiten_theta": est.theta,
+            "max_noise_share": est.max_noise_share,
+            "directions_with_shrunk_correction": solution.n_shrunk,
+            "residual_correlation": None,
+            "residual_lag1_autocorrelation": None,
+        }
+    assert isinstance(est, RecursiveLeastSquares) and seeded is not None
+    return {
+        "forgetting": est.forgetting if est.method == "f" else None,
+        "tau_min": None if math.isnan(est.tau_min) else est.tau_min,
+        "tau_max": None if math.isnan(est.tau_max) else est.tau_max,
+        "prewhiten_theta": seeded.theta,
+        "residual_correlation": est.residual_correlation,
+        "residual_lag1_autocorrelation": seeded.rho1,
+    }
 
 
 def main_coefficients(series: CoefficientSeries) -> list[tuple[int, int]]:
@@ -619,10 +670,14 @@ def summary_lines(summary: dict[str, Any], table: MeasurementTable) -> list[str]
         f"{r['dropped_nan']} with NaN, {r['dropped_no_excitation']} without excitation"
     )
     s = summary["seed"]
+    online = (
+        "bias-compensated least squares"
+        if summary["method"] == "bc"
+        else f"RLS-{summary['method'].upper()}"
+    )
     lines.append(
-        f"seed: least squares on {s['samples']} samples up to {s['end']}; then RLS-"
-        f"{summary['method'].upper()} on {summary['online']['samples']} samples, "
-        f"{summary['online']['periods']} periods"
+        f"seed: least squares on {s['samples']} samples up to {s['end']}; then {online} on "
+        f"{summary['online']['samples']} samples, {summary['online']['periods']} periods"
     )
     final = summary["final"]
     if final:

@@ -49,6 +49,20 @@ class EstimatorDefaults:
         Ridge ``λ`` of the LS seed, in feature units².
     relative_regularization : float
         Extra seed ridge relative to each regressor's energy.
+    estimate_bias_compensation : bool
+        ``voltsense estimate`` only (``simulate`` and the live ``run`` keep RLS-SF with the
+        keys above): bias-compensated least squares (errors in variables,
+        :mod:`voltsense.estimation.bias_compensation`) instead of RLS, with the deadband off.
+    bias_compensation_forgetting : float
+        Weight decay per sample of the bias-compensated estimator (memory
+        ``1/(1 − μ)`` = 20 000 s).
+    bias_compensation_theta : float
+        MA(1) coefficient of its prewhitening filter (near the unit root: a step of a
+        setpoint then weighs about 30 times its noise).
+    bias_compensation_max_noise_share : float
+        Its guard: the largest share of a direction's energy removed as noise.
+    bias_compensation_drift : float
+        Share of the forgetting's covariance in its intervals.
     """
 
     method: Literal["sf", "f"] = "sf"
@@ -64,6 +78,11 @@ class EstimatorDefaults:
     drift: float = 0.3
     regularization: float = 1e-6
     relative_regularization: float = 1e-6
+    estimate_bias_compensation: bool = True
+    bias_compensation_forgetting: float = 0.99995
+    bias_compensation_theta: float = -0.97
+    bias_compensation_max_noise_share: float = 0.95
+    bias_compensation_drift: float = 1.0
 
 
 DEFAULTS = EstimatorDefaults()

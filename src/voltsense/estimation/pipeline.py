@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from voltsense.estimation.bias_compensation import BiasCompensatedLS
 from voltsense.estimation.decoupling import Decoupling, decoupling_for
 from voltsense.estimation.defaults import DEFAULTS
 from voltsense.estimation.least_squares import least_squares
@@ -28,7 +29,13 @@ from voltsense.estimation.regressors import FeatureLayout, Regressors, build_reg
 from voltsense.estimation.rls import Method
 from voltsense.estimation.two_stage import TwoStageSeed, seed_from_previous_period
 
-__all__ = ["Seeded", "decouple_injections", "measurement_regressors", "seed_estimator"]
+__all__ = [
+    "Seeded",
+    "decouple_injections",
+    "measurement_regressors",
+    "seed_bias_compensated",
+    "seed_estimator",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -199,3 +206,36 @@ def seed_estimator(
         **options,
     )
     return Seeded(two_stage=two, prewhitener=white, decoupling=decoupling, rho1=rho1)
+
+
+def seed_bias_compensated(
+    reg: Regressors,
+    *,
+    rows: slice | None = None,
+    forgetting: float = DEFAULTS.bias_compensation_forgetting,
+    theta: float = DEFAULTS.bias_compensation_theta,
+    max_noise_share: float = DEFAULTS.bias_compensation_max_noise_share,
+    drift: float = DEFAULTS.bias_compensation_drift,
+    regularization: float = DEFAULTS.regularization,
+) -> BiasCompensatedLS:
+    """A bias-compensated estimator fed with ``reg``'s rows ``rows`` (default all).
+
+    ``reg`` must be built without the deadband: the noise estimate needs the noise
+    (:mod:`voltsense.estimation.bias_compensation`). The first row starts the chain.
+    """
+    sl = rows if rows is not None else slice(None)
+    contiguous = reg.contiguous[sl].copy()
+    if contiguous.size:
+        contiguous[0] = False
+    est = BiasCompensatedLS(
+        reg.layout.n_features,
+        reg.layout.n_outputs,
+        theta=theta,
+        theta_limit=max(abs(theta), 0.9),
+        forgetting=forgetting,
+        max_noise_share=max_noise_share,
+        drift=drift,
+        regularization=regularization,
+    )
+    est.update(reg.H[sl], reg.Gamma[sl], contiguous=contiguous)
+    return est

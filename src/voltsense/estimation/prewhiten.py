@@ -57,16 +57,17 @@ def lag1_autocorrelation(residuals: ArrayLike, contiguous: ArrayLike) -> float:
     return float(np.mean(z[pairs] * z[pairs - 1]))
 
 
-def ma1_theta(rho1: float) -> float:
-    """Invertible MA(1) coefficient ``θ`` of lag-1 autocorrelation ``ρ₁`` (clipped).
+def ma1_theta(rho1: float, *, limit: float = THETA_LIMIT) -> float:
+    """Invertible MA(1) coefficient ``θ`` of lag-1 autocorrelation ``ρ₁``, clipped to
+    ``±limit``.
 
-    ``ρ₁ = θ / (1 + θ²)``; for ``|ρ₁| ≥ 0.5`` (or NaN: 0) the root is at the clip limit.
+    ``ρ₁ = θ / (1 + θ²)``; for ``|ρ₁| ≥ 0.5`` the root is at the clip limit (NaN: 0).
     """
     if not math.isfinite(rho1) or abs(rho1) < 1e-12:
         return 0.0
     r = max(min(rho1, 0.5), -0.5)
     theta = (1.0 - math.sqrt(max(1.0 - 4.0 * r * r, 0.0))) / (2.0 * r)
-    return max(min(theta, THETA_LIMIT), -THETA_LIMIT)
+    return max(min(theta, limit), -limit)
 
 
 class Prewhitener:
@@ -78,12 +79,19 @@ class Prewhitener:
         MA(1) coefficient of the residuals, ``|θ| ≤ THETA_LIMIT`` (0: no filtering).
     n_features, n_outputs : int
         Row lengths of ``H`` and ``Gamma``.
+    limit : float, default THETA_LIMIT
+        Largest ``|θ|`` accepted, below 1 (the bias-compensated estimator filters closer to
+        the unit root, :mod:`voltsense.estimation.bias_compensation`).
     """
 
-    def __init__(self, theta: float, n_features: int, n_outputs: int) -> None:
+    def __init__(
+        self, theta: float, n_features: int, n_outputs: int, *, limit: float = THETA_LIMIT
+    ) -> None:
         th = float(theta)
-        if not (math.isfinite(th) and abs(th) <= THETA_LIMIT):
-            raise ConfigError(f"Prewhitener: theta={theta!r} must lie in [-0.9, 0.9]")
+        if not (0.0 <= limit < 1.0):
+            raise ConfigError(f"Prewhitener: limit={limit!r} must lie in [0, 1)")
+        if not (math.isfinite(th) and abs(th) <= limit):
+            raise ConfigError(f"Prewhitener: theta={theta!r} must lie in [-{limit:g}, {limit:g}]")
         self.theta = th
         self.n_features = int(n_features)
         self.n_outputs = int(n_outputs)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -20,9 +20,34 @@ from numpy.typing import ArrayLike, NDArray
 from voltsense._options import reject_unknown
 from voltsense.errors import ConfigError, InputDataError
 from voltsense.estimation.regressors import FeatureLayout
-from voltsense.estimation.rls import RecursiveLeastSquares
 
-__all__ = ["CoefficientSeries", "track_coefficients"]
+__all__ = ["CoefficientSeries", "OnlineEstimator", "track_coefficients"]
+
+
+class OnlineEstimator(Protocol):
+    """What :func:`track_coefficients` needs of an estimator:
+    :class:`~voltsense.estimation.rls.RecursiveLeastSquares` and
+    :class:`~voltsense.estimation.bias_compensation.BiasCompensatedLS` both have it."""
+
+    n_features: int
+    n_outputs: int
+    n_updates: int
+
+    @property
+    def coef(self) -> NDArray[np.float64]: ...
+
+    @property
+    def noise_variance(self) -> NDArray[np.float64]: ...
+
+    @property
+    def estimate_covariance(self) -> NDArray[np.float64]: ...
+
+    def half_width(self, confidence: float = 0.99) -> NDArray[np.float64]: ...
+
+    def update(
+        self, h: ArrayLike, gamma: ArrayLike, *, contiguous: ArrayLike | None = None
+    ) -> Any: ...
+
 
 #: Long-form ``kind`` of each feature block: ∂|v_i|/∂p_j, ∂|v_i|/∂q_j, ∂|v_i|/∂|v_0|.
 KIND_P, KIND_Q, KIND_VM = "p", "q", "vm"
@@ -94,7 +119,7 @@ class CoefficientSeries:
 
 
 def track_coefficients(
-    estimator: RecursiveLeastSquares,
+    estimator: OnlineEstimator,
     H: ArrayLike,
     Gamma: ArrayLike,
     sample_times: pd.DatetimeIndex,
@@ -110,8 +135,9 @@ def track_coefficients(
 
     Parameters
     ----------
-    estimator : RecursiveLeastSquares
-        Updated in place.
+    estimator : OnlineEstimator
+        Updated in place (:class:`~voltsense.estimation.rls.RecursiveLeastSquares`, or
+        :class:`~voltsense.estimation.bias_compensation.BiasCompensatedLS`).
     H : array_like, shape (M, n_features)
     Gamma : array_like, shape (M, n_outputs)
     sample_times : pandas.DatetimeIndex, shape (M,)

@@ -1,0 +1,427 @@
+"""Bias-compensated least squares: errors in variables handled with the noise estimated
+from the data itself.
+
+A PMU computes P and Q from the same noisy voltage phasor (and a noisy current) that the
+voltage output is read from. In first differences, white sensor noise ``a_t`` on the levels
+becomes ``a_t − a_{t−1}`` on every row, in the regressors as well as in the output. Least
+squares then solves ``(HᵀH) X = HᵀΓ`` where both sides carry a noise part: ``HᵀH`` the
+regressors' own noise energy (attenuation towards 0) and ``HᵀΓ`` the noise that regressors
+and output share (the same phasor: on the default day it inflated Kp[B09,B09] ten times).
+
+Both noise parts are estimable from the rows themselves. For white level noise the lag-1
+products of consecutive first differences have expectation ``−Σ_a`` (``Σ_a`` the
+covariance of the level noise of regressors and outputs jointly), while the true signals'
+lag-1 products are small next to it (setpoint steps and cloud edges do not repeat at the
+next second; measured 0.3 % of the noise energy on the default day). The noise part of
+``HᵀH`` is then ``Σ_r v_r Σ_a``, with ``v_r`` the noise energy one row carries after the
+prewhitening filter (2 for a plain difference, ``2/(1 − θ)`` deep in a whitened chain), and
+likewise for ``HᵀΓ``::
+
+    X̂ = (HᵀH − N_xx)⁻¹ (HᵀΓ − N_xy)
+
+**Guard.** In directions where the rows are almost all noise (a load's P/Q combination
+orthogonal to its power factor, a Q that never moves) ``HᵀH − N_xx`` is close to singular
+or indefinite and the correction would amplify the noise of the noise estimate. In the
+generalised eigenbasis of ``N_xx`` against ``HᵀH`` (``N_xx v = μ HᵀH v``, ``μ`` the noise
+share of the direction's energy), the correction of both sides is applied in full where
+``μ ≤ max_noise_share`` and shrunk to ``max_noise_share / μ`` of itself elsewhere; the
+corrected matrix then keeps at least ``1 − max_noise_share`` of the energy in every
+direction and stays positive definite. ``μ ≤ 0`` (a direction whose estimated noise is
+negative) gets no correction.
+
+**Prewhitening.** The rows are whitened with the MA(1) filter of
+:mod:`voltsense.estimation.prewhiten` before the sums (the noise of a step signal then weighs
+about ten times less, docs/estimation.md); the noise estimate is taken from the raw
+differences and carried through the filter exactly (``v_r``).
+
+**Recursion.** :class:`BiasCompensatedLS` keeps exponentially weighted sums (forgetting
+``μ_f``; 1 = batch) and solves the guarded system when asked, so the online estimate is the
+batch estimate of its weighted window. The interval is the errors-in-variables sandwich
+``Var X̂_i = σ²_i A_c⁻¹ (Σ w² h hᵀ) A_c⁻¹`` with ``A_c`` the corrected matrix and ``σ²_i`` the
+weighted mean square of the whitened residuals ``γ − hX̂`` (they carry the regressor noise
+times the coefficients, as they should).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from voltsense._options import reject_unknown
+from voltsense.errors import ConfigError, InputDataError
+from voltsense.estimation.intervals import half_width as _half_width
+from voltsense.estimation.prewhiten import Prewhitener
+
+__all__ = [
+    "BiasCompensatedLS",
+    "CompensatedSolution",
+    "compensated_solve",
+    "whitened_noise_energy",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class CompensatedSolution:
+    """The guarded solution of ``(A − N_xx) X = B − N_xy``.
+
+    Attributes
+    ----------
+    coef : numpy.ndarray, shape (n_features, n_outputs)
+        ``X̂``.
+    inverse : numpy.ndarray, shape (n_features, n_features)
+        ``A_c⁻¹``, the inverse of the corrected (guarded) matrix.
+    noise_share : numpy.ndarray, shape (n_features,)
+        ``μ`` of every generalised eigendirection, ascending.
+    applied : numpy.ndarray, shape (n_features,)
+        Share of the correction applied in each direction (1 = full, 0 = none).
+    """
+
+    coef: FloatArray
+    inverse: FloatArray
+    noise_share: FloatArray
+    applied: FloatArray
+
+    @property
+    def n_shrunk(self) -> int:
+        """Directions where the correction was shrunk (or not applied)."""
+        return int(np.sum(self.applied < 1.0))
+
+
+def compensated_solve(
+    A: ArrayLike,
+    B: ArrayLike,
+    noise_xx: ArrayLike,
+    noise_xy: ArrayLike,
+    *,
+    max_noise_share: float = 0.8,
+) -> CompensatedSolution:
+    """Solve ``(A − N_xx) X = B − N_xy`` with the correction shrunk where it would not be
+    positive definite.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+        ``HᵀH`` (symmetric positive definite; add a ridge beforehand if needed).
+    B : array_like, shape (n, m)
+        ``HᵀΓ``.
+    noise_xx : array_like, shape (n, n)
+        Noise part of ``A`` (symmetric).
+    noise_xy : array_like, shape (n, m)
+        Noise part of ``B``.
+    max_noise_share : float, default 0.8
+        Largest share ``μ`` of a direction's energy removed as noise, in [0, 1).
+
+    Returns
+    -------
+    CompensatedSolution
+
+    Raises
+    ------
+    InputDataError
+        ``A`` is not positive definite.
+    ConfigError
+        ``max_noise_share`` outside [0, 1).
+    """
+    if not (math.isfinite(max_noise_share) and 0.0 <= max_noise_share < 1.0):
+        raise ConfigError(f"max_noise_share={max_noise_share!r} must lie in [0, 1)")
+    a = np.asarray(A, dtype=float)
+    b = np.asarray(B, dtype=float)
+    nxx = np.asarray(noise_xx, dtype=float)
+    nxy = np.asarray(noise_xy, dtype=float)
+    # Equilibrate first: kW-, kvar- and pu-sized features side by side.
+    d = np.sqrt(np.diag(a))
+    d = np.where(d > 0, d, 1.0)
+    a_s = a / np.outer(d, d)
+    try:
+        chol = np.linalg.cholesky(0.5 * (a_s + a_s.T))
+    except np.linalg.LinAlgError:
+        raise InputDataError(
+            "compensated_solve: HᵀH is not positive definite (some feature has no "
+            "excitation); add a ridge"
+        ) from None
+    l_inv = np.linalg.inv(chol)
+    m = l_inv @ (nxx / np.outer(d, d)) @ l_inv.T
+    mu, u = np.linalg.eigh(0.5 * (m + m.T))
+    v = l_inv.T @ u  # Vᵀ A_s V = I, Vᵀ N_s V = diag(μ)
+    with np.errstate(divide="ignore"):
+        applied = np.where(mu <= 0.0, 0.0, np.minimum(1.0, max_noise_share / mu))
+    kept = 1.0 - applied * mu  # ≥ 1 − max_noise_share
+    z = (v.T @ (b / d[:, None]) - applied[:, None] * (v.T @ (nxy / d[:, None]))) / kept[:, None]
+    coef = (v @ z) / d[:, None]
+    inverse = (v / kept) @ v.T / np.outer(d, d)
+    return CompensatedSolution(
+        coef=coef, inverse=0.5 * (inverse + inverse.T), noise_share=mu, applied=applied
+    )
+
+
+def whitened_noise_energy(
+    contiguous: ArrayLike, theta: float, previous: float | None = None
+) -> FloatArray:
+    """Noise energy of each row after the MA(1) filter, per unit level-noise variance.
+
+    A first difference of white level noise carries 2; the filter
+    ``y*_t = y_t − θ y*_{t−1}`` gives ``v_t = 2 + θ² v_{t−1} + 2θ`` along an unbroken chain
+    (a bridged row as well: the sample it skips is in neither row), ``2/(1 − θ)`` in the
+    limit.
+
+    Parameters
+    ----------
+    contiguous : array_like of bool, shape (M,)
+        Chain flags of the rows (False restarts the filter).
+    theta : float
+        The filter's MA(1) coefficient.
+    previous : float, optional
+        ``v`` of the row before the first (its chain continues when ``contiguous[0]``).
+    """
+    c = np.asarray(contiguous, dtype=bool).reshape(-1)
+    out = np.empty(c.size)
+    prev = previous
+    th = float(theta)
+    for k in range(c.size):
+        prev = 2.0 + th * th * prev + 2.0 * th if (c[k] and prev is not None) else 2.0
+        out[k] = prev
+    return out
+
+
+class BiasCompensatedLS:
+    """Exponentially weighted, bias-compensated least squares on first-difference rows.
+
+    Parameters
+    ----------
+    n_features, n_outputs : int
+        Sizes of the rows.
+    theta : float, default 0
+        MA(1) coefficient of the prewhitening filter (0: none).
+    theta_limit : float, default 0.97
+        Largest ``|θ|`` the filter accepts (:class:`~voltsense.estimation.prewhiten.Prewhitener`).
+    forgetting : float, default 1
+        Weight decay per row ``μ_f`` in (0, 1] (1: batch least squares).
+    max_noise_share : float, default 0.8
+        Guard of the correction (:func:`compensated_solve`).
+    drift : float, default 0
+        Share of the forgetting's covariance in the interval (:attr:`estimate_covariance`).
+    regularization : float, default 0
+        Ridge added to ``HᵀH`` [feature unit²].
+    relative_regularization : float, default 1e-9
+        Extra ridge relative to the diagonal of ``HᵀH`` (keeps a direction without
+        excitation solvable: its estimate stays near 0 with a wide interval).
+
+    Notes
+    -----
+    ``update`` takes the *raw* first-difference rows (no deadband: the noise estimate needs
+    the noise); the filter and the noise estimate are kept across calls, so feeding the rows
+    block by block gives the same state as one call.
+    """
+
+    def __init__(
+        self,
+        n_features: int,
+        n_outputs: int,
+        *,
+        theta: float = 0.0,
+        theta_limit: float = 0.97,
+        forgetting: float = 1.0,
+        max_noise_share: float = 0.8,
+        drift: float = 0.0,
+        regularization: float = 0.0,
+        relative_regularization: float = 1e-9,
+        **unknown: Any,
+    ) -> None:
+        if unknown:
+            reject_unknown(
+                "BiasCompensatedLS",
+                unknown,
+                [
+                    "theta",
+                    "theta_limit",
+                    "forgetting",
+                    "max_noise_share",
+                    "drift",
+                    "regularization",
+                    "relative_regularization",
+                ],
+            )
+        if not (math.isfinite(forgetting) and 0.0 < forgetting <= 1.0):
+            raise ConfigError(f"BiasCompensatedLS: forgetting={forgetting!r} must lie in (0, 1]")
+        if not (math.isfinite(max_noise_share) and 0.0 <= max_noise_share < 1.0):
+            raise ConfigError(
+                f"BiasCompensatedLS: max_noise_share={max_noise_share!r} must lie in [0, 1)"
+            )
+        if not (math.isfinite(drift) and 0.0 <= drift <= 1.0):
+            raise ConfigError(f"BiasCompensatedLS: drift={drift!r} must lie in [0, 1]")
+        if regularization < 0 or relative_regularization < 0:
+            raise ConfigError("BiasCompensatedLS: regularization must be >= 0")
+        self.n_features = int(n_features)
+        self.n_outputs = int(n_outputs)
+        self.forgetting = float(forgetting)
+        self.max_noise_share = float(max_noise_share)
+        self.drift = float(drift)
+        self.regularization = float(regularization)
+        self.relative_regularization = float(relative_regularization)
+        self._white = Prewhitener(theta, self.n_features, self.n_outputs, limit=theta_limit)
+        n, m = self.n_features, self.n_outputs
+        self._a = np.zeros((n, n))  # Σ w h hᵀ (whitened)
+        self._a2 = np.zeros((n, n))  # Σ w² h hᵀ
+        self._b = np.zeros((n, m))  # Σ w h γᵀ
+        self._c = np.zeros(m)  # Σ w γ²
+        self._lag = np.zeros((n + m, n + m))  # Σ w (−x_t x_{t−1}ᵀ), raw rows
+        self._lag_weight = 0.0  # Σ w over rows with a lag partner
+        self._energy = 0.0  # Σ w v_t
+        self._weight = 0.0  # Σ w
+        self._weight2 = 0.0  # Σ w²
+        self._last_raw: FloatArray | None = None
+        self._last_energy: float | None = None
+        self._solution: CompensatedSolution | None = None
+        self.n_updates = 0
+        self.n_skipped = 0
+
+    @property
+    def theta(self) -> float:
+        """The prewhitening filter's MA(1) coefficient."""
+        return self._white.theta
+
+    def update(
+        self, H: ArrayLike, Gamma: ArrayLike, *, contiguous: ArrayLike | None = None
+    ) -> None:
+        """Add raw first-difference rows (in order).
+
+        Parameters
+        ----------
+        H : array_like, shape (k, n_features) or (n_features,)
+        Gamma : array_like, shape (k, n_outputs) or (n_outputs,)
+        contiguous : array_like of bool, shape (k,), optional
+            ``contiguous[j]`` True when row ``j`` continues the chain of the row before
+            (default: all True). Rows with NaN/inf are skipped and break the chain.
+        """
+        h = np.atleast_2d(np.asarray(H, dtype=float))
+        g = np.atleast_2d(np.asarray(Gamma, dtype=float))
+        if h.shape[1] != self.n_features or g.shape[1] != self.n_outputs or len(h) != len(g):
+            raise InputDataError(
+                f"BiasCompensatedLS.update: H {h.shape} and Gamma {g.shape} for "
+                f"{self.n_features} features and {self.n_outputs} outputs"
+            )
+        c = (
+            np.ones(len(h), dtype=bool)
+            if contiguous is None
+            else np.asarray(contiguous, dtype=bool).reshape(-1).copy()
+        )
+        if c.size != len(h):
+            raise InputDataError(
+                f"BiasCompensatedLS.update: {c.size} contiguous flags for {len(h)} rows"
+            )
+        finite = np.isfinite(h).all(axis=1) & np.isfinite(g).all(axis=1)
+        if not finite.all():
+            # a skipped row breaks the chain: the row after it restarts the filter
+            after = np.flatnonzero(~finite) + 1
+            c[after[after < c.size]] = False
+            self.n_skipped += int(np.sum(~finite))
+            h, g, c = h[finite], g[finite], c[finite]
+        k = len(h)
+        if k == 0:
+            return
+        hw, gw = self._white.apply(h, g, c)
+        energy = whitened_noise_energy(c, self.theta, self._last_energy)
+        raw = np.concatenate([h, g], axis=1)
+        prev = np.empty_like(raw)
+        prev[1:] = raw[:-1]
+        has_prev = c.copy()
+        if self._last_raw is not None:
+            prev[0] = self._last_raw
+        else:
+            has_prev[0] = False
+        lam = self.forgetting
+        w = lam ** np.arange(k - 1, -1, -1, dtype=float)  # weight of each row at the end
+        decay = lam**k
+        w2 = w * w
+        self._a = decay * self._a + (hw * w[:, None]).T @ hw
+        self._a2 = decay * decay * self._a2 + (hw * w2[:, None]).T @ hw
+        self._b = decay * self._b + (hw * w[:, None]).T @ gw
+        self._c = decay * self._c + w @ (gw * gw)
+        wl = np.where(has_prev, w, 0.0)
+        lag = (raw * wl[:, None]).T @ prev
+        self._lag = decay * self._lag - 0.5 * (lag + lag.T)
+        self._lag_weight = decay * self._lag_weight + float(wl.sum())
+        self._energy = decay * self._energy + float(w @ energy)
+        self._weight = decay * self._weight + float(w.sum())
+        self._weight2 = decay * decay * self._weight2 + float(w2.sum())
+        self._last_raw = raw[-1].copy()
+        self._last_energy = float(energy[-1])
+        self._solution = None
+        self.n_updates += k
+
+    @property
+    def level_noise_covariance(self) -> FloatArray:
+        """Estimated covariance of the white level noise, features then outputs, shape
+        (n_features + n_outputs, n_features + n_outputs) [unit²]."""
+        if self._lag_weight <= 0:
+            return np.zeros_like(self._lag)
+        return self._lag / self._lag_weight
+
+    def solution(self) -> CompensatedSolution:
+        """The guarded solution for the current sums (cached until the next update)."""
+        if self._solution is None:
+            n = self.n_features
+            ridge = self._ridge()
+            noise = self.level_noise_covariance * self._energy
+            self._solution = compensated_solve(
+                self._a + np.diag(ridge),
+                self._b,
+                noise[:n, :n],
+                noise[:n, n:],
+                max_noise_share=self.max_noise_share,
+            )
+        return self._solution
+
+    @property
+    def coef(self) -> FloatArray:
+        """Coefficients ``X̂`` (n_features, n_outputs)."""
+        return self.solution().coef
+
+    def _ridge(self) -> FloatArray:
+        ridge = self.regularization + self.relative_regularization * np.diag(self._a)
+        return np.where(ridge > 0, ridge, 1e-300)
+
+    @property
+    def estimate_covariance(self) -> FloatArray:
+        """``A_c⁻¹ (Σ w² h hᵀ + drift·Σ (w − w²) h hᵀ + Λ) A_c⁻¹``: the covariance of the
+        estimate up to ``σ²_i``.
+
+        ``drift = 0`` counts the sensor noise alone; ``drift = 1`` gives ``A_c⁻¹ A A_c⁻¹``,
+        the forgetting's own covariance (the Kalman view: the coefficients are a random walk
+        the forgetting is tuned to), which widens while old rows lose weight and no new
+        excitation arrives. The ridge ``Λ`` counts as prior information (variance ``σ²/λ``
+        around 0), so that a direction without excitation keeps a wide interval.
+        """
+        inv = self.solution().inverse
+        middle = self._a2 + self.drift * (self._a - self._a2) + np.diag(self._ridge())
+        q = inv @ middle @ inv
+        return 0.5 * (q + q.T)
+
+    @property
+    def noise_variance(self) -> FloatArray:
+        """Weighted mean square of the whitened residuals per output, corrected for the
+        ``n_features`` fitted parameters on the effective sample size ``(Σw)²/Σw²``."""
+        x = self.coef
+        sse = (
+            self._c
+            - 2.0 * np.einsum("jo,jo->o", x, self._b)
+            + np.einsum("jo,jk,ko->o", x, self._a, x)
+        )
+        if self._weight <= 0:
+            return np.full(self.n_outputs, np.nan)
+        n_eff = self._weight**2 / self._weight2
+        if n_eff <= self.n_features:
+            return np.full(self.n_outputs, np.nan)
+        return np.maximum(sse, 0.0) / self._weight * n_eff / (n_eff - self.n_features)
+
+    def half_width(self, confidence: float = 0.99) -> FloatArray:
+        """Interval half-widths ``z·sqrt(σ²_i Q_jj)``, shape (n_features, n_outputs)."""
+        return _half_width(
+            np.diag(self.estimate_covariance), self.noise_variance, confidence=confidence
+        )
