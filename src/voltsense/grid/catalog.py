@@ -94,7 +94,7 @@ def _builtin_source(name: str) -> NetworkSource:
 
         return _source(cigre_lv_residential_pandapower(), name)
     return NetworkSource(
-        network=_builtin(name)(), elements=pd.DataFrame(columns=list(ELEMENT_COLUMNS))
+        network=_builtin_network(name), elements=pd.DataFrame(columns=list(ELEMENT_COLUMNS))
     )
 
 
@@ -108,8 +108,16 @@ def load_network(network: str, base_dir: str | Path = ".") -> Network:
         cannot represent (every offending element listed).
     """
     if is_builtin(network):
-        return _builtin(network)()
+        return _builtin_network(network)
     return network_source(network, base_dir).network
+
+
+@functools.lru_cache(maxsize=4)
+def _builtin_network(name: str) -> Network:
+    """A built-in network, built once per process (issue 13: building the pandapower net
+    and reading it back is a sixth of ``prepare``); like a file's (:func:`_load_file`), the
+    same ``Network`` is handed to every scenario that names it."""
+    return _builtin(name)()
 
 
 def network_source(network: str, base_dir: str | Path = ".") -> NetworkSource:

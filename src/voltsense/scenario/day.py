@@ -11,6 +11,7 @@ scenario dated D.
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,7 +21,7 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from voltsense.errors import ConfigError, InputDataError
-from voltsense.scenario.config import NETWORK_BUSES, PVPlantSettings, Scenario
+from voltsense.scenario.config import NETWORK_BUSES, PVPlantSettings, Scenario, SiteSettings
 from voltsense.scenario.elements import element_injections
 from voltsense.scenario.inputs import read_series
 from voltsense.scenario.profiles import (
@@ -191,6 +192,28 @@ def _weather_from_file(scenario: Scenario, index: pd.DatetimeIndex) -> dict[str,
     return out
 
 
+@functools.lru_cache(maxsize=4)
+def _window_geometry(
+    date: dt.date,
+    start_s: int,
+    duration_s: int,
+    site: SiteSettings,
+    clearsky_model: str,
+    linke_turbidity: float | str,
+) -> SolarGeometry:
+    """The solar geometry and clear sky of a window of ``date`` at ``site``, kept for the
+    last few (date, window, site, clear-sky model) asked for.
+
+    It is the same for every controller, seed and load of a date (issue 13: pvlib's SPA on
+    86 400 timestamps is a third of ``prepare``), and a day's geometry is the next day's
+    previous one. The arrays are read-only, so sharing them is safe.
+    """
+    index = day_index(date)[start_s : start_s + duration_s]
+    return solar_geometry(
+        index, site, clearsky_model=clearsky_model, linke_turbidity=linke_turbidity
+    )
+
+
 def build_series(
     scenario: Scenario,
     date: dt.date,
@@ -222,11 +245,13 @@ def build_series(
     index = full[window]
     n_full, n = len(full), len(index)
 
-    geometry = solar_geometry(
-        index,
+    geometry = _window_geometry(
+        date,
+        scenario.time.start_s,
+        scenario.time.duration_s,
         scenario.site,
-        clearsky_model=scenario.weather.clearsky_model,
-        linke_turbidity=scenario.weather.linke_turbidity,
+        scenario.weather.clearsky_model,
+        scenario.weather.linke_turbidity,
     )
     if scenario.inputs.weather:
         w = _weather_from_file(scenario, index)
