@@ -50,7 +50,7 @@ from voltsense.estimation.identifiability import (
 from voltsense.estimation.pipeline import measurement_regressors
 from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.loop.trigger import EventTrigger, TriggerReason, TriggerSettings
-from voltsense.loop.window import MeasurementWindow
+from voltsense.loop.window import MeasurementWindow, WindowView
 
 log = logging.getLogger(__name__)
 
@@ -203,6 +203,17 @@ class LoopCounters:
     rls_updates: int = 0
     rows_ingested: int = 0
     triggered_cycles: int = 0
+
+
+@dataclass(frozen=True)
+class _Period:
+    """The last period's rows and the latest finite value of each column, read once per
+    cycle (the readout, the controller's inputs and the trigger's reference share them)."""
+
+    rows: WindowView
+    vm_pu: FloatArray
+    p_kw: FloatArray
+    q_kvar: FloatArray
 
 
 class ControlLoop:
@@ -443,11 +454,14 @@ class ControlLoop:
         self._event_seconds = [c for c in self._event_seconds if c >= horizon]
         return int(reg.n_samples)
 
-    def _newest_second(self) -> int:
-        """Second of the newest row in the window (the sample this cycle decides on)."""
-        return int(self.window.since(self.window.rows_written - 1).second[-1])
+    def _period(self) -> _Period:
+        """The last period's rows and their latest finite values."""
+        rows = self.window.since(self.window.rows_written - self.settings.period_s)
+        return _Period(
+            rows, self._latest(rows.vm_pu), self._latest(rows.p_kw), self._latest(rows.q_kvar)
+        )
 
-    def _readout(self) -> tuple[Any, Any]:
+    def _readout(self, period: _Period) -> tuple[Any, Any]:
         """Coefficients and half-widths in the power basis at the latest operating point."""
         est = self.estimator
         conf = self.settings.confidence
@@ -455,10 +469,9 @@ class ControlLoop:
             coef, cov = est.coef, est.estimate_covariance
             hw = est.half_width(conf)
         else:
-            view = self.window.since(self.window.rows_written - self.settings.period_s)
-            vm = self._latest(view.vm_pu)[1:]
-            p = self._latest(view.p_kw)
-            q = self._latest(view.q_kvar)[self._q_feature_col]
+            vm = period.vm_pu[1:]
+            p = period.p_kw
+            q = period.q_kvar[self._q_feature_col]
             level = np.concatenate([p, q, np.zeros(1 if self.layout.slack_bus else 0)])
             for j, o in enumerate(self.decoupling.feature_output):
                 if o >= 0:
@@ -506,9 +519,11 @@ class ControlLoop:
         blocks = hw = None
         p_mpp = np.full(len(self.plants), np.nan)
         m_up = m_lo = np.zeros(len(self.pmu_buses) - 1)
+        period: _Period | None = None
         try:
             n_updates = self._update_estimator()
-            blocks, hw = self._readout()
+            period = self._period()
+            blocks, hw = self._readout(period)
             stale = (
                 self._last_valid_second is None
                 or second - self._last_valid_second > self.settings.stale_after_s
@@ -516,10 +531,13 @@ class ControlLoop:
             if stale:
                 reason = "stale"
             else:
-                self._control_seconds.append(self._newest_second())
+                newest = int(period.rows.second[-1])  # the sample this cycle decides on
+                self._control_seconds.append(newest)
                 if triggered:
-                    self._event_seconds.append(self._newest_second())
-                inputs, p_mpp, m_up, m_lo = self._inputs(second, blocks, hw, true_coefficients)
+                    self._event_seconds.append(newest)
+                inputs, p_mpp, m_up, m_lo = self._inputs(
+                    second, period, blocks, hw, true_coefficients
+                )
                 setpoints = (
                     _nothing_to_control(inputs)
                     if np.all(inputs.p_mpp_kw <= 0.0)
@@ -554,7 +572,9 @@ class ControlLoop:
         else:
             self.setpoint_p_kw = np.asarray(setpoints.p_kw, dtype=float).copy()
             self.setpoint_q_kvar = np.asarray(setpoints.q_kvar, dtype=float).copy()
-        self._reset_trigger(second, setpoints if not reason else None, regular=not triggered)
+        self._reset_trigger(
+            second, setpoints if not reason else None, period, regular=not triggered
+        )
         n_out = self.layout.n_outputs
         empty_p = np.full((n_out, len(self.layout.p_buses)), np.nan)
         empty_q = np.full((n_out, len(self.layout.q_buses)), np.nan)
@@ -585,20 +605,31 @@ class ControlLoop:
             triggered=str(triggered),
         )
 
-    def _reset_trigger(self, second: int, setpoints: Setpoints | None, *, regular: bool) -> None:
+    def _reset_trigger(
+        self,
+        second: int,
+        setpoints: Setpoints | None,
+        period: _Period | None,
+        *,
+        regular: bool,
+    ) -> None:
         """What this cycle expects becomes the trigger's reference: the predicted voltages
-        (the measured ones where there is no prediction, and on fallback)."""
+        (the measured ones where there is no prediction, and on fallback).
+
+        ``period``: the rows the cycle read (None if it failed before reading them).
+        """
         if self.window.rows_written == 0:
             return
-        rows = self.window.since(self.window.rows_written - self.settings.period_s)
-        measured = self._latest(rows.vm_pu)[1:]
+        if period is None:
+            period = self._period()
+        measured = period.vm_pu[1:]
         expected = measured
         if setpoints is not None:
             predicted = np.asarray(setpoints.predicted_vm_pu, dtype=float)
             if predicted.shape == measured.shape:
                 expected = np.where(np.isfinite(predicted), predicted, measured)
         # After a curtailment step the plant goes down to its new setpoint: that is expected.
-        plant_p = np.fmin(self._latest(rows.p_kw)[self._plant_col], self.setpoint_p_kw)
+        plant_p = np.fmin(period.p_kw[self._plant_col], self.setpoint_p_kw)
         self.trigger.reset_reference(
             second, expected_vm_pu=expected, plant_p_kw=plant_p, regular=regular
         )
@@ -615,14 +646,15 @@ class ControlLoop:
     def _inputs(
         self,
         second: int,
+        period: _Period,
         blocks: Any,
         hw: Any,
         true_coefficients: tuple[ArrayLike, ArrayLike] | None,
     ) -> tuple[ControlInputs, FloatArray, FloatArray, FloatArray]:
-        rows = self.window.since(self.window.rows_written - self.settings.period_s)
-        vm = self._latest(rows.vm_pu)[1:]
-        p_inj = self._latest(rows.p_kw)
-        q_inj = self._latest(rows.q_kvar)
+        rows = period.rows
+        vm = period.vm_pu[1:]
+        p_inj = period.p_kw
+        q_inj = period.q_kvar
         p_meas = p_inj[self._plant_col]
         q_meas = q_inj[self._plant_col]
         p_mpp = np.asarray(self.mpp_forecaster(rows.ghi, rows.temp_air, second), dtype=float)

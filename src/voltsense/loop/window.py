@@ -113,14 +113,25 @@ class MeasurementWindow:
     def since(self, row_number: int) -> WindowView:
         """Rows with absolute row number ``>= row_number`` (clipped to what is still held)."""
         first = max(row_number, self.rows_written - self.n_rows)
+        start = first % self.capacity
+        stop = start + (self.rows_written - first)
+        if stop <= self.capacity:  # one stretch of the ring: slices (copied)
+            return WindowView(
+                second=self._second[start:stop].copy(),
+                vm_pu=self._vm[start:stop].copy(),
+                p_kw=self._p[start:stop].copy(),
+                q_kvar=self._q[start:stop].copy(),
+                ghi=self._ghi[start:stop].copy(),
+                temp_air=self._temp[start:stop].copy(),
+            )
         idx = np.arange(first, self.rows_written) % self.capacity
         return WindowView(
-            second=self._second[idx].copy(),
-            vm_pu=self._vm[idx].copy(),
-            p_kw=self._p[idx].copy(),
-            q_kvar=self._q[idx].copy(),
-            ghi=self._ghi[idx].copy(),
-            temp_air=self._temp[idx].copy(),
+            second=self._second[idx],  # fancy indexing copies
+            vm_pu=self._vm[idx],
+            p_kw=self._p[idx],
+            q_kvar=self._q[idx],
+            ghi=self._ghi[idx],
+            temp_air=self._temp[idx],
         )
 
     def view(self) -> WindowView:
