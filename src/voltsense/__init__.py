@@ -17,16 +17,20 @@ from voltsense.errors import (
     SolverError,
     VoltsenseError,
 )
-from voltsense.grid import Network, PowerFlowResult, Sensitivities
 
 if TYPE_CHECKING:
     from voltsense import networks
+    from voltsense.grid import Network, PowerFlowResult, Sensitivities
     from voltsense.scenario import load_scenario
     from voltsense.simulation.engine import prepare, simulate
     from voltsense.simulation.result import SimulationResult
 
-#: Names loaded on first use (pandapower, pvlib and the controllers take seconds to import).
+#: Names loaded on first use (pandapower, pvlib and the controllers take seconds to import;
+#: the grid package is never imported by ``voltsense run`` or ``record``, docs/live.md).
 _LAZY = {
+    "Network": ("voltsense.grid", "Network"),
+    "PowerFlowResult": ("voltsense.grid", "PowerFlowResult"),
+    "Sensitivities": ("voltsense.grid", "Sensitivities"),
     "networks": ("voltsense.networks", None),
     "simulate": ("voltsense.simulation.engine", "simulate"),
     "prepare": ("voltsense.simulation.engine", "prepare"),

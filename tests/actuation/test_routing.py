@@ -44,7 +44,7 @@ def test_routing_dispatches_by_plant_and_sums_counters() -> None:
     assert b.setpoints().p_kw.tolist() == [2.0, 3.0]
     assert routing.counters["setpoints_sent"] == 3  # b counted once, not per route
     assert routing.counters["unknown_plant"] == 1
-    with pytest.raises(TypeError, match="not an Actuator"):
+    with pytest.raises(ConfigError, match="allowed: an Actuator"):
         RoutingActuator({"PV1": object()})  # type: ignore[dict-item]
 
 

@@ -31,6 +31,7 @@ from voltsense.live.runner import Runner
 from voltsense.live.site import SiteConfig, load_site
 from voltsense.simulation.engine import Prepared
 
+from .conftest import setup_with_twin_seed
 from .test_live_inprocess import free_ports, site_text
 
 #: ``on_config(cfg) -> cfg to send`` and ``on_data(frame, raw, cfg) -> frames to send``.
@@ -193,7 +194,12 @@ async def emulate_and_run(
     async with emulator, contextlib.AsyncExitStack() as stack:
         for proxy in proxies:
             await stack.enter_async_context(proxy)
-        runner = Runner(prep, run_site, stale_after_s=3.0, **dict(runner_options or {}))
+        options: dict[str, Any] = {"stale_after_s": 3.0, "sun_clock": emulator.sun_time}
+        runner = Runner(
+            setup_with_twin_seed(prep, run_site),
+            run_site,
+            **{**options, **(runner_options or {})},
+        )
         side = None
         if during is not None:
             side = asyncio.create_task(during(emulator, runner))

@@ -9,24 +9,21 @@ against each other, garbage at every endpoint, the stale fallback, and ``kill -9
 from __future__ import annotations
 
 import asyncio
-import json
-import os
 import random
 import signal
 import socket
 import sqlite3
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import pytest
 
 from voltsense.live.log import RunLog
 
+from .conftest import Proc, twin_recording
 from .test_live_inprocess import site_text
 
 pytestmark = [pytest.mark.live]
@@ -37,69 +34,6 @@ PERIOD = {
     "time.start_s": 43200,
     "time.duration_s": 1800,
 }
-
-
-class Proc:
-    """A ``voltsense`` subprocess whose stderr is collected in a thread."""
-
-    def __init__(self, *args: str) -> None:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "voltsense", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-        self.err: list[str] = []
-        self.out: list[str] = []
-        self._threads = [
-            threading.Thread(target=self._pump, args=(self.p.stderr, self.err), daemon=True),
-            threading.Thread(target=self._pump, args=(self.p.stdout, self.out), daemon=True),
-        ]
-        for t in self._threads:
-            t.start()
-
-    @staticmethod
-    def _pump(stream: IO[str] | None, lines: list[str]) -> None:
-        assert stream is not None
-        for line in stream:
-            lines.append(line)
-
-    def wait_for(self, predicate: Callable[[], bool], timeout: float, what: str) -> None:
-        end = time.monotonic() + timeout
-        while not predicate():
-            if self.p.poll() is not None and not predicate():
-                raise AssertionError(
-                    f"process ended ({self.p.returncode}) before {what}: " + "".join(self.err[-20:])
-                )
-            if time.monotonic() > end:
-                raise AssertionError(f"no {what} within {timeout} s: " + "".join(self.err[-20:]))
-            time.sleep(0.05)
-
-    def ready(self, timeout: float = 60.0) -> None:
-        self.wait_for(lambda: any(": ready" in line for line in self.err), timeout, "ready line")
-
-    def json_lines(self) -> list[dict[str, Any]]:
-        return [json.loads(line) for line in self.out if line.startswith("{")]
-
-    def finish(self, timeout: float) -> dict[str, Any]:
-        try:
-            self.p.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.p.kill()
-            raise
-        for t in self._threads:
-            t.join(2.0)
-        assert self.p.returncode == 0, "".join(self.err[-30:])
-        lines = self.json_lines()
-        assert len(lines) >= 1, "no JSON line on stdout"
-        return lines[-1]
-
-    def kill(self) -> None:
-        if self.p.poll() is None:
-            self.p.kill()
-            self.p.wait(10)
 
 
 class GarbageProxy:
@@ -179,7 +113,12 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     emu_site = tmp / "emulate.toml"
     emu_site.write_text(site_text(ports, tmp / "unused.sqlite", PERIOD))
     emulator = Proc("emulate", "--site", str(emu_site), "--start", "12:05:00")
-    env = {"tmp": tmp, "ports": ports, "proxy": proxy, "emulator": emulator}
+    # run has no twin: its estimator is seeded from a recording of the twin (issue 10)
+    from voltsense.simulation.engine import prepare
+
+    overrides = [f"{k}={v}" for k, v in PERIOD.items()]
+    seed = twin_recording(prepare("desl-2022-07-18", overrides=overrides), tmp / "seed.pq")
+    env = {"tmp": tmp, "ports": ports, "proxy": proxy, "emulator": emulator, "seed": seed}
 
     def run_site(name: str) -> Path:
         path = tmp / f"{name}.toml"
@@ -236,7 +175,17 @@ def send_garbage(ports: list[int]) -> int:
 @pytest.mark.timeout(120)
 def test_run_against_the_emulator_counters_garbage_and_silence(live: dict[str, Any]) -> None:
     site = live["run_site"]("run")
-    run = Proc("run", "--site", str(site), "--duration", "32", "--stale-after", "3")
+    run = Proc(
+        "run",
+        "--site",
+        str(site),
+        "--seed",
+        str(live["seed"]),
+        "--duration",
+        "32",
+        "--stale-after",
+        "3",
+    )
     emulator: Proc = live["emulator"]
     emulator.ready()
     before = emulator_status(emulator)
@@ -289,7 +238,7 @@ def test_run_against_the_emulator_counters_garbage_and_silence(live: dict[str, A
 def test_kill_9_then_restart_resumes_and_appends(live: dict[str, Any]) -> None:
     site = live["run_site"]("kill")
     log_path = live["tmp"] / "kill.sqlite"
-    first = Proc("run", "--site", str(site))
+    first = Proc("run", "--site", str(site), "--seed", str(live["seed"]))
     live["emulator"].ready()
     try:
         first.ready()
@@ -311,7 +260,7 @@ def test_kill_9_then_restart_resumes_and_appends(live: dict[str, Any]) -> None:
         last_meas_before = lg.last_time("measurements")
     assert cp.state["loop"]["cycles"] == cycles_before["cycle"].max()
 
-    second = Proc("run", "--site", str(site), "--duration", "9")
+    second = Proc("run", "--site", str(site), "--duration", "9")  # resumes: no --seed
     counters = second.finish(60)
     assert counters["resumed_from"] == cp.timestamp.isoformat()
     assert counters["cycles"] >= 1

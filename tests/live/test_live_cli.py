@@ -29,10 +29,11 @@ def test_run_prints_one_short_line_per_cycle(tmp_path: Path) -> None:
     from voltsense.cli.run import format_cycle
     from voltsense.live.runner import Runner
 
+    from .conftest import setup_with_twin_seed
     from .test_live_inprocess import WINDOW, make_site, prepared
 
     site = make_site(tmp_path, WINDOW)
-    runner = Runner(prepared(site), site)
+    runner = Runner(setup_with_twin_seed(prepared(site), site), site)
     runner.last_vm_max_pu = 1.0412
     rec = runner._guarded_cycle(1_797_552_000)  # no data yet: a stale fallback
     line = format_cycle(runner, rec)

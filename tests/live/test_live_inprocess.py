@@ -23,13 +23,14 @@ import pytest
 import tomli_w
 
 from voltsense.errors import ConfigError
-from voltsense.live.channels import stream_layouts
 from voltsense.live.clock import TwinClock, parse_time_of_day
-from voltsense.live.emulator import Emulator, TwinState
+from voltsense.live.emulator import Emulator, TwinState, stream_layouts
 from voltsense.live.log import RunLog
 from voltsense.live.runner import Runner
 from voltsense.live.site import SiteConfig, load_site
 from voltsense.simulation.engine import Prepared, prepare
+
+from .conftest import DESL_MODEL_TABLES, plant_lines, pmu_channel_lines, setup_with_twin_seed
 
 KEY = "6465736c2d6d6963726f677269642d6c6f6f706261636b2d64656d6f2d6b6579"
 PMU_BUSES = ("B01", "B03", "B05", "B07", "B09", "B11", "B13")
@@ -67,8 +68,10 @@ def site_text(
     pmu_ports: Mapping[str, int] | None = None,
 ) -> str:
     """A DESL loopback site: 7 PMUs on ``ports[0:7]``, PV1 (UDP) on ``ports[7]``, PV2
-    (SunSpec) on ``ports[8]``; ``pmu_ports`` replaces the port of some PMU buses."""
-    lines = ['scenario = "desl-2022-07-18"', "", "[set]"]
+    (SunSpec) on ``ports[8]``; ``pmu_ports`` replaces the port of some PMU buses. With
+    the model-less keys ``run`` needs (channels, base voltages, plants, [control],
+    [location]) and the scenario ``emulate`` needs."""
+    lines = ['scenario = "desl-2022-07-18"', "", DESL_MODEL_TABLES, "[set]"]
     for key, value in overrides.items():
         lines.append(f"{key} = {tomli_w.dumps({'v': value}).split('=', 1)[1].strip()}")
     lines += [
@@ -87,19 +90,22 @@ def site_text(
     ]
     for bus, port in zip(PMU_BUSES, ports[:7], strict=True):
         port = (pmu_ports or {}).get(bus, port)
-        lines += ["[[pmu]]", f'bus = "{bus}"', f"port = {port}", f"idcode = {int(bus[1:])}", ""]
+        lines += ["[[pmu]]", f'bus = "{bus}"', f"port = {port}", f"idcode = {int(bus[1:])}"]
+        lines += [*pmu_channel_lines(bus), ""]
     lines += [
         "[[inverter]]",
         'plant = "PV1"',
         'bus = "B11"',
         'protocol = "udp"',
         f"port = {ports[7]}",
+        *plant_lines("PV1"),
         "",
         "[[inverter]]",
         'plant = "PV2"',
         'bus = "B09"',
         'protocol = "sunspec"',
         f"port = {ports[8]}",
+        *plant_lines("PV2"),
         "",
     ]
     return "\n".join(lines)
@@ -165,11 +171,11 @@ def test_runner_rejects_bad_options(tmp_path: Path) -> None:
     site = make_site(tmp_path, WINDOW)
     prep = prepared(site)
     with pytest.raises(ConfigError, match="controller"):
-        Runner(prep, site, controller="oracle")  # type: ignore[arg-type]
+        Runner(setup_with_twin_seed(prep, site), site, controller="oracle")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="stale_after_s"):
-        Runner(prep, site, stale_after_s=0)
+        Runner(setup_with_twin_seed(prep, site), site, stale_after_s=0)
     with pytest.raises(TypeError):
-        Runner(prep, site, period=3)  # type: ignore[call-arg]
+        Runner(setup_with_twin_seed(prep, site), site, period=3)  # type: ignore[call-arg]
     with pytest.raises(ConfigError, match="outside the scenario's window"):
         Emulator(prep, site, start_s=3600)
 
@@ -191,7 +197,9 @@ async def _together(
 
     emulator.state = recording  # type: ignore[method-assign]
     async with emulator:
-        runner = Runner(prep, site, stale_after_s=3.0)
+        runner = Runner(
+            setup_with_twin_seed(prep, site), site, stale_after_s=3.0, sun_clock=emulator.sun_time
+        )
         counters = await runner.run(duration_s=seconds)
         await asyncio.sleep(0.3)
         return counters, emulator.counters, states, emulator
@@ -242,7 +250,7 @@ def test_runner_recovers_the_twin_state_and_the_twin_applies_the_setpoints(
         scale = np.abs(st.p_kw[inj] + 1j * st.q_kvar[inj]) + 1.0
         np.testing.assert_allclose(p_meas, st.p_kw[inj], atol=1e-5 * scale.max())
         np.testing.assert_allclose(q_meas, st.q_kvar[inj], atol=1e-5 * scale.max())
-        assert row["twin_s"] == 43200 + st.position
+        assert "twin_s" not in row  # run never reads the emulator's twin-time channel
         assert row["ghi"] == pytest.approx(prep.inputs.day.ghi[st.position], rel=1e-6)
     assert compared >= 4
 
@@ -260,7 +268,7 @@ def test_runner_recovers_the_twin_state_and_the_twin_applies_the_setpoints(
 def test_resume_refuses_a_checkpoint_of_another_layout(tmp_path: Path) -> None:
     site = make_site(tmp_path, WINDOW)
     prep = prepared(site)
-    runner = Runner(prep, site)
+    runner = Runner(setup_with_twin_seed(prep, site), site)
     with RunLog(site.log_path) as lg:
         lg.set_checkpoint(
             "loop",
@@ -269,7 +277,7 @@ def test_resume_refuses_a_checkpoint_of_another_layout(tmp_path: Path) -> None:
         )
         lg.commit()
     with pytest.raises(ConfigError, match="checkpoint features"):
-        asyncio.run(Runner(prep, site).run(duration_s=0.1))
+        asyncio.run(Runner(setup_with_twin_seed(prep, site), site).run(duration_s=0.1))
     con = sqlite3.connect(site.log_path)
     assert con.execute("pragma integrity_check").fetchone()[0] == "ok"
     con.close()
@@ -357,4 +365,4 @@ def test_busy_addresses_and_a_busy_log_are_named(tmp_path: Path) -> None:
             with pytest.raises(VoltsenseError, match=rf"{re.escape(where)}: cannot listen on"):
                 asyncio.run(start())
     with RunLog(site.log_path), pytest.raises(LogBusyError, match="one writer at a time"):
-        asyncio.run(Runner(prep, site).run(duration_s=0.5))
+        asyncio.run(Runner(setup_with_twin_seed(prep, site), site).run(duration_s=0.5))

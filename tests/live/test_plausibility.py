@@ -41,6 +41,7 @@ from voltsense.live.plausibility import (
 from voltsense.live.runner import Runner
 from voltsense.live.site import Limits, parse_site
 
+from .conftest import setup_with_twin_seed
 from .test_live_inprocess import WINDOW, make_site, prepared
 
 V_BASE = 400.0 / math.sqrt(3.0)
@@ -137,7 +138,7 @@ def test_a_cycle_with_implausible_estimates_is_rolled_back(
     runner_parts: tuple[Any, Any], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     site, prep = runner_parts
-    runner = Runner(prep, site)
+    runner = Runner(setup_with_twin_seed(prep, site), site)
     loop = runner.loop
     good = loop.estimator.state()
     p_before = loop.setpoint_p_kw.copy()
@@ -167,7 +168,7 @@ def test_resume_refuses_an_implausible_checkpoint_unless_reset(
 ) -> None:
     site, prep = runner_parts
     site = dataclasses.replace(site, log_path=tmp_path / "poisoned.sqlite")
-    runner = Runner(prep, site)
+    runner = Runner(setup_with_twin_seed(prep, site), site)
     state = runner.loop.state()
     est = dict(state["estimator"])
     est["coef_scaled"] = (np.asarray(est["coef_scaled"]) * 1e25).tolist()
@@ -186,8 +187,8 @@ def test_resume_refuses_an_implausible_checkpoint_unless_reset(
         )
         lg.commit()
     with pytest.raises(ConfigError, match="reset-estimator"):
-        asyncio.run(Runner(prep, site).run(duration_s=0.1))
-    fresh = Runner(prep, site, reset_estimator=True)
+        asyncio.run(Runner(setup_with_twin_seed(prep, site), site).run(duration_s=0.1))
+    fresh = Runner(setup_with_twin_seed(prep, site), site, reset_estimator=True)
     counters = asyncio.run(fresh.run(duration_s=0.5))
     assert counters["resumed_from"] is not None
     assert fresh._checkpoint_problem(fresh.loop.state()) is None

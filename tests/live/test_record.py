@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import re
 import subprocess
 import sys
 import threading
@@ -23,8 +22,8 @@ import pandas as pd
 import pytest
 
 from voltsense.errors import ConfigError
-from voltsense.live.channels import site_layouts, stream_layouts
-from voltsense.live.emulator import Emulator, TwinState
+from voltsense.live.channels import site_layouts
+from voltsense.live.emulator import Emulator, TwinState, stream_layouts
 from voltsense.live.log import RunLog
 from voltsense.live.recorder import Recorder
 from voltsense.live.site import SiteConfig, load_site, parse_site
@@ -36,32 +35,10 @@ from .test_live_inprocess import free_ports, site_text
 
 pytestmark = [pytest.mark.live]
 
-#: What each PMU of the DESL loopback site streams (B14 rides on PMU-B07).
-DESL_STREAMS = {
-    "B01": ([], []),
-    "B03": (["B03"], ["B03"]),
-    "B05": (["B05"], ["B05"]),
-    "B07": (["B07", "B14"], ["B14"]),
-    "B09": (["B09"], ["B09"]),
-    "B11": (["B11"], ["B11"]),
-    "B13": ([], []),
-}
-
 
 def modelless_site_text(ports: list[int], log_path: Path) -> str:
-    """The DESL loopback site with the model-less ``[[pmu]]`` keys."""
-    text = site_text(ports, log_path, HARDENING_SET)
-
-    def keys(match: re.Match[str]) -> str:
-        bus = match.group(1)
-        extra_v, current = DESL_STREAMS[bus]
-        voltage = [bus, *[b for b in extra_v if b != bus]]
-        return (
-            f"{match.group(0)}\nbase_kv = 0.4\nvoltage_buses = {json.dumps(voltage)}\n"
-            f"current_buses = {json.dumps(current)}"
-        )
-
-    return re.sub(r'bus = "(B\d\d)"\nport = \d+\nidcode = \d+', keys, text)
+    """The DESL loopback site (with the model-less keys, as every live test site)."""
+    return site_text(ports, log_path, HARDENING_SET)
 
 
 @pytest.fixture(scope="module")
@@ -78,10 +55,18 @@ def site(tmp_path: Path) -> SiteConfig:
     return load_site(path)
 
 
+def _phasors(layouts: Any) -> list[tuple[Any, ...]]:
+    return [
+        (lay.name, lay.bus, lay.idcode, lay.voltage_buses, lay.current_buses) for lay in layouts
+    ]
+
+
 def test_the_model_less_layout_is_the_emulators(site: SiteConfig, prep: Prepared) -> None:
     layouts, bases = site_layouts(site)
     want = stream_layouts(site, network=prep.network, injection_buses=prep.injection_buses)
-    assert layouts == want
+    assert _phasors(layouts) == _phasors(want)
+    # record and run read the weather, never the emulator's twin-time channel
+    assert layouts[0].analogs == ("GHI", "TEMP_AIR") and "TWIN_S" in want[0].analogs
     assert bases["B14"] == pytest.approx(400 / np.sqrt(3))
 
 
@@ -317,6 +302,7 @@ async def _record_then_run(
 ) -> tuple[dict[str, Any], dict[str, Any], dict[int, TwinState]]:
     from voltsense.live.recorder import ProbeSettings
     from voltsense.live.runner import Runner
+    from voltsense.live.setup import live_setup
 
     emulator = Emulator(prep, site, start_s=43200 + 60)
     states: dict[int, TwinState] = {}
@@ -332,7 +318,9 @@ async def _record_then_run(
         recorded = await Recorder(site, out, probe=ProbeSettings(share=0.3, period_s=4)).run(
             duration_s=record_s
         )
-        ran = await Runner(prep, site, seed_file=out, stale_after_s=3.0).run(duration_s=run_s)
+        ran = await Runner(
+            live_setup(site), site, seed_file=out, stale_after_s=3.0, sun_clock=emulator.sun_time
+        ).run(duration_s=run_s)
     return recorded, ran, states
 
 
@@ -406,7 +394,7 @@ def test_the_example_site_says_what_its_pmus_stream(prep: Prepared) -> None:
     example = Path(__file__).resolve().parents[2] / "examples" / "site-loopback.toml"
     site = load_site(example)
     layouts, _ = site_layouts(site)
-    assert layouts == stream_layouts(
-        site, network=prep.network, injection_buses=prep.injection_buses
+    assert _phasors(layouts) == _phasors(
+        stream_layouts(site, network=prep.network, injection_buses=prep.injection_buses)
     )
     assert all(m.port < 32768 for m in site.pmus) and all(v.port < 32768 for v in site.inverters)

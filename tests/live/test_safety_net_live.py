@@ -28,6 +28,7 @@ from voltsense.live.site import load_site, parse_site
 from voltsense.scenario.config import SafetyNetSettings
 from voltsense.scenario.day import with_pv
 
+from .conftest import setup_with_twin_seed
 from .test_live_inprocess import WINDOW, free_ports, prepared, site_text
 
 PERIOD_S = 4
@@ -77,7 +78,7 @@ def test_site_safety_net_keys_default_to_the_scenario_and_are_checked() -> None:
 
 async def _run(prep: Any, site: Any) -> dict[str, Any]:
     emulator = Emulator(prep, site, start_s=43200 + 60)
-    runner = Runner(prep, site, stale_after_s=3.0)
+    runner = Runner(setup_with_twin_seed(prep, site), site, stale_after_s=3.0)
     flow = prep.network.power_flow
     step = {"pu": 0.0}
 
@@ -224,7 +225,7 @@ def test_an_inverter_down_at_start_gets_its_curve_when_it_comes_back(tmp_path: P
     prep = prepared(site)
 
     async def main() -> tuple[dict[str, Any], dict[int, Any]]:
-        runner = Runner(prep, site, stale_after_s=3.0)
+        runner = Runner(setup_with_twin_seed(prep, site), site, stale_after_s=3.0)
         task = asyncio.create_task(runner.run(duration_s=7.0))
         await asyncio.sleep(1.0)  # the first write has failed by now
         async with Emulator(prep, site, start_s=43200 + 60) as emulator:

@@ -24,6 +24,7 @@ from voltsense.live.runner import Runner
 from voltsense.live.site import SiteConfig
 from voltsense.simulation.engine import Prepared, prepare
 
+from .conftest import setup_with_twin_seed
 from .hostile import HARDENING_SET, two_sites
 
 SOC0 = 1_800_000_000
@@ -67,7 +68,7 @@ def test_the_estimator_is_seeded_from_the_recording(
 ) -> None:
     path = tmp_path / "rec.parquet"
     recording.to_parquet(path)
-    runner = Runner(prep, site, seed_file=path)
+    runner = Runner(setup_with_twin_seed(prep, site), site, seed_file=path)
     assert runner.seed is not None and runner.seed.samples >= 850
     layout = runner.loop.layout
     coef = runner.loop.estimator.coef
@@ -105,15 +106,15 @@ def test_a_recording_of_other_buses_is_refused_naming_the_columns(
     path = tmp_path / "other.csv"
     recording.drop(columns=["vm_pu.B13", "p_kw.B14"]).to_csv(path, index=False)
     with pytest.raises(ConfigError) as info:
-        Runner(prep, site, seed_file=path)
+        Runner(setup_with_twin_seed(prep, site), site, seed_file=path)
     text = str(info.value)
     assert "no column vm_pu.B13" in text and "no column p_kw.B14" in text
     short = tmp_path / "short.parquet"
     recording.iloc[:12].to_parquet(short)
     with pytest.raises(ConfigError, match="record longer"):
-        Runner(prep, site, seed_file=short)
+        Runner(setup_with_twin_seed(prep, site), site, seed_file=short)
     with pytest.raises(ConfigError, match="no such file"):
-        Runner(prep, site, seed_file=tmp_path / "missing.parquet")
+        Runner(setup_with_twin_seed(prep, site), site, seed_file=tmp_path / "missing.parquet")
 
 
 def test_on_resume_the_seed_replaces_the_checkpoints_estimator(
@@ -122,7 +123,7 @@ def test_on_resume_the_seed_replaces_the_checkpoints_estimator(
     path = tmp_path / "rec.parquet"
     recording.to_parquet(path)
     site = dataclasses.replace(site, log_path=tmp_path / "resume.sqlite")
-    first = Runner(prep, site)
+    first = Runner(setup_with_twin_seed(prep, site), site)
     state = first.loop.state()
     state["cycles"] = 41
     layout = first.loop.layout
@@ -138,7 +139,7 @@ def test_on_resume_the_seed_replaces_the_checkpoints_estimator(
             timestamp=1.0e9,
         )
         lg.commit()
-    seeded = Runner(prep, site, seed_file=path)
+    seeded = Runner(setup_with_twin_seed(prep, site), site, seed_file=path)
     counters = asyncio.run(seeded.run(duration_s=0.3))
     assert counters["cycles_total"] >= 41  # the checkpoint's counters are kept
     assert seeded.seed is not None
@@ -150,7 +151,7 @@ def test_on_resume_the_seed_replaces_the_checkpoints_estimator(
 
 
 def _ingest(runner: Runner, recording: pd.DataFrame, n: int) -> int:
-    prep = runner.prep
+    prep = runner.setup.loop
     for k in range(n):
         row = recording.iloc[k]
         runner.loop.ingest(
@@ -171,7 +172,7 @@ def test_safe_mode_sends_nothing_until_the_plants_intervals_are_usable(
     estimator and no setpoints; it ends once every plant's half-widths are below the
     threshold (here checked with the scenario's seed, whose Kp intervals are that narrow)."""
     # noise-free twin data narrow the intervals within seconds: a tiny threshold keeps it safe
-    empty = Runner(prep, site, safe_start=True, safe_half_width=1e-12)
+    empty = Runner(setup_with_twin_seed(prep, site), site, safe_start=True, safe_half_width=1e-12)
     empty._start_safe()
     assert not np.any(empty.loop.estimator.coef)
     second = _ingest(empty, recording, 40)
@@ -181,7 +182,7 @@ def test_safe_mode_sends_nothing_until_the_plants_intervals_are_usable(
     assert np.array_equal(safe.p_kw, empty._no_setpoint_p) and not np.any(safe.q_kvar)
     assert empty.counters["safe_cycles"] == 1
 
-    seeded = Runner(prep, site, safe_start=True)
+    seeded = Runner(setup_with_twin_seed(prep, site), site, safe_start=True)
     seeded._safe = True  # as if in safe mode, but with the scenario's (narrow) seed
     second = _ingest(seeded, recording, 40)
     rec = dataclasses.replace(seeded._guarded_cycle(second), fallback=False, reason="")

@@ -18,6 +18,7 @@ from voltsense.live.emulator import Emulator
 from voltsense.live.log import RunLog
 from voltsense.live.runner import Runner
 
+from .conftest import setup_with_twin_seed
 from .test_live_inprocess import WINDOW, make_site, prepared
 
 PERIOD_S = 8
@@ -25,7 +26,7 @@ PERIOD_S = 8
 
 async def _run(prep: Any, site: Any, seconds: float) -> dict[str, Any]:
     emulator = Emulator(prep, site, start_s=43200 + 60)
-    runner = Runner(prep, site, stale_after_s=3.0)
+    runner = Runner(setup_with_twin_seed(prep, site), site, stale_after_s=3.0)
     flow = prep.network.power_flow
     stepped: list[int] = []
 

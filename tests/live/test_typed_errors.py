@@ -8,12 +8,17 @@ import math
 
 import pytest
 
-from voltsense.actuation.base import ActuationError, Setpoint, setpoints_from_arrays
+from voltsense.actuation.base import (
+    ActuationError,
+    RoutingActuator,
+    Setpoint,
+    setpoints_from_arrays,
+)
 from voltsense.actuation.messages import SetpointMessage
 from voltsense.actuation.sunspec import InverterRating, SunSpecServer
 from voltsense.actuation.sunspec_map import CONTROLS, UnknownPointError
 from voltsense.actuation.udp import SetpointReceiver, UdpSetpointSender
-from voltsense.errors import InputDataError, VoltsenseError
+from voltsense.errors import ConfigError, InputDataError, VoltsenseError
 
 KEY = b"0123456789abcdef0123456789abcdef"
 
@@ -45,3 +50,8 @@ def test_endpoints_used_before_start_raise_actuation_errors() -> None:
     with pytest.raises(ActuationError, match="before start"):
         asyncio.run(send())
     assert issubclass(ActuationError, RuntimeError) and issubclass(ActuationError, VoltsenseError)
+
+
+def test_a_route_that_is_no_actuator_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match=r"route of plant 'PV1'.*allowed: an Actuator"):
+        RoutingActuator({"PV1": object()})  # type: ignore[dict-item]

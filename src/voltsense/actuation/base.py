@@ -229,7 +229,10 @@ class RoutingActuator:
     def __init__(self, routes: Mapping[str, Actuator]) -> None:
         for plant, actuator in routes.items():
             if not isinstance(actuator, Actuator):
-                raise TypeError(f"route for plant {plant!r} is not an Actuator: {actuator!r}")
+                raise ConfigError(
+                    f"RoutingActuator: the route of plant {plant!r} is {actuator!r}; allowed: "
+                    "an Actuator (send, drain, counters)"
+                )
         self._routes = dict(routes)
         self._unknown = 0
         self._send_errors = 0

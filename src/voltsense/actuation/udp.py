@@ -144,9 +144,9 @@ class SequenceCounter:
                 text = f"<{exc.strerror}>"
             try:
                 stored = int(text)
-                if stored < 0:
-                    raise ValueError(text)
             except ValueError:
+                stored = -1
+            if stored < 0:
                 _log.warning(
                     "sequence state %s is unreadable (%r); continuing with time-based "
                     "sequence numbers",

@@ -20,11 +20,14 @@ The twin runs on the wall clock: each UTC second shows one second of the scenari
 from --start on (the day repeats after the scenario's window). Every [[pmu]] of the site
 file becomes a C37.118.2 PMU server (voltage phasor of its bus, current phasors of its
 injections, with the scenario's transducer errors; the first PMU also carries GHI,
-TEMP_AIR and the twin's second of day TWIN_S as analog channels); every [[inverter]]
+TEMP_AIR and the twin's second of day TWIN_S as analog channels, which 'run' and 'record'
+never read); every [[inverter]]
 becomes an authenticated UDP or SunSpec Modbus endpoint whose accepted setpoints the twin
 applies from the next second.
 
-Prints "voltsense emulate: ready ..." on stderr once every endpoint listens. SIGUSR1
+Prints "voltsense emulate: ready ..." on stderr once every endpoint listens (with the UTC
+second the twin's clock is anchored at: a test that shows 'run' the twin's sun at --speed
+maps its clock from it, docs/live.md). SIGUSR1
 prints the counters as one JSON line on stdout and carries on; SIGTERM or SIGINT (Ctrl-C)
 stops cleanly and prints them a last time (frames_sent, setpoints_accepted,
 setpoints_rejected, ...).
@@ -114,7 +117,8 @@ async def _serve(prep: Any, site: Any, start_s: int, speed: float, duration: flo
         print(
             f"voltsense emulate: ready: {len(site.pmus)} PMUs, {len(site.inverters)} "
             f"inverters; twin at {start_s // 3600:02d}:{start_s // 60 % 60:02d}:"
-            f"{start_s % 60:02d} of {prep.inputs.day.date}, speed {speed:g}",
+            f"{start_s % 60:02d} of {prep.inputs.day.date}, speed {speed:g}, anchor "
+            f"{emulator.twin_clock.anchor_soc} (UTC s)",
             file=sys.stderr,
             flush=True,
         )

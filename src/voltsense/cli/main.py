@@ -53,8 +53,14 @@ Run 'voltsense COMMAND --help' for the options of a command.
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the argument parser with every subcommand registered."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Return the argument parser with every subcommand registered (or only ``only``).
+
+    A subcommand module is imported to register it, and some import the simulation
+    (pandapower) at the top: ``main`` registers only the command it runs, so that ``run``
+    and ``record`` never import :mod:`voltsense.simulation`, :mod:`voltsense.grid` or
+    pandapower (docs/live.md, "The import boundary").
+    """
     parser = argparse.ArgumentParser(
         prog="voltsense",
         description=DESCRIPTION,
@@ -64,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"voltsense {__version__}")
     subparsers = parser.add_subparsers(title="commands", dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
+        if only is not None and name != only:
+            continue
         module = importlib.import_module(f"voltsense.cli.{name}")
         module.register(subparsers)
     return parser
@@ -71,8 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit code (0 success, 1 error, 2 usage)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    command = next((w for w in words if not w.startswith("-")), None)
+    parser = build_parser(only=command if command in SUBCOMMANDS else None)
+    args = parser.parse_args(words)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -24,9 +24,13 @@ Prints "voltsense run: ready ..." on stderr once connecting, and at the end (aft
 --duration, or on SIGTERM/SIGINT) one JSON line of counters on stdout: frames_received,
 frames_rejected, cycles, fallbacks, setpoints_sent, and more.
 
-With --seed FILE the estimator is seeded from a recording (voltsense record) by the
-estimator code of 'voltsense estimate'; a recording whose buses differ from the site's is
-refused, naming the missing columns.
+No grid model and no twin: everything comes from the site file (PMU channels and base
+voltages, inverters with their ratings and PV arrays, [control] limits, period and window,
+[location] for the PV model's sun; docs/live.md). The estimator starts from --seed FILE (a
+recording of 'voltsense record', seeded by the estimator code of 'voltsense estimate'; a
+recording whose buses differ from the site's is refused, naming the missing columns),
+else from the log's checkpoint, else in safe mode: an empty estimator that learns online,
+and no setpoint until every plant's Kp intervals are usable.
 
 examples:
   voltsense run --site examples/site-loopback.toml --duration 300
@@ -59,7 +63,11 @@ def register(subparsers: Any) -> None:
         metavar="SECONDS",
         help="stop after this many seconds (default: run until SIGTERM/SIGINT)",
     )
-    add_overrides(parser, help="override a scenario key, after the site file's [set] (repeatable)")
+    add_overrides(
+        parser,
+        help="override a control.* or estimation.* key of the site file, after its [set] "
+        "(repeatable)",
+    )
     parser.add_argument(
         "--controller",
         default="robust",
@@ -87,14 +95,14 @@ def register(subparsers: Any) -> None:
         default=None,
         metavar="FILE",
         help="seed the estimator from a recording ('voltsense record', the 'estimate' input "
-        "format) instead of the scenario's previous day; on resume the rest of the "
-        "checkpoint is kept",
+        "format); on resume the rest of the checkpoint is kept",
     )
     parser.add_argument(
         "--safe-start",
         action="store_true",
-        help="with neither --seed nor a checkpoint, start with an empty estimator and send "
-        "no setpoint until the plants' intervals are usable, instead of the scenario's seed",
+        help="accepted for old scripts: with neither --seed nor a checkpoint, run always "
+        "starts in safe mode (an empty estimator, no setpoint until the plants' intervals "
+        "are usable)",
     )
     parser.add_argument(
         "--reset-estimator",
@@ -112,26 +120,32 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run live until --duration or a signal; exit code 0 after a clean stop."""
+def run(args: argparse.Namespace, *, sun_clock: Any = None) -> int:
+    """Run live until --duration or a signal; exit code 0 after a clean stop.
+
+    ``sun_clock`` (loop second -> UTC seconds of the sun, for the PV model) is a hook for a
+    test against ``voltsense emulate --speed``; the command line always uses the wall
+    clock's sun.
+    """
     from voltsense.cli.emulate import configure_logging
     from voltsense.live.runner import Runner
+    from voltsense.live.setup import live_setup
     from voltsense.live.site import load_site
-    from voltsense.simulation.engine import prepare
 
     configure_logging(args.verbose)
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"--duration={args.duration}; allowed: a number of seconds > 0")
     site = load_site(args.site)
-    prep = prepare(site.scenario, overrides=[*site.override_items, *args.overrides])
+    setup = live_setup(site, overrides=args.overrides)
     runner = Runner(
-        prep,
+        setup,
         site,
         controller=args.controller,
         stale_after_s=args.stale_after,
         reset_estimator=args.reset_estimator,
         seed_file=args.seed,
         safe_start=args.safe_start,
+        sun_clock=sun_clock,
     )
     if not args.quiet:
         runner.on_cycle = cycle_line

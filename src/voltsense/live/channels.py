@@ -13,16 +13,19 @@ and ``voltsense run`` (which expects it and checks every CFG-2 against it):
   ``V_<bus>`` and ``I_<bus>``: a PMU with a second measurement point;
 * the first ``[[pmu]]`` of the site file also carries the meteo box as analog channels
   ``GHI`` [W/m²] and ``TEMP_AIR`` [°C], and, from the emulator only, ``TWIN_S``: the second
-  of the scenario day the twin is at (see ``docs/live.md``, "Running live").
+  of the scenario day the twin is at, which ``run`` and ``record`` never read (see
+  ``docs/live.md``, "Running live").
+
+``run`` and ``record`` take the channels from the site file alone
+(:func:`site_layouts`); the emulator derives them from the grid model
+(:func:`voltsense.live.emulator.stream_layouts`) and both must agree. Nothing here imports
+the grid package.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,29 +33,27 @@ from voltsense.errors import ConfigError
 from voltsense.live.c37118 import ConfigFrame
 from voltsense.live.site import SiteConfig
 
-if TYPE_CHECKING:  # model-less commands (record) must not import the grid package
-    from voltsense.grid.network import Network
-
 __all__ = [
     "ANALOG_GHI",
     "ANALOG_TEMP_AIR",
     "ANALOG_TWIN_S",
+    "SITE_ANALOGS",
     "WEATHER_ANALOGS",
     "StreamLayout",
     "check_stream_config",
     "current_channel",
     "injection_power_kva",
-    "phase_voltage_base_v",
     "site_layouts",
-    "stream_layouts",
     "voltage_channel",
 ]
 
 ANALOG_GHI = "GHI"
 ANALOG_TEMP_AIR = "TEMP_AIR"
 ANALOG_TWIN_S = "TWIN_S"
-#: Analog channels of the weather-carrying (first) PMU, in stream order.
+#: Analog channels of the weather-carrying (first) PMU the emulator streams, in order.
 WEATHER_ANALOGS: tuple[str, ...] = (ANALOG_GHI, ANALOG_TEMP_AIR, ANALOG_TWIN_S)
+#: The analog channels ``run`` and ``record`` read: the site's weather (never ``TWIN_S``).
+SITE_ANALOGS: tuple[str, ...] = (ANALOG_GHI, ANALOG_TEMP_AIR)
 
 _MAX_NAME = 16  # CHNAM is 16 bytes
 
@@ -65,11 +66,6 @@ def voltage_channel(bus: str) -> str:
 def current_channel(bus: str) -> str:
     """Name of the current phasor of the injection at ``bus``: ``I_<bus>``."""
     return f"I_{bus}"
-
-
-def phase_voltage_base_v(network: Network, bus: str) -> float:
-    """Phase-to-neutral base voltage of ``bus`` [V]: ``vn_kv · 1000 / sqrt(3)``."""
-    return float(network.vn_kv[network.index(bus)]) * 1000.0 / math.sqrt(3.0)
 
 
 @dataclass(frozen=True)
@@ -108,79 +104,6 @@ class StreamLayout:
     def current_channels(self) -> tuple[str, ...]:
         """``I_<bus>`` per current bus."""
         return tuple(current_channel(b) for b in self.current_buses)
-
-
-def _hops(network: Network, source: str) -> dict[str, int]:
-    """Lines between ``source`` and every bus (breadth-first on the admittance matrix)."""
-    y = network.ybus.tocsr()
-    names = network.bus_names
-    start = network.index(source)
-    dist = {int(start): 0}
-    queue = deque([int(start)])
-    while queue:
-        k = queue.popleft()
-        for j in y.indices[y.indptr[k] : y.indptr[k + 1]]:
-            j = int(j)
-            if j not in dist and j != k and y[k, j] != 0:
-                dist[j] = dist[k] + 1
-                queue.append(j)
-    return {names[k]: d for k, d in dist.items()}
-
-
-def stream_layouts(
-    site: SiteConfig, *, network: Network, injection_buses: Sequence[str]
-) -> tuple[StreamLayout, ...]:
-    """The channels of every ``[[pmu]]`` of ``site`` (see the module docstring).
-
-    Parameters
-    ----------
-    site : SiteConfig
-        The validated site.
-    network : Network
-        The scenario's network (for the distances to injection buses without a PMU).
-    injection_buses : sequence of str
-        The scenario's power-measured buses.
-
-    Raises
-    ------
-    ConfigError
-        A channel name longer than 16 characters, or an injection bus that no PMU can reach.
-    """
-    pmu_bus = [m.bus for m in site.pmus]
-    extra: dict[int, list[str]] = {k: [] for k in range(len(site.pmus))}
-    problems: list[str] = []
-    for bus in injection_buses:
-        if bus in pmu_bus:
-            continue
-        hops = _hops(network, bus)
-        reach = [(hops[b], k) for k, b in enumerate(pmu_bus) if b in hops]
-        if not reach:
-            problems.append(f"injection bus {bus!r}: no [[pmu]] is connected to it")
-            continue
-        extra[min(reach)[1]].append(bus)
-    out = []
-    inj = set(injection_buses)
-    for k, m in enumerate(site.pmus):
-        v_buses = (m.bus, *extra[k])
-        i_buses = ((m.bus,) if m.bus in inj else ()) + tuple(extra[k])
-        layout = StreamLayout(
-            name=m.name,
-            bus=m.bus,
-            idcode=m.idcode,
-            voltage_buses=v_buses,
-            current_buses=i_buses,
-            analogs=WEATHER_ANALOGS if k == 0 else (),
-        )
-        for ch in (*layout.voltage_channels, *layout.current_channels):
-            if len(ch) > _MAX_NAME:
-                problems.append(
-                    f"pmu[{k}] ({m.name}): channel name {ch!r} is longer than "
-                    f"{_MAX_NAME} characters (bus names up to {_MAX_NAME - 2} characters)"
-                )
-        out.append(layout)
-    if problems:
-        raise ConfigError(problems, source=site.source)
-    return tuple(out)
 
 
 def site_layouts(site: SiteConfig) -> tuple[tuple[StreamLayout, ...], dict[str, float]]:
@@ -230,7 +153,7 @@ def site_layouts(site: SiteConfig) -> tuple[tuple[StreamLayout, ...], dict[str, 
             idcode=m.idcode,
             voltage_buses=m.voltage_buses,
             current_buses=m.current_buses,
-            analogs=WEATHER_ANALOGS if k == 0 else (),
+            analogs=SITE_ANALOGS if k == 0 else (),
         )
         for ch in (*layout.voltage_channels, *layout.current_channels):
             if len(ch) > _MAX_NAME:

@@ -35,8 +35,8 @@ import dataclasses
 import logging
 import math
 import time
-from collections import Counter
-from collections.abc import Callable
+from collections import Counter, deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
@@ -57,14 +57,14 @@ from voltsense.actuation.sunspec_curves import WrittenCurves
 from voltsense.actuation.udp import SetpointReceiver
 from voltsense.control.safety_net import settle
 from voltsense.errors import ConfigError, VoltsenseError
+from voltsense.grid.network import Network
 from voltsense.live.c37118 import AnalogChannel, ConfigFrame, PhasorSample
 from voltsense.live.channels import (
     ANALOG_GHI,
     ANALOG_TEMP_AIR,
     ANALOG_TWIN_S,
+    WEATHER_ANALOGS,
     StreamLayout,
-    phase_voltage_base_v,
-    stream_layouts,
 )
 from voltsense.live.clock import TwinClock
 from voltsense.live.pmu_server import PmuServer, pmu_config
@@ -73,7 +73,7 @@ from voltsense.measurement.sensors import SensorModel
 from voltsense.scenario.day import with_pv
 from voltsense.simulation.engine import Prepared
 
-__all__ = ["Emulator", "TwinState"]
+__all__ = ["Emulator", "TwinState", "phase_voltage_base_v", "stream_layouts"]
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +81,88 @@ FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 
 _NS = 1_000_000_000
+
+
+MAX_CHANNEL_NAME = 16  # CHNAM is 16 bytes
+
+
+def phase_voltage_base_v(network: Network, bus: str) -> float:
+    """Phase-to-neutral base voltage of ``bus`` [V]: ``vn_kv · 1000 / sqrt(3)``."""
+    return float(network.vn_kv[network.index(bus)]) * 1000.0 / math.sqrt(3.0)
+
+
+def _hops(network: Network, source: str) -> dict[str, int]:
+    """Lines between ``source`` and every bus (breadth-first on the admittance matrix)."""
+    y = network.ybus.tocsr()
+    names = network.bus_names
+    start = network.index(source)
+    dist = {int(start): 0}
+    queue = deque([int(start)])
+    while queue:
+        k = queue.popleft()
+        for j in y.indices[y.indptr[k] : y.indptr[k + 1]]:
+            j = int(j)
+            if j not in dist and j != k and y[k, j] != 0:
+                dist[j] = dist[k] + 1
+                queue.append(j)
+    return {names[k]: d for k, d in dist.items()}
+
+
+def stream_layouts(
+    site: SiteConfig, *, network: Network, injection_buses: Sequence[str]
+) -> tuple[StreamLayout, ...]:
+    """The channels of every ``[[pmu]]`` of ``site`` (see the module docstring).
+
+    Parameters
+    ----------
+    site : SiteConfig
+        The validated site.
+    network : Network
+        The scenario's network (for the distances to injection buses without a PMU).
+    injection_buses : sequence of str
+        The scenario's power-measured buses.
+
+    Raises
+    ------
+    ConfigError
+        A channel name longer than 16 characters, or an injection bus that no PMU can reach.
+    """
+    pmu_bus = [m.bus for m in site.pmus]
+    extra: dict[int, list[str]] = {k: [] for k in range(len(site.pmus))}
+    problems: list[str] = []
+    for bus in injection_buses:
+        if bus in pmu_bus:
+            continue
+        hops = _hops(network, bus)
+        reach = [(hops[b], k) for k, b in enumerate(pmu_bus) if b in hops]
+        if not reach:
+            problems.append(f"injection bus {bus!r}: no [[pmu]] is connected to it")
+            continue
+        extra[min(reach)[1]].append(bus)
+    out = []
+    inj = set(injection_buses)
+    for k, m in enumerate(site.pmus):
+        v_buses = (m.bus, *extra[k])
+        i_buses = ((m.bus,) if m.bus in inj else ()) + tuple(extra[k])
+        layout = StreamLayout(
+            name=m.name,
+            bus=m.bus,
+            idcode=m.idcode,
+            voltage_buses=v_buses,
+            current_buses=i_buses,
+            analogs=WEATHER_ANALOGS if k == 0 else (),
+        )
+        for ch in (*layout.voltage_channels, *layout.current_channels):
+            if len(ch) > MAX_CHANNEL_NAME:
+                problems.append(
+                    f"pmu[{k}] ({m.name}): channel name {ch!r} is longer than "
+                    f"{MAX_CHANNEL_NAME} characters (bus names up to "
+                    f"{MAX_CHANNEL_NAME - 2} characters)"
+                )
+        out.append(layout)
+    if problems:
+        raise ConfigError(problems, source=site.source)
+    return tuple(out)
 
 
 def time_base_for(rate: int) -> int:
@@ -231,6 +313,18 @@ class Emulator:
         self._ticker: asyncio.Task[None] | None = None
         self._n: Counter[str] = Counter()
         self._started_ns = clock()
+
+    def sun_time(self, soc: int) -> float:
+        """UTC seconds of the twin's sun at UTC second ``soc``: the scenario day's date at
+        the second of day the twin shows (:class:`~voltsense.live.clock.TwinClock`).
+
+        ``run`` has no twin: a test that drives it against the emulator passes this as the
+        runner's ``sun_clock``, so that its PV model sees the twin's sun (at any
+        ``speed``), never the ``TWIN_S`` channel.
+        """
+        date = self.prep.inputs.day.date
+        midnight = pd.Timestamp(date.isoformat(), tz="UTC").value // _NS
+        return float(midnight + self.twin_clock.second_of_day(soc))
 
     # -- the twin ------------------------------------------------------------------------
 

@@ -1,7 +1,8 @@
 """The live controller: PMU streams in, the shared control loop, setpoints out, all logged.
 
 :class:`Runner` wires the live pieces around the *same* :class:`~voltsense.loop.ControlLoop`
-that ``simulate`` uses (built by :func:`voltsense.simulation.engine.build_loop`):
+that ``simulate`` uses (built by :func:`voltsense.loop.build_loop` from the site file's
+:class:`~voltsense.live.setup.LiveSetup`: no grid model, no twin):
 
 * one :class:`~voltsense.live.pdc_client.PdcClient` per ``[[pmu]]`` of the site (reconnect
   with backoff, stale detection); every data frame goes to an
@@ -9,8 +10,9 @@ that ``simulate`` uses (built by :func:`voltsense.simulation.engine.build_loop`)
   by their time stamps;
 * each row becomes the loop's measurement: ``|V|`` [pu] at the PMU buses from the voltage
   phasors, ``P + jQ = 3 V conj(I)`` [kW, kvar] at the injection buses from the voltage and
-  current phasors (channel convention of :mod:`voltsense.live.channels`), the weather from
-  the ``GHI``/``TEMP_AIR`` analog channels (else the scenario's series at the mapped second);
+  current phasors (the site file's channels, :func:`~voltsense.live.channels.site_layouts`),
+  the weather from the ``GHI``/``TEMP_AIR`` analog channels (NaN when none arrives: the
+  MPP forecast then takes the clear sky, :mod:`voltsense.forecast.site`);
 * the loop cycles at every UTC multiple of ``control.period_s``, as soon as the row of the
   second before is complete (or, if data are missing, once its waiting time has passed);
   the setpoints go out at once through a :class:`~voltsense.actuation.base.RoutingActuator`
@@ -19,6 +21,10 @@ that ``simulate`` uses (built by :func:`voltsense.simulation.engine.build_loop`)
   every second), estimates, setpoints and their delivery status, cycles, events, and the
   loop's state as a checkpoint after every cycle. A restart on the same log resumes from
   that checkpoint (:meth:`~voltsense.loop.ControlLoop.restore`) and appends.
+
+The estimator starts from ``--seed`` (a recording), else from the log's checkpoint, else in
+safe mode (empty, learning online, no setpoint until its intervals are usable). Nothing
+here imports :mod:`voltsense.simulation`, :mod:`voltsense.grid` or pandapower.
 """
 
 from __future__ import annotations
@@ -56,17 +62,15 @@ from voltsense.errors import ConfigError, VoltsenseError
 from voltsense.estimation import RecursiveLeastSquares
 from voltsense.estimation.identifiability import collinear_injections
 from voltsense.estimation.prewhiten import Prewhitener
+from voltsense.forecast.site import FALLBACK_TEMP_AIR_C
 from voltsense.live.aligner import Aligner, MeasurementRow, PmuLayout
 from voltsense.live.c37118 import ConfigFrame, DataFrame
 from voltsense.live.channels import (
     ANALOG_GHI,
     ANALOG_TEMP_AIR,
-    ANALOG_TWIN_S,
     StreamLayout,
     check_stream_config,
     current_channel,
-    phase_voltage_base_v,
-    stream_layouts,
     voltage_channel,
 )
 from voltsense.live.log import RunLog, Severity
@@ -78,10 +82,16 @@ from voltsense.live.plausibility import (
     estimator_state_problem,
 )
 from voltsense.live.seed import SeedState, seed_from_recording
-from voltsense.live.site import SiteConfig, check_site_against
-from voltsense.loop import ControlLoop, CycleRecord, TriggerReason
-from voltsense.simulation.engine import CENTRAL_CONTROLLERS, Prepared, build_loop
-from voltsense.simulation.twin_sensors import mpp_forecaster
+from voltsense.live.setup import LiveSetup, empty_estimator_state, site_forecaster
+from voltsense.live.site import SiteConfig
+from voltsense.loop import (
+    CENTRAL_CONTROLLERS,
+    ControlLoop,
+    CycleRecord,
+    MppForecaster,
+    TriggerReason,
+    build_loop,
+)
 
 __all__ = ["LIVE_CONTROLLERS", "Runner"]
 
@@ -106,10 +116,10 @@ class Runner:
 
     Parameters
     ----------
-    prep : Prepared
-        The prepared scenario (network, plants, seed of the estimator, layout).
-    site : SiteConfig
-        The PMUs, inverters, log and keys.
+    setup : LiveSetup
+        The loop's setup from the site file (:func:`voltsense.live.setup.live_setup`).
+    site : SiteConfig, optional
+        The PMUs, inverters, log and keys (default: the setup's).
     controller : {"robust", "nonrobust", "none"}
         Which controller the loop runs.
     stale_after_s : float
@@ -126,21 +136,29 @@ class Runner:
         On resume, take everything from the log's checkpoint except the estimator, which
         starts again from its seed (the way out of an implausible checkpoint).
     safe_start : bool
-        With neither ``seed_file`` nor a checkpoint, start in safe mode instead of from
-        the scenario's seed: an empty estimator that learns online and no setpoints until
-        every plant's Kp half-widths are below ``safe_half_width`` [pu/kW].
+        With neither ``seed_file`` nor a checkpoint, start in safe mode even if the setup
+        carries a seed (``setup.seeded_from``): an empty estimator that learns online and
+        no setpoints until every plant's Kp half-widths are below ``safe_half_width``
+        [pu/kW]. A setup without a seed always starts so.
     safe_half_width : float
         See ``safe_start``.
     seed_file : path-like, optional
         A recording (``voltsense record``, the ``estimate`` input format) to seed the
         estimator from, through the same code as ``voltsense estimate``; it replaces the
-        scenario's seed, also on resume (the rest of a checkpoint is kept).
+        setup's seed, also on resume (the rest of a checkpoint is kept).
+    forecaster : MppForecaster, optional
+        The loop's MPP forecaster (default: the site's PV model,
+        :func:`voltsense.live.setup.site_forecaster`).
+    sun_clock : callable, optional
+        Loop second -> UTC seconds whose sun the default forecaster uses (default: the
+        loop second itself). A test against ``voltsense emulate --speed`` passes the twin's
+        time here; ``run`` itself never reads the emulator's ``TWIN_S`` channel.
     """
 
     def __init__(
         self,
-        prep: Prepared,
-        site: SiteConfig,
+        setup: LiveSetup,
+        site: SiteConfig | None = None,
         *,
         controller: LiveController = "robust",
         stale_after_s: float = 10.0,
@@ -152,6 +170,8 @@ class Runner:
         seed_file: str | os.PathLike[str] | None = None,
         safe_start: bool = False,
         safe_half_width: float = 5e-4,
+        forecaster: MppForecaster | None = None,
+        sun_clock: Callable[[int], float] | None = None,
     ) -> None:
         check_choice("run", "controller", controller, LIVE_CONTROLLERS)
         problems = []
@@ -165,56 +185,49 @@ class Runner:
                 problems.append(f"{name}={value!r}; allowed: a number > 0 [s]")
         if problems:
             raise ConfigError(problems, source="run")
-        self.prep = prep
+        site = setup.site if site is None else site
+        self.setup = setup
         self.site = site
         self.controller = controller
         self.clock = clock
         self.wait_s = float(wait_s)
         self.pmu_stale_after_s = float(pmu_stale_after_s)
         self.backoff_max_s = float(max(backoff_max_s, 0.5))
-        network = prep.network
-        check_site_against(
-            site,
-            bus_names=network.bus_names,
-            controllable_plants=[p.name for p in prep.plants],
-            pmu_buses=prep.pmu_buses,
-        )
-        self.layouts: tuple[StreamLayout, ...] = stream_layouts(
-            site, network=network, injection_buses=prep.injection_buses
-        )
-        sc = prep.scenario
-        self.period_s = int(sc.control.period_s)
-        self._window_start_s = int(sc.time.start_s)
-        self._n_steps = int(prep.inputs.day.n_steps)
-        self._forecast = mpp_forecaster(prep.inputs, period_s=self.period_s)
+        ls = setup.loop
+        self.layouts: tuple[StreamLayout, ...] = setup.layouts
+        self.period_s = int(ls.period_s)
+        self._forecast_fallbacks: Counter[str] = Counter()
+        if forecaster is None:
+            self.forecaster: MppForecaster = site_forecaster(
+                setup, sun_clock=sun_clock, on_fallback=self._on_forecast_fallback
+            )
+        else:
+            self.forecaster = forecaster
         self.loop: ControlLoop = build_loop(
-            prep, controller, forecaster=self._forecaster, stale_after_s=float(stale_after_s)
+            ls, controller, forecaster=self.forecaster, stale_after_s=float(stale_after_s)
         )
         self.aligner = Aligner(
             [
                 PmuLayout(lay.idcode, lay.name, lay.voltage_channels, lay.current_channels)
                 for lay in self.layouts
             ],
-            reduction="decimate" if sc.measurement.reporting == "decimate" else "average",
+            reduction=site.reporting,
             wait_s=wait_s,
             clock=clock,
         )
+        self._bases = dict(setup.bases_v)
         self._columns()
         self.reset_estimator = bool(reset_estimator)
         self.limits = site.limits
-        self._bases = {b: phase_voltage_base_v(network, b) for b in network.bus_names}
         self._screens: dict[int, ReportScreen] = {}
         self._gate = StepGate(
-            len(prep.pmu_buses),
+            len(ls.pmu_buses),
             max_step_pu=site.limits.max_step_pu,
             reanchor_s=site.limits.step_reanchor_s,
         )
         # PMU bus -> column of its P, Q (if it is an injection bus): held out with its |V|
         self._vm_inj = np.array(
-            [
-                prep.injection_buses.index(b) if b in prep.injection_buses else -1
-                for b in prep.pmu_buses
-            ],
+            [ls.injection_buses.index(b) if b in ls.injection_buses else -1 for b in ls.pmu_buses],
             dtype=np.int64,
         )
         self.seed: SeedState | None = None
@@ -222,10 +235,10 @@ class Runner:
             self.seed = seed_from_recording(
                 seed_file,
                 layout=self.loop.layout,
-                pmu_buses=tuple(prep.pmu_buses),
-                injection_buses=tuple(prep.injection_buses),
-                estimation=sc.estimation,
-                window_s=int(sc.control.window_s),
+                pmu_buses=tuple(ls.pmu_buses),
+                injection_buses=tuple(ls.injection_buses),
+                estimation=setup.estimation,
+                window_s=int(setup.control.window_s),
             )
             self._use_seed(self.seed)
         self._seed_estimator = self.loop.estimator.state()
@@ -234,7 +247,7 @@ class Runner:
         self._safe = False
         self._safe_cycles = 0
         layout = self.loop.layout
-        self._plant_p_cols = [list(layout.p_buses).index(p.bus) for p in prep.plants]
+        self._plant_p_cols = [list(layout.p_buses).index(p.bus) for p in ls.plants]
         self._no_setpoint_p = self.loop.setpoint_p_kw.copy()  # the loop's "no cap"
         #: ``on_cycle(runner, record)`` after every cycle (``run`` prints a line from it).
         self.on_cycle: Callable[[Runner, CycleRecord], None] | None = None
@@ -243,7 +256,7 @@ class Runner:
         self._estimates_rejected = 0
         self._checkpoints_refused = 0
         self._last_half_widths: FloatArray | None = None
-        self._plant_names = [p.name for p in prep.plants]
+        self._plant_names = [p.name for p in ls.plants]
         self._log: RunLog | None = None
         self._clients: list[PdcClient] = []
         self._udp: UdpSetpointSender | None = None
@@ -253,7 +266,6 @@ class Runner:
         # per PMU: the last CFG-2 checked and the reason its frames are refused (or None)
         self._checked_configs: dict[int, tuple[ConfigFrame, str | None]] = {}
         self._frame_rejects: Counter[str] = Counter()
-        self._last_twin: tuple[int, int] | None = None  # (soc, position)
         self._next_cycle: int | None = None
         self._last_row_soc: int | None = None
         self._sent_at: dict[int, pd.Timestamp] = {}
@@ -264,11 +276,21 @@ class Runner:
         self._cycles_at_start = 0
         self._fallbacks_at_start = 0
         self._resumed_from: pd.Timestamp | None = None
-        self._window_warned = False
         self._log_errors = 0
         self._log_failing = 0  # commits failed since the last good one
         self._warn = RateLimitedLog(log)
         self._started = 0.0
+
+    @property
+    def prep(self) -> Any:
+        """A read-only view for readers written against the scenario-based runner:
+        ``prep.scenario.control`` (the setup's ``[control]``) and ``prep.scenario.name``
+        (the site file); the live dashboard reads it."""
+        from types import SimpleNamespace
+
+        return SimpleNamespace(
+            scenario=SimpleNamespace(control=self.setup.control, name=self.setup.name)
+        )
 
     def _now(self) -> float:
         """The injected wall clock [s since the Unix epoch]."""
@@ -277,24 +299,24 @@ class Runner:
     # -- measurement mapping -----------------------------------------------------------
 
     def _columns(self) -> None:
-        prep, net = self.prep, self.prep.network
+        ls = self.setup.loop
         vcols = {c: k for k, c in enumerate(self.aligner.voltage_columns)}
         icols = {c: k for k, c in enumerate(self.aligner.current_columns)}
         own = {lay.bus: lay for lay in self.layouts}
         self._vm_col = np.array(
-            [vcols[f"{own[b].name}.{voltage_channel(b)}"] for b in prep.pmu_buses], dtype=np.int64
+            [vcols[f"{own[b].name}.{voltage_channel(b)}"] for b in ls.pmu_buses], dtype=np.int64
         )
-        self._vm_base = np.array([phase_voltage_base_v(net, b) for b in prep.pmu_buses])
+        self._vm_base = np.array([self._bases[b] for b in ls.pmu_buses])
         carrier = {b: lay for lay in self.layouts for b in lay.current_buses}
-        missing = [b for b in prep.injection_buses if b not in carrier]
-        if missing:  # stream_layouts assigns every injection bus; this guards the invariant
+        missing = [b for b in ls.injection_buses if b not in carrier]
+        if missing:  # live_setup takes the injection buses from the streams: an invariant
             raise ConfigError(f"no PMU stream carries the injection at {missing}", source="run")
         self._sv_col = np.array(
-            [vcols[f"{carrier[b].name}.{voltage_channel(b)}"] for b in prep.injection_buses],
+            [vcols[f"{carrier[b].name}.{voltage_channel(b)}"] for b in ls.injection_buses],
             dtype=np.int64,
         )
         self._si_col = np.array(
-            [icols[f"{carrier[b].name}.{current_channel(b)}"] for b in prep.injection_buses],
+            [icols[f"{carrier[b].name}.{current_channel(b)}"] for b in ls.injection_buses],
             dtype=np.int64,
         )
 
@@ -306,32 +328,28 @@ class Runner:
         s_kva = 3.0 * v * np.conj(i) / 1000.0
         return vm_pu, np.ascontiguousarray(s_kva.real), np.ascontiguousarray(s_kva.imag)
 
-    def _wall_position(self, soc: int) -> int:
-        """Scenario position of UTC second ``soc`` by its time of day (no twin clock)."""
-        pos = soc % 86400 - self._window_start_s
-        if not 0 <= pos < self._n_steps and not self._window_warned:
-            self._window_warned = True
+    def _on_forecast_fallback(self, second: int, what: str) -> None:
+        """The MPP forecast had no ``what`` (``ghi``, ``temp_air``) for the cycle at
+        ``second``: counted; an event the first time and every 100th."""
+        self._forecast_fallbacks[what] += 1
+        n = self._forecast_fallbacks[what]
+        if n == 1 or n % 100 == 0:
             self._event(
-                soc,
+                self._now(),
                 "warning",
-                f"the time of day is outside the scenario window (position {pos}); the PV "
-                "forecast uses the nearest second of the window",
-                source="run",
+                f"cycle at {second}: no {what.upper()} from the site's weather channels; the "
+                + (
+                    "MPP forecast uses the clear sky of the site (clear-sky index 1)"
+                    if what == "ghi"
+                    else f"MPP forecast uses the air temperature {FALLBACK_TEMP_AIR_C:g} °C"
+                )
+                + f" ({n} forecasts so far)",
+                source="forecast",
+                data={"missing": what, "forecasts": n},
             )
-        return min(max(pos, 0), self._n_steps - 1)
 
-    def _forecaster(self, ghi: FloatArray, temp_air: FloatArray, second: int) -> FloatArray:
-        """The twin's MPP forecaster on the scenario position of loop second ``second``."""
-        if self._last_twin is not None:
-            soc, pos = self._last_twin
-            position = pos + (second - soc)
-        else:
-            position = self._wall_position(second)
-        position = min(max(position, 0), self._n_steps - 1)
-        return self._forecast(ghi, temp_air, position)
-
-    def _weather(self, soc: int) -> tuple[float, float, float | None]:
-        """``(ghi, temp_air, twin second of day or None)`` of UTC second ``soc``."""
+    def _weather(self, soc: int) -> tuple[float, float]:
+        """``(ghi, temp_air)`` of UTC second ``soc`` from the analog channels (NaN: none)."""
         reports = self._analogs.pop(soc, [])
         for old in [s for s in self._analogs if s < soc]:
             del self._analogs[old]
@@ -340,19 +358,7 @@ class Runner:
             values = [r[name] for r in reports if name in r and math.isfinite(r[name])]
             return float(np.mean(values)) if values else math.nan
 
-        ghi, temp, twin = mean(ANALOG_GHI), mean(ANALOG_TEMP_AIR), mean(ANALOG_TWIN_S)
-        if math.isfinite(twin):
-            pos = round(twin) - self._window_start_s
-            self._last_twin = (soc, pos)
-        elif self._last_twin is not None:
-            pos = self._last_twin[1] + (soc - self._last_twin[0])
-        else:
-            pos = self._wall_position(soc)
-        pos = min(max(pos, 0), self._n_steps - 1)
-        day = self.prep.inputs.day
-        if not reports or ANALOG_GHI not in reports[0]:
-            ghi, temp = float(day.ghi[pos]), float(day.temp_air[pos])
-        return ghi, temp, (round(twin) if math.isfinite(twin) else None)
+        return mean(ANALOG_GHI), mean(ANALOG_TEMP_AIR)
 
     # -- callbacks -----------------------------------------------------------------------
 
@@ -478,7 +484,7 @@ class Runner:
             inj = self._vm_inj[held]
             p_kw[inj[inj >= 0]] = math.nan
             q_kvar[inj[inj >= 0]] = math.nan
-            buses = [b for b, h in zip(self.prep.pmu_buses, held, strict=True) if h]
+            buses = [b for b, h in zip(self.setup.loop.pmu_buses, held, strict=True) if h]
             message = (
                 f"second {row.soc}: the voltage at {', '.join(buses)} jumped more than "
                 f"{self.limits.max_step_pu:g} pu relative to the slack; held out of the window"
@@ -487,19 +493,18 @@ class Runner:
                 self._event(self._now(), "warning", message, source="run", data={"buses": buses})
         finite = vm_pu[np.isfinite(vm_pu)]
         self.last_vm_max_pu = float(finite.max()) if finite.size else math.nan
-        ghi, temp_air, twin_s = self._weather(row.soc)
+        ghi, temp_air = self._weather(row.soc)
         self.loop.ingest(row.soc, vm_pu, p_kw, q_kvar, ghi, temp_air)
         self._rows += 1
         if np.isfinite(vm_pu).all() and np.isfinite(p_kw).all():
             self._rows_complete += 1
-        values = {f"vm_pu.{b}": float(v) for b, v in zip(self.prep.pmu_buses, vm_pu, strict=True)}
-        for b, p, q in zip(self.prep.injection_buses, p_kw, q_kvar, strict=True):
+        ls = self.setup.loop
+        values = {f"vm_pu.{b}": float(v) for b, v in zip(ls.pmu_buses, vm_pu, strict=True)}
+        for b, p, q in zip(ls.injection_buses, p_kw, q_kvar, strict=True):
             values[f"p_kw.{b}"] = float(p)
             values[f"q_kvar.{b}"] = float(q)
         values["ghi"] = ghi
         values["temp_air"] = temp_air
-        if twin_s is not None:
-            values["twin_s"] = float(twin_s)
         assert self._log is not None
         self._log.add_measurement_row(float(row.soc), values)
         self._last_row_soc = row.soc
@@ -609,15 +614,11 @@ class Runner:
         """Safe mode: no seed, no checkpoint, no twin. The estimator starts empty and
         learns online; no setpoint is sent (the inverters keep their own behaviour) until
         every plant's Kp intervals are narrower than ``safe_half_width``."""
-        old = self.loop.estimator
-        layout = self.loop.layout
-        est = self.prep.scenario.estimation
-        options: dict[str, Any] = {"method": old.method, "noise_window": old.noise_window}
-        if old.method == "sf":
-            options.update(tau_min=est.tau_min, tau_max=est.tau_max)
-        else:
-            options.update(forgetting=est.forgetting)
-        self.loop.estimator = RecursiveLeastSquares(layout.n_features, layout.n_outputs, **options)
+        self.loop.estimator = RecursiveLeastSquares.from_state(
+            empty_estimator_state(
+                self.loop.layout, self.setup.estimation, window_s=self.setup.loop.window_s
+            )
+        )
         self.loop.prewhitener = None
         self._seed_estimator = self.loop.estimator.state()
         self._safe = True
@@ -748,7 +749,6 @@ class Runner:
             "p_mpp_kw": rec.p_mpp_kw,
             "margin_upper_pu": rec.margin_upper_pu,
             "slack_pu": rec.slack_pu,
-            "twin_position": None if self._last_twin is None else self._last_twin[1],
         }
         lg.add_cycle(
             ts,
@@ -802,7 +802,7 @@ class Runner:
                 "features": layout.feature_names,
                 "outputs": layout.output_names,
                 "plants": self._plant_names,
-                "scenario": self.prep.scenario.name,
+                "scenario": self.setup.name,
                 "controller": self.controller,
             },
             timestamp=ts,
@@ -829,11 +829,12 @@ class Runner:
 
     def _resume(self, lg: RunLog) -> None:
         cp = lg.checkpoint(CHECKPOINT)
-        if cp is None and self.safe_start and self.seed is None:
+        unseeded = self.setup.seeded_from is None or self.safe_start
+        if cp is None and self.seed is None and unseeded:
             self._start_safe()
             return
         if cp is None:
-            where = "the scenario's previous day" if self.seed is None else self.seed.source
+            where = self.setup.seeded_from if self.seed is None else self.seed.source
             self._event(
                 self._now(), "info", f"new run: estimator seeded by LS on {where}", source="run"
             )
@@ -853,8 +854,7 @@ class Runner:
             raise ConfigError(
                 [
                     *problems,
-                    "resume on a log of the same site and scenario, or set another [log] "
-                    f"path than {lg.path}",
+                    f"resume on a log of the same site, or set another [log] path than {lg.path}",
                 ],
                 source=str(lg.path),
             )
@@ -951,7 +951,7 @@ class Runner:
             await self._udp.start(local)
             for inv in udp:
                 routes[inv.plant] = self._udp
-        plants = {p.name: p for p in self.prep.plants}
+        plants = {p.name: p for p in self.setup.loop.plants}
         for inv in site.inverters:
             if inv.protocol != "sunspec":
                 continue
@@ -989,17 +989,17 @@ class Runner:
         await self._write_safety_net()
 
     async def _write_safety_net(self, *, retry_s: float = 2.0, retry_max_s: float = 60.0) -> None:
-        """Write the local curves (``[safety_net]`` over the scenario's) to every SunSpec
+        """Write the local curves (``[safety_net]`` over ``[control.safety_net]``) to every SunSpec
         inverter; say which inverters get none. A failure is an event: control goes on, and
         the write is tried again after ``retry_s``, doubling up to ``retry_max_s`` [s], until
         it succeeds or the run stops (an inverter without the models is not retried)."""
-        sc = self.prep.scenario
-        settings = self.site.safety_net_settings(sc.control.safety_net)
+        control = self.setup.control
+        settings = self.site.safety_net_settings(control.safety_net)
         # as in simulate: the curves belong to the central controllers ("none" has none)
         wanted = settings.enabled and self.controller in CENTRAL_CONTROLLERS
         curves = (
             SafetyNetCurves.above(
-                sc.control.v_max_pu,
+                control.v_max_pu,
                 offset_pu=settings.offset_pu,
                 width_pu=settings.width_pu,
                 q_share=settings.q_share,
@@ -1008,7 +1008,7 @@ class Runner:
             if wanted
             else None
         )
-        plants = {p.name: p for p in self.prep.plants}
+        plants = {p.name: p for p in self.setup.loop.plants}
         for inv in self.site.inverters:
             if inv.protocol != "sunspec" and wanted:
                 self._event(
@@ -1095,7 +1095,7 @@ class Runner:
         voltsense.live.log.LogBusyError
             If another process writes the same log.
         ConfigError
-            If the log's checkpoint belongs to another scenario layout.
+            If the log's checkpoint belongs to another layout of buses and plants.
         """
         stop = stop if stop is not None else asyncio.Event()
         site = self.site
@@ -1112,9 +1112,12 @@ class Runner:
                 f"run started: controller {self.controller}, period {self.period_s} s, "
                 f"{len(site.pmus)} PMUs, {len(site.inverters)} inverters",
                 source="run",
-                data={"session": lg.session_id, "scenario": self.prep.scenario.name},
+                data={"session": lg.session_id, "site": self.setup.name},
             )
             self._commit()
+            warm = getattr(self.forecaster, "warm", None)
+            if warm is not None:  # the site's solar geometry before the first cycle
+                warm(int(self._now()))
             await self._start_actuation()
             for k, (entry, lay) in enumerate(zip(site.pmus, self.layouts, strict=True)):
                 client = PdcClient(
@@ -1234,6 +1237,8 @@ class Runner:
             "frame_to_wire_ms_p50": _percentile(self._latency_ms, 50),
             "frame_to_wire_ms_p99": _percentile(self._latency_ms, 99),
             "safe_cycles": self._safe_cycles,
+            "forecasts_without_ghi": self._forecast_fallbacks["ghi"],
+            "forecasts_without_temp_air": self._forecast_fallbacks["temp_air"],
             "safe_mode": self._safe,
             "estimates_rejected": self._estimates_rejected,
             "checkpoints_refused": self._checkpoints_refused,

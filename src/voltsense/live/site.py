@@ -2,10 +2,24 @@
 
 A site file is TOML (example: ``examples/site-loopback.toml``)::
 
-    scenario = "desl-2022-07-18"     # built-in scenario name, or a scenario file
-                                     # (relative to the site file)
-    [set]                            # scenario overrides, like --set KEY=VALUE
-    control.period_s = 30
+    scenario = "desl-2022-07-18"     # optional, for `emulate` only: built-in scenario
+                                     # name, or a scenario file (relative to the site file)
+    [set]                            # scenario overrides, like --set KEY=VALUE (`run`
+    control.period_s = 30            #   takes its control.* and estimation.* keys)
+
+    [control]                        # what `run` controls to: the scenario's [control]
+    v_min_pu = 0.96                  #   keys, ranges and defaults (v_min_pu, v_max_pu,
+    v_max_pu = 1.04                  #   period_s, window_s required)
+    period_s = 30
+    window_s = 300
+    [estimation]                     # optional: the scenario's [estimation] keys
+    [location]                       # where the PV plants are (their sun; `run` needs
+    latitude = 46.518                #   latitude and longitude [°], altitude [m])
+    longitude = 6.565
+    [forecast]
+    mpp_source = "pv_model"          # the only one: the plants' PV model
+    [measurement]
+    reporting = "average"            # or "decimate": one row per second from the reports
 
     [network]
     allow_non_loopback = false       # default: every host must be a loopback address
@@ -52,10 +66,11 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     port = 27001
     idcode = 1
     rate = 10                        # frames per second, optional, default 10
-    # model-less sites (``voltsense record``, issue 10) say what each stream carries:
-    # base_kv = 0.4                  # line-to-line base voltage of its buses [kV]
-    # voltage_buses = ["B07", "B14"] # its voltage phasors V_<bus>, its own bus first
-    # current_buses = ["B14"]        # its current phasors I_<bus> (injection buses)
+    # what each stream carries (``record`` and ``run`` need them; the first [[pmu]] is the
+    # reference bus):
+    base_kv = 0.4                    # line-to-line base voltage of its buses [kV]
+    voltage_buses = ["B01"]          # its voltage phasors V_<bus>, its own bus first
+    current_buses = []               # its current phasors I_<bus> (injection buses)
 
     [[inverter]]
     name = "INV-PV1"                 # optional, default the plant name
@@ -65,6 +80,10 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     host = "127.0.0.1"
     port = 27101
     # unit_id = 1                    # sunspec only (1..247, default 1)
+    s_kva = 21.0                     # `run`: the plant, as a scenario's [[pv]]: rating
+    kwp = 20.0                       #   [kVA], DC nameplate [kW], P only or four-quadrant,
+    q_control = false                #   pf_min, surface_tilt, surface_azimuth, gamma_pdc,
+                                     #   eta_inv_nom, losses_pct, temperature_model
 
 :func:`load_site` checks everything and raises one :class:`~voltsense.errors.ConfigError`
 listing every problem with its file, key and the allowed values. Loopback by default:
@@ -124,7 +143,31 @@ _TOP_KEYS = (
     "safety_net",
     "pmu",
     "inverter",
+    "location",
+    "control",
+    "estimation",
+    "forecast",
+    "measurement",
 )
+#: Tables ``run`` reads through the scenario schema (:mod:`voltsense.live.setup`), so that
+#: their keys, ranges and defaults are the scenario's: ``[control]`` and ``[estimation]``
+#: (as in a scenario), ``[location]`` (the scenario's ``[site]``).
+MODEL_TABLES: tuple[str, ...] = ("location", "control", "estimation")
+#: Keys of an ``[[inverter]]`` that describe its PV plant (the scenario's ``[[pv]]`` keys).
+PLANT_KEYS: tuple[str, ...] = (
+    "s_kva",
+    "q_control",
+    "pf_min",
+    "kwp",
+    "surface_tilt",
+    "surface_azimuth",
+    "gamma_pdc",
+    "eta_inv_nom",
+    "losses_pct",
+    "temperature_model",
+)
+MPP_SOURCES: tuple[str, ...] = ("pv_model",)
+REPORTINGS: tuple[str, ...] = ("average", "decimate")
 _PMU_KEYS = (
     "name",
     "bus",
@@ -136,7 +179,7 @@ _PMU_KEYS = (
     "voltage_buses",
     "current_buses",
 )
-_INVERTER_KEYS = ("name", "plant", "bus", "protocol", "host", "port", "unit_id")
+_INVERTER_KEYS = ("name", "plant", "bus", "protocol", "host", "port", "unit_id", *PLANT_KEYS)
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,32}$")
 _DEFAULT_SCENARIO = "desl-2022-07-18"
 
@@ -167,6 +210,9 @@ class InverterEndpoint:
     host: str
     port: int
     unit_id: int | None = None
+    plant_keys: tuple[tuple[str, Any], ...] = ()
+    """The plant's keys of the entry (``s_kva``, ``q_control``, ``pf_min``, ``kwp``, ...),
+    checked by ``run`` against the scenario's ``[[pv]]`` schema."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,6 +287,16 @@ class SiteConfig:
     safety_net : dict
         The ``[safety_net]`` keys the file gives, validated against the scenario schema's
         ``[control.safety_net]`` (:meth:`safety_net_settings` fills in the rest).
+    has_scenario : bool
+        Whether the file names a ``scenario`` (only ``emulate`` reads it).
+    tables : dict
+        ``[location]``, ``[control]``, ``[estimation]`` as given (``run`` checks them with
+        the scenario schema, :func:`voltsense.live.setup.live_setup`).
+    mpp_source : {"pv_model"}
+        ``[forecast] mpp_source``: where the plants' maximum power comes from.
+    reporting : {"average", "decimate"}
+        ``[measurement] reporting``: one row per second from the mean of the reports, or
+        the report at the top of the second.
     """
 
     source: str
@@ -255,6 +311,10 @@ class SiteConfig:
     key: bytes | None = field(default=None, repr=False)
     limits: Limits = field(default_factory=Limits)
     safety_net: dict[str, Any] = field(default_factory=dict)
+    has_scenario: bool = False
+    tables: dict[str, dict[str, Any]] = field(default_factory=dict)
+    mpp_source: str = "pv_model"
+    reporting: Literal["average", "decimate"] = "average"
 
     def safety_net_settings(self, scenario: SafetyNetSettings | None = None) -> SafetyNetSettings:
         """The curves to write: ``[safety_net]`` over the scenario's ``[control.safety_net]``
@@ -274,11 +334,21 @@ class SiteConfig:
         return self.log_path.with_name(self.log_path.name + ".seq")
 
     def inverter(self, plant: str) -> InverterEndpoint:
-        """The inverter entry of ``plant``."""
+        """The inverter entry of ``plant``.
+
+        Raises
+        ------
+        ConfigError
+            If no ``[[inverter]]`` serves ``plant``.
+        """
         for inv in self.inverters:
             if inv.plant == plant:
                 return inv
-        raise KeyError(f"{self.source}: no [[inverter]] for plant {plant!r}")
+        raise ConfigError(
+            f"inverter: no [[inverter]] for plant {plant!r}; allowed: "
+            + ", ".join(inv.plant for inv in self.inverters),
+            source=self.source,
+        )
 
 
 def _toml_literal(value: Any) -> str:
@@ -457,6 +527,7 @@ def parse_site(
     # key the default name is kept unchecked, so that model-less commands (record) do not
     # import the scenario package.
     scenario = _DEFAULT_SCENARIO
+    has_scenario = "scenario" in data
     if "scenario" in data:
         name = _str(p, "scenario", data["scenario"])
         if name is not None:
@@ -488,6 +559,26 @@ def parse_site(
                 f"{log['synchronous']!r} is not allowed; allowed: 'full', 'normal'",
             )
 
+    tables = {name: _table(p, name, data.get(name)) for name in MODEL_TABLES}
+    forecast = _table(p, "forecast", data.get("forecast"))
+    p.unknown("forecast", forecast, ("mpp_source",))
+    mpp_source = forecast.get("mpp_source", "pv_model")
+    if mpp_source not in MPP_SOURCES:
+        p.add(
+            "forecast.mpp_source",
+            f"{mpp_source!r} is not allowed; allowed: {', '.join(map(repr, MPP_SOURCES))} "
+            "(no inverter protocol of this release reports its available power)",
+        )
+    measurement = _table(p, "measurement", data.get("measurement"))
+    p.unknown("measurement", measurement, ("reporting",))
+    reporting = measurement.get("reporting", "average")
+    if reporting not in REPORTINGS:
+        p.add(
+            "measurement.reporting",
+            f"{reporting!r} is not allowed; allowed: {', '.join(map(repr, REPORTINGS))}",
+        )
+        reporting = "average"
+
     actuation = _actuation(p, _table(p, "actuation", data.get("actuation")))
     limits = _limits(p, _table(p, "limits", data.get("limits")))
     safety_net = _safety_net(p, data.get("safety_net"))
@@ -515,6 +606,10 @@ def parse_site(
         key=key,
         limits=limits,
         safety_net=safety_net,
+        has_scenario=has_scenario,
+        tables=tables,
+        mpp_source=str(mpp_source),
+        reporting=reporting,
     )
 
 
@@ -730,7 +825,14 @@ def _inverters(p: _Problems, value: Any, allow: bool) -> list[InverterEndpoint]:
             assert plant and bus and name and host and port is not None
             out.append(
                 InverterEndpoint(
-                    name, plant, bus, "udp" if protocol == "udp" else "sunspec", host, port, unit_id
+                    name,
+                    plant,
+                    bus,
+                    "udp" if protocol == "udp" else "sunspec",
+                    host,
+                    port,
+                    unit_id,
+                    tuple((k, e[k]) for k in PLANT_KEYS if k in e),
                 )
             )
     _duplicates(p, "inverter", [(i, e.get("plant")) for i, e in enumerate(entries)], "plant")
