@@ -6,13 +6,18 @@
 * :class:`RecursiveLeastSquares`: RLS-F / RLS-SF online, one covariance shared by all
   outputs, calibrated intervals ``z·sqrt(σ²_i P_jj)``;
 * :func:`seed_from_previous_period`: LS on a previous period → RLS;
+* :class:`BiasCompensatedLS`: errors-in-variables least squares, the noise estimated from
+  the rows (``voltsense estimate``'s default);
 * :func:`track_coefficients`: run an estimator over a series, one snapshot per period;
+* :func:`standardized_errors`: calibration of intervals against the truth;
 * :class:`FeatureLayout`: split ``X`` into ``kp_pu_per_kw``, ``kq_pu_per_kvar``,
   ``kv0_pu_per_pu`` oriented ``[i, j] = ∂|v_i|/∂p_j``.
 """
 
 from __future__ import annotations
 
+from voltsense.estimation.bias_compensation import BiasCompensatedLS
+from voltsense.estimation.calibration import standardized_errors
 from voltsense.estimation.intervals import half_width, z_score
 from voltsense.estimation.least_squares import LeastSquaresResult, least_squares
 from voltsense.estimation.regressors import (
@@ -39,6 +44,7 @@ __all__ = [
     "DEFAULT_FORGETTING",
     "DEFAULT_TAU_MAX",
     "DEFAULT_TAU_MIN",
+    "BiasCompensatedLS",
     "CoefficientBlocks",
     "CoefficientSeries",
     "FeatureLayout",
@@ -52,6 +58,7 @@ __all__ = [
     "half_width",
     "least_squares",
     "seed_from_previous_period",
+    "standardized_errors",
     "track_coefficients",
     "z_score",
 ]
