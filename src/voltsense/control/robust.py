@@ -22,7 +22,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -34,11 +34,10 @@ from voltsense.control.backends import (
     OsqpBackend,
     QPBackend,
 )
-from voltsense.control.budget import protection
 from voltsense.control.local import LocalSettings
 from voltsense.control.standard_form import Capability, CycleData, StandardForm
 from voltsense.control.types import ControlInputs, PlantSpec, Setpoints, Status
-from voltsense.control.uncertainty import deviations, intervals
+from voltsense.control.uncertainty import intervals
 from voltsense.errors import ConfigError, InputDataError
 
 __all__ = ["RobustController", "check_inputs_match", "predict_voltage"]
@@ -113,6 +112,42 @@ class _Evaluation(NamedTuple):
     protection_lower: FloatArray
     slack: FloatArray
     nominal_slack: FloatArray
+
+
+class _BudgetTable:
+    """:func:`~voltsense.control.budget.protection` of deviations shaped ``(2, n_meas, J)``
+    with the node budgets ``xi``, the same numbers in fewer numpy calls: where each node's
+    budget falls in its sorted deviations is fixed by ``xi`` and kept."""
+
+    def __init__(self, xi: FloatArray, shape: tuple[int, ...]) -> None:
+        n_dir, n_meas, n_terms = shape
+        gamma = np.clip(
+            np.broadcast_to(np.asarray(xi, dtype=np.float64)[None, :], (n_dir, n_meas)),
+            0.0,
+            n_terms,
+        ).reshape(-1)
+        whole = np.floor(gamma).astype(np.intp)
+        self.fraction = gamma - whole
+        row = np.arange(gamma.size) * n_terms
+        self.has_full = whole > 0  # cumulative sum of the `whole` largest (0 for none)
+        self.full_at = row + np.maximum(whole - 1, 0)
+        self.has_next = whole < n_terms  # the next largest (0 past the last)
+        self.next_at = row + np.minimum(whole, n_terms - 1)
+        self.all_full = bool(self.has_full.all())
+        self.all_next = bool(self.has_next.all())
+        self.shape = (n_dir, n_meas)
+
+    def protection(self, deviation: FloatArray) -> FloatArray:
+        """``protection(deviation, xi[None, :])``, bit for bit."""
+        ordered = -np.sort(-np.abs(deviation), axis=-1)  # descending
+        total = np.cumsum(ordered, axis=-1).reshape(-1)
+        full = total[self.full_at]
+        if not self.all_full:
+            full = np.where(self.has_full, full, 0.0)
+        nxt = ordered.reshape(-1)[self.next_at]
+        if not self.all_next:
+            nxt = np.where(self.has_next, nxt, 0.0)
+        return (full + self.fraction * nxt).reshape(self.shape)
 
 
 class RobustController:
@@ -252,6 +287,8 @@ class RobustController:
         self.sign_conflict_cycles = 0
         """Cycles so far in which some coefficient contradicted the sign prior."""
         self._protected = self.xi > 0
+        self._joined_for: tuple[CycleData, FloatArray, FloatArray] | None = None
+        self._budget: tuple[Any, _BudgetTable] | None = None
         nominal_penalty = self.penalty * self.nominal_weight if self.nominal_floor else None
         self._s_kva = np.array([p.s_kva for p in self.plants])
         self._zeta = np.array([p.zeta for p in self.plants])
@@ -438,24 +475,49 @@ class RobustController:
         return data, dropped, "", conflicts
 
     def _evaluate(self, data: CycleData, p: FloatArray, q: FloatArray) -> _Evaluation:
-        """Nominal prediction, Bertsimas–Sim protections (closed form) and violations [pu]."""
+        """Nominal prediction, Bertsimas–Sim protections (closed form) and violations [pu].
+
+        The numbers of :func:`~voltsense.control.uncertainty.deviations` and
+        :func:`~voltsense.control.budget.protection`, with fewer numpy calls (issue 13):
+        the intervals' ``[up | down]`` tables are joined once per cycle, both directions'
+        deviations are written into one array, and the budget's positions are kept.
+        """
         dp = p - data.p_meas_kw
         dq = np.where(self._q_control, q - data.q_meas_kvar, 0.0)
         predicted = predict_voltage(data.vm_pu, data.kp, data.kq, dp, dq)
-        dev_up, dev_lo = deviations(
-            np.concatenate([data.kp_up, data.kq_up], axis=1),
-            np.concatenate([data.kp_down, data.kq_down], axis=1),
-            np.concatenate([dp, dq]),
-        )
-        prot_up, prot_lo = protection(np.stack([dev_up, dev_lo]), self.xi[None, :])
+        k_up, k_down = self._joined(data)
+        du = np.concatenate([dp, dq])
+        pos = np.maximum(du, 0.0)
+        neg = np.maximum(-du, 0.0)
+        dev = np.empty((2, *k_up.shape))
+        np.add(k_up * pos, k_down * neg, out=dev[0])  # deviations(): upper
+        np.add(k_down * pos, k_up * neg, out=dev[1])  # and lower
+        prot_up, prot_lo = self._budget_table(dev.shape).protection(dev)
         slack = np.maximum(
             0.0,
             np.maximum(predicted + prot_up - data.v_max_pu, data.v_min_pu - predicted + prot_lo),
         )
         nominal = np.maximum(0.0, np.maximum(predicted - data.v_max_pu, data.v_min_pu - predicted))
-        slack[~data.active] = 0.0
-        nominal[~data.active] = 0.0
+        if not data.active.all():
+            slack[~data.active] = 0.0
+            nominal[~data.active] = 0.0
         return _Evaluation(predicted, prot_up, prot_lo, slack, nominal)
+
+    def _joined(self, data: CycleData) -> tuple[FloatArray, FloatArray]:
+        """``[kp_up | kq_up]`` and ``[kp_down | kq_down]`` of this cycle's data."""
+        if self._joined_for is None or self._joined_for[0] is not data:
+            self._joined_for = (
+                data,
+                np.concatenate([data.kp_up, data.kq_up], axis=1),
+                np.concatenate([data.kp_down, data.kq_down], axis=1),
+            )
+        return self._joined_for[1], self._joined_for[2]
+
+    def _budget_table(self, shape: tuple[int, ...]) -> _BudgetTable:
+        key = (shape, self.xi.tobytes())
+        if self._budget is None or self._budget[0] != key:
+            self._budget = (key, _BudgetTable(self.xi, shape))
+        return self._budget[1]
 
     def _snap_to_mpp(
         self, data: CycleData, p: FloatArray, q: FloatArray, ev: _Evaluation
