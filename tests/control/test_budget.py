@@ -48,3 +48,19 @@ def test_vectorised_over_constraints() -> None:
     d = np.array([[1.0, 4.0, 2.0], [3.0, 0.0, 1.0]])
     np.testing.assert_allclose(protection(d, [1.0, 2.5]), [4.0, 4.0])
     np.testing.assert_allclose(protection(d, 3.0), [7.0, 4.0])
+
+
+@pytest.mark.parametrize("n_terms", [1, 2, 4, 7])
+def test_the_controllers_kept_budget_positions_give_protection_bit_for_bit(n_terms: int) -> None:
+    """The robust controller's per-cycle protections (issue 13: positions kept per ``xi``)
+    equal :func:`protection`, for budgets at 0, fractional, whole and past ``J``."""
+    from voltsense.control.robust import _BudgetTable
+
+    rng = np.random.default_rng(n_terms)
+    xi = np.array([0.0, 0.3, 1.0, 1.5, n_terms - 0.5, n_terms, n_terms + 2.0])
+    table = _BudgetTable(xi, (2, xi.size, n_terms))
+    for _ in range(50):
+        dev = rng.exponential(size=(2, xi.size, n_terms)) * (
+            rng.random((2, xi.size, n_terms)) > 0.3
+        )
+        assert np.array_equal(table.protection(dev), protection(dev, xi[None, :]))
