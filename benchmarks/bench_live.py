@@ -60,17 +60,32 @@ def _site(tmp: Path) -> Path:
         "control.deadline_s = 0.9",
         "time.start_s = 43200",
         "time.duration_s = 1800",
+        "[control]",
+        "v_min_pu = 0.96",
+        "v_max_pu = 1.04",
+        "period_s = 1",
+        "window_s = 300",
+        "deadline_s = 0.9",
+        "[location]",
+        "latitude = 46.518",
+        "longitude = 6.565",
         "[log]",
         f'path = "{tmp / "bench.sqlite"}"',
         "[security]",
         f'key = "{KEY}"',
     ]
+    # what each PMU streams (run needs no grid model); B14 rides on PMU-B07
+    channels = {"B01": [], "B07": ["B14"], "B13": []}
     for bus, port in zip(PMU_BUSES, ports, strict=False):
         lines += ["[[pmu]]", f'bus = "{bus}"', f"port = {port}", f"idcode = {int(bus[1:])}"]
+        current = channels.get(bus, [bus])
+        voltage = [bus, *(b for b in current if b != bus)]
+        lines += ["base_kv = 0.4", f"voltage_buses = {voltage!r}", f"current_buses = {current!r}"]
     lines += ["[[inverter]]", 'plant = "PV1"', 'bus = "B11"', 'protocol = "udp"']
-    lines += [f"port = {ports[7]}"]
+    lines += [f"port = {ports[7]}", "s_kva = 21.0", "kwp = 20.0"]
     lines += ["[[inverter]]", 'plant = "PV2"', 'bus = "B09"', 'protocol = "sunspec"']
-    lines += [f"port = {ports[8]}"]
+    lines += [f"port = {ports[8]}", "s_kva = 27.0", "kwp = 25.0", "q_control = true"]
+    lines += ["pf_min = 0.85"]
     path = tmp / "site.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -96,7 +111,10 @@ def _stats(name: str, values: np.ndarray) -> str:
 
 
 def run() -> None:
+    import dataclasses
+
     from voltsense.live.runner import Runner
+    from voltsense.live.setup import live_setup
     from voltsense.live.site import load_site
     from voltsense.simulation.engine import prepare
 
@@ -113,7 +131,19 @@ def run() -> None:
             site = load_site(site_path)
             prep = prepare(site.scenario, overrides=site.override_items)
             _wait_ready(emulator, 120.0)
-            runner = Runner(prep, site)
+            # the twin's seed (as simulate's), so that setpoints go out from the first cycle
+            setup = live_setup(site)
+            loop = dataclasses.replace(
+                setup.loop,
+                injection_buses=prep.injection_buses,
+                q_buses=prep.q_buses,
+                layout=prep.layout,
+                seed_state=prep.seed_state,
+                whitener_state=prep.whitener_state,
+                decoupling=prep.decoupling,
+            )
+            seeded = dataclasses.replace(setup, loop=loop, seeded_from="the twin's previous day")
+            runner = Runner(seeded, site)
             counters = asyncio.run(runner.run(duration_s=DURATION_S))
         finally:
             emulator.send_signal(signal.SIGTERM)
