@@ -397,3 +397,13 @@ def test_a_failed_commit_keeps_the_channel_map_and_is_retried(tmp_path: Path) ->
         meas = ro.measurements()
     assert meas["vm_pu.B03"].tolist() == [1.01, 1.02]
     assert meas["vm_pu.B05"].dropna().tolist() == [1.03]
+
+
+def test_the_log_stamps_its_creation_and_sessions_with_its_clock(tmp_path: Path) -> None:
+    """Issue 10: ``run`` and ``record`` pass their injected clock to the log."""
+    t0 = 1_797_552_000 * 1_000_000_000
+    with RunLog(tmp_path / "clocked.sqlite", clock=lambda: t0) as lg:
+        lg.commit()
+    with RunLog(tmp_path / "clocked.sqlite", readonly=True) as lg:
+        sessions = lg.sessions()
+    assert sessions["started"].iloc[0] == pd.Timestamp(t0, unit="ns", tz="UTC")

@@ -50,7 +50,7 @@ import os
 import socket
 import sqlite3
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -281,6 +281,9 @@ class RunLog:
     max_pending_rows : int
         Most rows kept buffered while commits fail (a full disk); beyond, the oldest
         measurement and estimate rows are dropped and counted (:attr:`rows_dropped`).
+    clock : callable
+        Wall clock, integer ns since the Unix epoch: the log's creation and each session's
+        start (``run`` and ``record`` pass their injected clock).
 
     Raises
     ------
@@ -298,7 +301,9 @@ class RunLog:
         synchronous: Synchronous = "full",
         busy_timeout_s: float = 5.0,
         max_pending_rows: int = 200_000,
+        clock: Callable[[], int] = time.time_ns,
     ) -> None:
+        self.clock = clock
         if synchronous not in ("full", "normal"):
             raise ConfigError(
                 f"RunLog: synchronous={synchronous!r} is not allowed; allowed: 'full', 'normal'"
@@ -394,7 +399,7 @@ class RunLog:
         if version == 0 and not tables and create:
             meta = [
                 ("schema_version", str(SCHEMA_VERSION)),
-                ("created_ns", str(time.time_ns())),
+                ("created_ns", str(self.clock())),
                 ("created_by", f"voltsense {__version__}"),
             ]
             inserts = "".join(
@@ -431,7 +436,7 @@ class RunLog:
         cur = self._con.execute(
             "INSERT INTO sessions (started_ns, pid, host, version, resumed_from_ns) "
             "VALUES (?, ?, ?, ?, ?)",
-            (time.time_ns(), os.getpid(), socket.gethostname(), __version__, cp),
+            (self.clock(), os.getpid(), socket.gethostname(), __version__, cp),
         )
         self._con.execute("COMMIT")
         self.session_id = cur.lastrowid

@@ -443,7 +443,7 @@ class Recorder:
         """Record until ``duration_s`` passed or ``stop`` is set; write the output file and
         return the counters."""
         stop = stop if stop is not None else asyncio.Event()
-        lg = RunLog(self.log_path, synchronous=self.site.log_synchronous)
+        lg = RunLog(self.log_path, synchronous=self.site.log_synchronous, clock=self.clock)
         self._log = lg
         task: asyncio.Task[None] | None = None
         probing: asyncio.Task[None] | None = None

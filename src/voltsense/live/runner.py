@@ -1099,7 +1099,7 @@ class Runner:
         """
         stop = stop if stop is not None else asyncio.Event()
         site = self.site
-        lg = RunLog(site.log_path, synchronous=site.log_synchronous)
+        lg = RunLog(site.log_path, synchronous=site.log_synchronous, clock=self.clock)
         self._log = lg
         tasks: list[asyncio.Task[None]] = []
         try:
