@@ -75,14 +75,21 @@ def table(runs: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, float]]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--scenario", default="cigre-lv-residential")
+    parser.add_argument(
+        "--scenario", default="cigre-lv-residential", help="a built-in name or a scenario TOML"
+    )
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--out", type=Path, default=Path("out/feeders"))
     parser.add_argument("--workers", type=int, default=None)
     args = parser.parse_args(argv)
-    out = args.out / args.scenario
+    scenario = Path(args.scenario)
+    if scenario.suffix == ".toml":  # a scenario file: by its absolute path, the folder by its stem
+        out = args.out / scenario.stem
+        name = str(scenario.resolve())
+    else:
+        out, name = args.out / args.scenario, args.scenario
     out.mkdir(parents=True, exist_ok=True)
-    (out / "spec.toml").write_text(spec_text(args.scenario, args.seeds))
+    (out / "spec.toml").write_text(spec_text(name, args.seeds))
     run_sweep(load_spec(out / "spec.toml"), out, workers=args.workers, outputs="metrics")
     summary, compare = table(read_runs(out))
     with pd.option_context("display.width", 160):
