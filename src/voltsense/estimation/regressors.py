@@ -365,16 +365,17 @@ def build_regressors(
     x = x_all[rows]
     v_kept = v[rows]
     n_pairs = max(rows.size - 1, 0)
-    span = np.diff(rows)  # nominal samples spanned by each pair (1, or more when bridged)
-    dx = np.diff(x, axis=0)
-    dv = np.diff(v_kept, axis=0)
+    # first differences as a[1:] - a[:-1] (np.diff's own arithmetic, without its overhead)
+    span = rows[1:] - rows[:-1]  # nominal samples spanned by each pair (1, or more if bridged)
+    dx = x[1:] - x[:-1]
+    dv = v_kept[1:] - v_kept[:-1]
 
     gap = np.zeros(n_pairs, dtype=bool)
     if timestamps is not None:
         ts_all = _seconds(timestamps).reshape(-1)
         if ts_all.shape != (t_len,):
             raise InputDataError(f"build_regressors: {ts_all.size} timestamps for T={t_len} rows")
-        step_all = np.diff(ts_all)
+        step_all = ts_all[1:] - ts_all[:-1]
         if np.any(~(step_all > 0)):
             bad = int(np.flatnonzero(~(step_all > 0))[0]) + 1
             raise InputDataError(
@@ -384,7 +385,8 @@ def build_regressors(
             limit = float(max_step_s)
         else:
             limit = 1.5 * float(np.median(step_all)) if step_all.size else 0.0
-        gap = np.diff(ts_all[rows]) > limit * span
+        ts_kept = ts_all[rows]
+        gap = ts_kept[1:] - ts_kept[:-1] > limit * span
     elif max_step_s is not None:
         raise ConfigError("build_regressors: max_step_s needs timestamps")
     nan = ~(np.isfinite(dx).all(axis=1) & np.isfinite(dv).all(axis=1)) & ~gap
