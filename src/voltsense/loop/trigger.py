@@ -127,6 +127,7 @@ class EventTrigger:
         self.counters = TriggerCounters()
         self._expected = np.full(n_meas, np.nan)
         self._p_ref = np.full(self.rating_kw.size, np.nan)
+        self._set_bounds()
         self._last_cycle: int | None = None
         self._last_triggered: int | None = None
         self._in_period = 0
@@ -148,9 +149,22 @@ class EventTrigger:
         """
         self._expected = np.asarray(expected_vm_pu, dtype=float).copy()
         self._p_ref = np.asarray(plant_p_kw, dtype=float).copy()
+        self._set_bounds()
         self._last_cycle = int(second)
         if regular:
             self._in_period = 0
+
+    def _set_bounds(self) -> None:
+        """The rows' thresholds that follow from the reference, once per reference (a row
+        triggers above ``max(v_max − band, expected + rise)``, below likewise; NaN expected:
+        the band alone), and the plants' jump limits."""
+        s = self.settings
+        exp = self._expected
+        finite = np.isfinite(exp)
+        with np.errstate(invalid="ignore"):
+            self._ref_hi = np.where(finite, exp + s.rise_pu, -np.inf)
+            self._ref_lo = np.where(finite, exp - s.rise_pu, np.inf)
+        self._jump_kw = s.output_jump * self.rating_kw
 
     def record_triggered(self, reason: TriggerReason, second: int | None = None) -> None:
         """Count a triggered cycle that ran at ``second`` (the cap and the interval count it)."""
@@ -186,17 +200,12 @@ class EventTrigger:
         sec = np.atleast_1d(np.asarray(seconds, dtype=np.int64))
         vm = np.asarray(vm_pu, dtype=float).reshape(sec.size, -1)[:, 1:]
         p = np.asarray(plant_p_kw, dtype=float).reshape(sec.size, -1)
-        exp = self._expected
         with np.errstate(invalid="ignore"):
-            ref_hi = np.where(np.isfinite(exp), exp + s.rise_pu, -np.inf)
-            ref_lo = np.where(np.isfinite(exp), exp - s.rise_pu, np.inf)
-            over = (vm > self.v_max_pu - s.band_pu) & (vm > ref_hi)
-            under = (vm < self.v_min_pu + s.band_pu) & (vm < ref_lo)
+            over = (vm > self.v_max_pu - s.band_pu) & (vm > self._ref_hi)
+            under = (vm < self.v_min_pu + s.band_pu) & (vm < self._ref_lo)
+            hit = over.any(axis=1) | under.any(axis=1)
             if s.output_jump > 0 and self.rating_kw.size:
-                jump = np.abs(p - self._p_ref) > s.output_jump * self.rating_kw
-            else:
-                jump = np.zeros((sec.size, 0), dtype=bool)
-        hit = over.any(axis=1) | under.any(axis=1) | jump.any(axis=1)
+                hit |= (np.abs(p - self._p_ref) > self._jump_kw).any(axis=1)
         for k in np.flatnonzero(hit):
             at = int(sec[k]) + 1
             if at <= self._last_cycle or (

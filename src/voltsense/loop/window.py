@@ -76,31 +76,36 @@ class MeasurementWindow:
         q = np.asarray(q_kvar, dtype=float).reshape(n, self.n_inj)
         g = np.broadcast_to(np.asarray(ghi, dtype=float), (n,))
         ta = np.broadcast_to(np.asarray(temp_air, dtype=float), (n,))
-        if n > 1 and np.any(np.diff(sec) <= 0):
+        if n > 1 and bool((sec[1:] <= sec[:-1]).any()):
             raise InputDataError(
                 "MeasurementWindow.append: a block must be strictly increasing in time"
             )
-        keep = np.ones(n, dtype=bool)
-        if self.last_second is not None:
+        if n and self.last_second is not None and sec[0] <= self.last_second:
             keep = sec > self.last_second
             dup = sec == self.last_second
             self.duplicates += int(dup.sum())
             self.late += int((~keep & ~dup).sum())
-        if not keep.any():
+            if not keep.any():
+                return 0
+            sec, vm, p, q, g, ta = sec[keep], vm[keep], p[keep], q[keep], g[keep], ta[keep]
+        elif not n:
             return 0
-        sec, vm, p, q, g, ta = sec[keep], vm[keep], p[keep], q[keep], g[keep], ta[keep]
         if sec.size > self.capacity:
             sl = slice(-self.capacity, None)
             skipped = sec.size - self.capacity
             sec, vm, p, q, g, ta = sec[sl], vm[sl], p[sl], q[sl], g[sl], ta[sl]
             self.rows_written += skipped
-        idx = (self.rows_written + np.arange(sec.size)) % self.capacity
-        self._second[idx] = sec
-        self._vm[idx] = vm
-        self._p[idx] = p
-        self._q[idx] = q
-        self._ghi[idx] = g
-        self._temp[idx] = ta
+        start = self.rows_written % self.capacity
+        if start + sec.size <= self.capacity:  # one stretch of the ring
+            at: slice | NDArray[np.int64] = slice(start, start + sec.size)
+        else:
+            at = (self.rows_written + np.arange(sec.size)) % self.capacity
+        self._second[at] = sec
+        self._vm[at] = vm
+        self._p[at] = p
+        self._q[at] = q
+        self._ghi[at] = g
+        self._temp[at] = ta
         self.rows_written += sec.size
         self.last_second = int(sec[-1])
         return int(sec.size)
