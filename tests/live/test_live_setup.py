@@ -189,3 +189,21 @@ def test_the_sun_clock_moves_the_forecasts_sun() -> None:
     ghi, temp = np.full(60, 700.0), np.full(60, 25.0)
     np.testing.assert_array_equal(f(ghi, temp, night), wall(ghi, temp, NOON))
     assert np.all(wall(ghi, temp, night) == 0)
+
+
+def test_the_emulator_refuses_channels_the_network_does_not_stream(tmp_path: Path) -> None:
+    from voltsense.live.emulator import check_site_channels, stream_layouts
+    from voltsense.simulation.engine import prepare
+
+    prep = prepare("desl-2022-07-18", overrides=[f"{k}={v}" for k, v in WINDOW.items()])
+
+    def check(edit: Any) -> None:
+        site = _site(tmp_path, edit)
+        layouts = stream_layouts(site, network=prep.network, injection_buses=prep.injection_buses)
+        check_site_channels(site, layouts, prep.network)
+
+    check(None)  # the DESL site is the network's
+    with pytest.raises(ConfigError, match=r"pmu\[3\]\.voltage_buses.*allowed: those"):
+        check(lambda t: t.replace('voltage_buses = ["B07", "B14"]', 'voltage_buses = ["B07"]'))
+    with pytest.raises(ConfigError, match=r"pmu\[0\]\.base_kv: 0\.23 kV.*allowed: 0\.4"):
+        check(lambda t: t.replace("base_kv = 0.4", "base_kv = 0.23", 1))

@@ -73,7 +73,13 @@ from voltsense.measurement.sensors import SensorModel
 from voltsense.scenario.day import with_pv
 from voltsense.simulation.engine import Prepared
 
-__all__ = ["Emulator", "TwinState", "phase_voltage_base_v", "stream_layouts"]
+__all__ = [
+    "Emulator",
+    "TwinState",
+    "check_site_channels",
+    "phase_voltage_base_v",
+    "stream_layouts",
+]
 
 log = logging.getLogger(__name__)
 
@@ -163,6 +169,42 @@ def stream_layouts(
     if problems:
         raise ConfigError(problems, source=site.source)
     return tuple(out)
+
+
+def check_site_channels(
+    site: SiteConfig, layouts: Sequence[StreamLayout], network: Network
+) -> None:
+    """The channels and base voltages a site file gives ``run`` must be what the emulator
+    streams: else ``run`` would refuse every frame (``channel_mismatch``) or scale |V|
+    wrongly.
+
+    Raises
+    ------
+    ConfigError
+        Naming every ``[[pmu]]`` key that disagrees with the network, and what it must be.
+    """
+    problems = []
+    for k, (m, lay) in enumerate(zip(site.pmus, layouts, strict=True)):
+        where = f"pmu[{k}]"
+        if m.voltage_buses is not None and (
+            tuple(m.voltage_buses) != lay.voltage_buses
+            or tuple(m.current_buses or ()) != lay.current_buses
+        ):
+            problems.append(
+                f"{where}.voltage_buses, {where}.current_buses: {list(m.voltage_buses)}, "
+                f"{list(m.current_buses or ())}; the network makes {m.name} stream "
+                f"{list(lay.voltage_buses)}, {list(lay.current_buses)}; allowed: those"
+            )
+        if m.base_kv is not None:
+            for bus in lay.voltage_buses:
+                vn_kv = float(network.vn_kv[network.index(bus)])
+                if not math.isclose(m.base_kv, vn_kv, rel_tol=1e-6):
+                    problems.append(
+                        f"{where}.base_kv: {m.base_kv:g} kV, but bus {bus} is at {vn_kv:g} kV "
+                        f"in the network; allowed: {vn_kv:g}"
+                    )
+    if problems:
+        raise ConfigError(problems, source=site.source)
 
 
 def time_base_for(rate: int) -> int:
@@ -263,6 +305,7 @@ class Emulator:
         self.layouts: tuple[StreamLayout, ...] = stream_layouts(
             site, network=network, injection_buses=prep.injection_buses
         )
+        check_site_channels(site, self.layouts, network)
         day = prep.inputs.day
         sc = prep.scenario
         self.twin_clock = TwinClock.starting_at(
