@@ -116,6 +116,7 @@ def test_blocks_give_the_same_state_as_one_update(seed, cuts):
     h, g, cont = differences(*eiv_levels(rng, 300))
     cont[rng.random(len(cont)) < 0.05] = False
     h[rng.random(len(h)) < 0.01, 0] = np.nan
+    h[min(cuts[0], len(h)) - 1, 1] = np.nan  # a skipped row at the end of the first block
     one = BiasCompensatedLS(2, 1, theta=-0.9, forgetting=0.99)
     one.update(h, g, contiguous=cont)
     many = BiasCompensatedLS(2, 1, theta=-0.9, forgetting=0.99)

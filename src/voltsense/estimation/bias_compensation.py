@@ -277,6 +277,7 @@ class BiasCompensatedLS:
         self._weight2 = 0.0  # Σ w²
         self._last_raw: FloatArray | None = None
         self._last_energy: float | None = None
+        self._break_next = False
         self._solution: CompensatedSolution | None = None
         self.n_updates = 0
         self.n_skipped = 0
@@ -315,7 +316,11 @@ class BiasCompensatedLS:
             raise InputDataError(
                 f"BiasCompensatedLS.update: {c.size} contiguous flags for {len(h)} rows"
             )
+        if self._break_next and c.size:
+            c[0] = False  # the previous call ended on a skipped row
         finite = np.isfinite(h).all(axis=1) & np.isfinite(g).all(axis=1)
+        if finite.size:
+            self._break_next = not bool(finite[-1])
         if not finite.all():
             # a skipped row breaks the chain: the row after it restarts the filter
             after = np.flatnonzero(~finite) + 1
