@@ -8,10 +8,13 @@ from voltsense.forecast.persistence import (
     persist_injections,
     persist_temp_air,
 )
+from voltsense.forecast.site import FALLBACK_TEMP_AIR_C, SiteMppForecaster
 
 __all__ = [
+    "FALLBACK_TEMP_AIR_C",
     "InjectionForecast",
     "MppForecast",
+    "SiteMppForecaster",
     "forecast_mpp",
     "last_valid",
     "persist_ghi",
