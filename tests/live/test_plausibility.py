@@ -211,3 +211,40 @@ def test_the_limits_table_is_validated() -> None:
     text = str(info.value)
     for key in ("limits.current_max_a", "limits.bogus", "limits.max_step_pu", "vm_min_pu < 1"):
         assert key in text
+
+
+def test_a_reset_without_a_seed_is_safe_mode_not_an_empty_estimator(
+    runner_parts: tuple[Any, Any], tmp_path: Path
+) -> None:
+    """Model-less (no seed to go back to): --reset-estimator keeps the rest of the
+    checkpoint and starts safe mode; no setpoint comes from an empty estimator."""
+    from voltsense.live.setup import live_setup
+
+    site, _ = runner_parts
+    site = dataclasses.replace(site, log_path=tmp_path / "poisoned-modelless.sqlite")
+    setup = live_setup(site)
+    runner = Runner(setup, site)
+    state = runner.loop.state()
+    est = dict(state["estimator"])
+    est["coef_scaled"] = (np.asarray(est["coef_scaled"]) + 1e25).tolist()
+    state["estimator"] = est
+    layout = runner.loop.layout
+    with RunLog(site.log_path) as lg:
+        lg.set_checkpoint(
+            "loop",
+            {
+                "loop": state,
+                "features": layout.feature_names,
+                "outputs": layout.output_names,
+                "plants": [p.name for p in setup.loop.plants],
+            },
+            timestamp=1.0e9,
+        )
+        lg.commit()
+    with pytest.raises(ConfigError, match="reset-estimator"):
+        asyncio.run(Runner(setup, site).run(duration_s=0.1))
+    counters = asyncio.run(Runner(setup, site, reset_estimator=True).run(duration_s=0.5))
+    assert counters["resumed_from"] is not None and counters["safe_mode"] is True
+    with RunLog(site.log_path, readonly=True) as lg:
+        messages = lg.events()["message"]
+    assert messages.str.contains("without a seed: safe mode").any()

@@ -879,6 +879,17 @@ class Runner:
                 "the rest of the checkpoint is kept",
                 source="run",
             )
+        elif self.reset_estimator and self.setup.seeded_from is None:
+            # no seed to reset to: the estimator starts empty, and nothing is sent until
+            # its intervals are usable (never setpoints from an empty estimator)
+            self._event(
+                self._now(),
+                "warning",
+                "estimator reset (--reset-estimator) without a seed: safe mode"
+                + (f"; the checkpoint's was implausible: {bad}" if bad else ""),
+                source="run",
+            )
+            self._start_safe()
         elif self.reset_estimator:
             self.loop.estimator = RecursiveLeastSquares.from_state(self._seed_estimator)
             self._event(
