@@ -75,27 +75,36 @@ def _pandapower_seconds_per_step(
     return elapsed / len(rows), vm
 
 
-REPEAT = 2
+REPEAT = 3
 TARGET_DAY_S = 2.5
 
 
-def _day() -> tuple[float, float, Any, Any]:
-    """One closed-loop day, prepare included: (total s, prepare s, prep, result)."""
+def _day() -> tuple[float, float, float, Any, Any]:
+    """One closed-loop day, prepare included: (total s, prepare s, loop CPU s, prep, result)."""
     start = time.perf_counter()
     prep = prepare("desl-2022-07-18")
     t_prepare = time.perf_counter() - start
+    cpu = time.process_time()
     result = simulate(prep, "robust")
-    return time.perf_counter() - start, t_prepare, prep, result
+    cpu = time.process_time() - cpu
+    return time.perf_counter() - start, t_prepare, cpu, prep, result
 
 
 def run() -> None:
-    prepare("desl-2022-07-18")  # warm-up: imports and pandapower's first network build
+    # The first prepare in a process builds the network and the solar geometry of both days;
+    # later ones of the same date and site reuse them (a sweep's seeds and controllers).
+    start = time.perf_counter()
+    prepare("desl-2022-07-18")
+    t_first = time.perf_counter() - start
     days = [_day() for _ in range(REPEAT)]
-    ours, t_prepare, prep, result = min(days, key=lambda d: d[0])
+    ranked = sorted(days, key=lambda d: d[0])
+    ours, t_prepare, loop_cpu, prep, result = ranked[len(ranked) // 2]  # the median day
     print(
         f"closed-loop days (prepare included), {REPEAT} runs: "
         + ", ".join(f"{d[0]:.2f} s" for d in days)
-        + f"; best {ours:.2f} s against the {TARGET_DAY_S} s target"
+        + f"; median {ours:.2f} s against the {TARGET_DAY_S} s target "
+        f"(prepare: first in the process {t_first:.2f} s, then {t_prepare:.2f} s; "
+        f"the loop {loop_cpu:.2f} s CPU)"
     )
     day = prep.inputs.day
     p, q = with_pv(
@@ -111,7 +120,7 @@ def run() -> None:
     agree = float(np.max(np.abs(vm_pp - result.vm_pu[rows])))
     timing = result.metrics["timing"]
     print(
-        f"closed-loop day (DESL, robust): {ours:7.1f} s wall "
+        f"closed-loop day (DESL, robust): {ours:7.1f} s wall, median of {REPEAT} "
         f"(prepare {t_prepare:.1f} s, {timing['cycles']} cycles)"
     )
     print(
