@@ -162,8 +162,8 @@ def _upper_quantile(values: FloatArray, q: float) -> FloatArray:
     Only the top of each row matters for a high quantile: a threshold from a strided
     sample of each row keeps its largest values, and is checked to keep enough of them
     (else every row goes through ``np.quantile``). The two order statistics the quantile
-    interpolates between are then selected among those, and ``np.quantile`` of the pair
-    at the same interpolation weight gives the value numpy computes from the whole row.
+    interpolates between are then selected among those and interpolated as numpy does
+    (its ``_lerp``, term for term; tested against ``np.quantile``).
     """
     rows, n = values.shape
     virtual = (n - 1) * q  # numpy's virtual index for "linear"
