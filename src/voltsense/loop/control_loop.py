@@ -407,13 +407,13 @@ class ControlLoop:
         sec = rows.second[:take]
         bridge = None
         if self.settings.bridge_control_samples and self._control_seconds:
-            bridge = np.isin(sec, np.asarray(self._control_seconds, dtype=np.int64))
+            bridge = _among(sec, self._control_seconds)
             bridge[0] = False  # the chain's first row is an endpoint already consumed
         vm = rows.vm_pu[:take]
         if self._event_seconds:
             # The row a trigger fired on holds what the last cycle's model did not expect
             # (a slack step, a cloud edge): no pair is learnt across it (docs/control.md).
-            event = np.isin(sec, np.asarray(self._event_seconds, dtype=np.int64))
+            event = _among(sec, self._event_seconds)
             event[0] = False
             if event.any():
                 vm = vm.copy()
@@ -722,6 +722,15 @@ class ControlLoop:
         self.setpoint_q_kvar = np.asarray(state["setpoint_q_kvar"], dtype=float)
         self.counters.cycles = int(state.get("cycles", 0))
         self.counters.fallbacks = int(state.get("fallbacks", 0))
+
+
+def _among(seconds: NDArray[np.int64], wanted: Sequence[int]) -> NDArray[np.bool_]:
+    """``np.isin(seconds, wanted)`` for the few seconds a cycle remembers (one comparison
+    per wanted second: np.isin's sorting costs ~30 µs a call on arrays this small)."""
+    found = np.zeros(seconds.shape, dtype=bool)
+    for value in wanted:
+        found |= seconds == value
+    return found
 
 
 def _nothing_to_control(inputs: ControlInputs) -> Setpoints:
