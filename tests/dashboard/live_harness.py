@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from tests.live.conftest import twin_recording
 from tests.live.test_live_inprocess import free_ports, site_text
 
 #: A 5-s period keeps a test short; the twin window around noon keeps preparation fast.
@@ -149,7 +150,10 @@ def live_run(
     on_stop: Callable[[dict[str, Any] | None], None] | None = None,
 ) -> Iterator[LiveRun]:
     """An emulator and ``run --dashboard`` on loopback; PMU-B13 reaches ``run`` through a
-    :class:`MuteProxy`."""
+    :class:`MuteProxy`. ``run`` has no twin: it is seeded from a recording of the twin
+    without control (without one it would start in safe mode, sending no setpoints)."""
+    from voltsense.simulation.engine import prepare
+
     ports = free_ports(10)
     proxy = MuteProxy(ports[6])
     emu_site = tmp / "emulate.toml"
@@ -160,8 +164,12 @@ def live_run(
     emulator = Proc("emulate", "--site", str(emu_site), "--start", "12:05:00")
     run: Proc | None = None
     try:
+        seed = twin_recording(
+            prepare("desl-2022-07-18", overrides=[f"{k}={v}" for k, v in overrides.items()]),
+            tmp / "seed.parquet",
+        )
         emulator.wait_for(r": ready", 120)
-        args = ["run", "--site", str(run_site), *run_args]
+        args = ["run", "--site", str(run_site), "--seed", str(seed), *run_args]
         if dashboard:
             args += ["--dashboard", f"127.0.0.1:{ports[9]}"]
         run = Proc(*args)

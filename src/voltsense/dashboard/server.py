@@ -218,8 +218,8 @@ def start_beside(
     """Start a dashboard beside a live :class:`~voltsense.live.runner.Runner` (``run
     --dashboard``); call it from the run's asyncio loop. The limits are the run's own and
     the counters are the runner's, read on its loop (:func:`loop_counters`)."""
-    control = runner.prep.scenario.control
-    limits = Limits(float(control.v_min_pu), float(control.v_max_pu), "this run's scenario")
+    control = runner.setup.control
+    limits = Limits(float(control.v_min_pu), float(control.v_max_pu), "this run's site file")
     return start_in_background(
         runner.site.log_path,
         bind=bind,

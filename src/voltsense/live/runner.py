@@ -281,17 +281,6 @@ class Runner:
         self._warn = RateLimitedLog(log)
         self._started = 0.0
 
-    @property
-    def prep(self) -> Any:
-        """A read-only view for readers written against the scenario-based runner:
-        ``prep.scenario.control`` (the setup's ``[control]``) and ``prep.scenario.name``
-        (the site file); the live dashboard reads it."""
-        from types import SimpleNamespace
-
-        return SimpleNamespace(
-            scenario=SimpleNamespace(control=self.setup.control, name=self.setup.name)
-        )
-
     def _now(self) -> float:
         """The injected wall clock [s since the Unix epoch]."""
         return self.clock() / 1e9
