@@ -432,3 +432,20 @@ def test_block_kernel_follows_the_written_out_equations(method, rho, start_above
     np.testing.assert_allclose(est.noise_variance, np.mean(w2, axis=0), rtol=1e-9)
     p_now = est.scaled_covariance
     assert np.array_equal(p_now, p_now.T)
+
+
+def test_a_skipped_single_row_breaks_the_ma1_chain() -> None:
+    """Row by row, a NaN row between two contiguous rows leaves no MA(1) cross term for the
+    next one (as a block does): the state equals that of a chain restarted there."""
+    rng = np.random.default_rng(8)
+    h, g, _ = _model(rng, 6, 3, 2)
+    a = RecursiveLeastSquares(3, 2, residual_correlation=-0.4)
+    b = a.copy()
+    for t in range(3):
+        a.update(h[t], g[t])
+        b.update(h[t], g[t])
+    a.update(np.full(3, np.nan), g[3])  # skipped
+    b.update(h[4], g[4], contiguous=False)
+    a.update(h[4], g[4])
+    np.testing.assert_array_equal(a.estimate_covariance, b.estimate_covariance)
+    np.testing.assert_array_equal(a.coef, b.coef)

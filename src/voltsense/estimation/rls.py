@@ -589,6 +589,8 @@ class RecursiveLeastSquares:
             saved[2][...] = q
         self._g_prev = None if g_prev is None else g_prev.copy()
         used = np.isfinite(innov)
+        if carry and not used.all():
+            self._g_prev = None  # a single row skipped: the next one starts a new chain
         n_used = int(used.sum())
         self.n_updates += n_used
         # Standardised squared residuals e² / (1 + h Q⁻ hᵀ), Q⁻ the estimate's covariance.
