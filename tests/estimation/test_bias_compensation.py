@@ -176,7 +176,7 @@ def test_options_are_checked():
 
 
 def test_estimate_with_no_options_recovers_the_plants_own_coefficients(tmp_path):
-    """Issue 9: ``voltsense estimate`` with its defaults on a ``simulate`` output (four hours
+    """Issue 9: ``voltsense estimate`` with its defaults on a ``simulate`` output (six hours
     of the default robust day): the plants' own Kp within 15 % (median over the periods),
     and Kp and PV2's Kq inside their intervals at least 95 % of the time (the whole-day
     figures, Kq included, are in docs/estimation.md)."""
@@ -184,7 +184,7 @@ def test_estimate_with_no_options_recovers_the_plants_own_coefficients(tmp_path)
     from voltsense.simulation.engine import prepare, simulate
     from voltsense.simulation.outputs import write_run
 
-    prep = prepare("desl-2022-07-18", overrides=["time.start_s=32400", "time.duration_s=14400"])
+    prep = prepare("desl-2022-07-18", overrides=["time.start_s=28800", "time.duration_s=21600"])
     write_run(tmp_path / "sim", simulate(prep, "robust"))
     out = tmp_path / "est"
     code = main(["estimate", str(tmp_path / "sim" / "measurements.parquet"), "--out", str(out),

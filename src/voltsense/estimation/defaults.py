@@ -55,7 +55,7 @@ class EstimatorDefaults:
         :mod:`voltsense.estimation.bias_compensation`) instead of RLS, with the deadband off.
     bias_compensation_forgetting : float
         Weight decay per sample of the bias-compensated estimator (memory
-        ``1/(1 − μ)`` = 20 000 s).
+        ``1/(1 − μ)`` = 10 000 s).
     bias_compensation_theta : float
         MA(1) coefficient of its prewhitening filter (near the unit root: a step of a
         setpoint then weighs about 30 times its noise).
@@ -79,7 +79,7 @@ class EstimatorDefaults:
     regularization: float = 1e-6
     relative_regularization: float = 1e-6
     estimate_bias_compensation: bool = True
-    bias_compensation_forgetting: float = 0.99995
+    bias_compensation_forgetting: float = 0.9999
     bias_compensation_theta: float = -0.97
     bias_compensation_max_noise_share: float = 0.95
     bias_compensation_drift: float = 1.0
