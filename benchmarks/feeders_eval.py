@@ -25,11 +25,12 @@ from voltsense.sweep import load_spec, read_runs, run_sweep
 ABOVE = "voltage.seconds_above_max"
 
 
-def spec_text(scenario: str, seeds: int) -> str:
+def spec_text(scenario: str, seeds: int, controllers: list[str]) -> str:
+    names = ", ".join(f'"{c}"' for c in controllers)
     return "\n".join(
         [
             f'scenario = "{scenario}"',
-            'controllers = ["robust", "nonrobust"]',
+            f"controllers = [{names}]",
             f"seeds = {{start = 1, count = {seeds}}}",
             "[grid]",
             '"weather.sky" = ["clear", "cloudy"]',
@@ -56,8 +57,14 @@ def table(runs: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, float]]:
             "peak_max_pu": round(float(g["voltage.max_pu"].max()), 4),
             "curtailed_kwh_median": round(float(g["curtailment.curtailed_kwh"].median()), 1),
             "no_control_s_above_median": g["voltage_no_control.seconds_above_max"].median(),
+            "days_worse_than_no_control": int(
+                (g[ABOVE] > g["voltage_no_control.seconds_above_max"]).sum()
+            ),
         }
     compare: dict[str, float] = {}
+    if {"robust", "oracle"} <= set(by):
+        r, o = by["robust"].align(by["oracle"], join="inner", axis=0)
+        compare["days_robust_above_oracle_plus_60s"] = int((r[ABOVE] > o[ABOVE] + 60).sum())
     if {"robust", "nonrobust"} <= set(by):
         r, n = by["robust"].align(by["nonrobust"], join="inner", axis=0)
         compare = {
@@ -79,6 +86,12 @@ def main(argv: list[str] | None = None) -> int:
         "--scenario", default="cigre-lv-residential", help="a built-in name or a scenario TOML"
     )
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument(
+        "--oracle",
+        action="store_true",
+        help="also the oracle (true coefficients): what a controller can reach with the "
+        "measured buses and the controllable plants",
+    )
     parser.add_argument("--out", type=Path, default=Path("out/feeders"))
     parser.add_argument("--workers", type=int, default=None)
     args = parser.parse_args(argv)
@@ -89,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         out, name = args.out / args.scenario, args.scenario
     out.mkdir(parents=True, exist_ok=True)
-    (out / "spec.toml").write_text(spec_text(name, args.seeds))
+    controllers = ["robust", "nonrobust", *(["oracle"] if args.oracle else [])]
+    (out / "spec.toml").write_text(spec_text(name, args.seeds, controllers))
     run_sweep(load_spec(out / "spec.toml"), out, workers=args.workers, outputs="metrics")
     summary, compare = table(read_runs(out))
     with pd.option_context("display.width", 160):
