@@ -23,8 +23,9 @@ def test_estimate_bridges_the_control_samples_simulate_marks(tmp_path):
     # the flagged row is the second before each cycle
     assert list(flagged + pd.Timedelta(seconds=1)) == list(cycles)
     out = tmp_path / "est"
+    # simulate's estimator (RLS-SF with the deadband); estimate's own default is bc
     code = main(["estimate", str(tmp_path / "sim" / "measurements.parquet"), "--out", str(out),
-                 "--no-plots", "--no-progress"])  # fmt: skip
+                 "--method", "sf", "--no-plots", "--no-progress"])  # fmt: skip
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["options"]["control_samples_bridged"] == len(cycles)

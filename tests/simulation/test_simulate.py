@@ -213,6 +213,8 @@ def test_measurements_round_trip_through_voltsense_estimate(tmp_path):
             str(tmp_path / "est"),
             "--slack",
             "B01",
+            "--method",  # simulate's own estimator (estimate's default is bc, without deadband)
+            "sf",
             "--deadband",
             "0.002",
             "0.002",
