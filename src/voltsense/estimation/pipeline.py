@@ -148,6 +148,37 @@ class Seeded:
         return self.prewhitener.theta if self.prewhitener is not None else 0.0
 
 
+def seed_from_settings(
+    reg: Regressors,
+    decoupling: Decoupling,
+    settings: Any,
+    *,
+    noise_window: int,
+    rows: slice | None = None,
+) -> Seeded:
+    """:func:`seed_estimator` with the options of an ``[estimation]`` table.
+
+    ``settings`` has the scenario's estimation keys (``method``, ``forgetting``,
+    ``tau_min``, ``tau_max``, ``regularization``, ``prewhiten``, ``ma1_intervals``,
+    ``drift``): a scenario's ``estimation`` or the site file's. ``simulate``'s seed and
+    ``run --seed`` map them here, so that the two seed the same way.
+    """
+    return seed_estimator(
+        reg,
+        decoupling,
+        rows=rows,
+        method=settings.method,
+        forgetting=settings.forgetting,
+        tau_min=settings.tau_min,
+        tau_max=settings.tau_max,
+        noise_window=noise_window,
+        regularization=settings.regularization,
+        prewhiten=settings.prewhiten,
+        ma1_intervals=settings.ma1_intervals,
+        drift=settings.drift,
+    )
+
+
 def seed_estimator(
     reg: Regressors,
     decoupling: Decoupling,

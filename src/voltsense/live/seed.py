@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from voltsense.errors import ConfigError, InputDataError
-from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
+from voltsense.estimation.pipeline import measurement_regressors, seed_from_settings
 from voltsense.estimation.regressors import FeatureLayout
 from voltsense.measurement.table import read_measurement_table
 
@@ -135,19 +135,7 @@ def seed_from_recording(
             f"needs at least {need} (3 per feature): record longer",
             source=f"--seed {src}",
         )
-    seeded = seed_estimator(
-        reg,
-        decoupling,
-        method=est.method,
-        forgetting=est.forgetting,
-        tau_min=est.tau_min,
-        tau_max=est.tau_max,
-        noise_window=window_s,
-        regularization=est.regularization,
-        prewhiten=est.prewhiten,
-        ma1_intervals=est.ma1_intervals,
-        drift=est.drift,
-    )
+    seeded = seed_from_settings(reg, decoupling, est, noise_window=window_s)
     estimator = seeded.two_stage.estimator
     if not np.isfinite(estimator.coef).all():
         raise ConfigError(

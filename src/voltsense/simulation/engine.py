@@ -31,7 +31,7 @@ from voltsense.control.safety_net import SafetyNet, settle
 from voltsense.errors import ConfigError
 from voltsense.estimation import FeatureLayout
 from voltsense.estimation.decoupling import Decoupling
-from voltsense.estimation.pipeline import measurement_regressors, seed_estimator
+from voltsense.estimation.pipeline import measurement_regressors, seed_from_settings
 from voltsense.grid.catalog import load_network
 from voltsense.grid.loading import LineModel, line_loading_summary
 from voltsense.grid.network import Network
@@ -217,19 +217,7 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         deadband_rel=est.deadband_rel,
         deadband_kw=est.deadband_kw,
     )
-    seed = seed_estimator(
-        reg,
-        decoupling,
-        method=est.method,
-        forgetting=est.forgetting,
-        tau_min=est.tau_min,
-        tau_max=est.tau_max,
-        noise_window=scenario.control.window_s,
-        regularization=est.regularization,
-        prewhiten=est.prewhiten,
-        ma1_intervals=est.ma1_intervals,
-        drift=est.drift,
-    )
+    seed = seed_from_settings(reg, decoupling, est, noise_window=scenario.control.window_s)
     return Prepared(
         scenario=scenario,
         network=network,
