@@ -13,12 +13,18 @@ status. --json prints the document of the dashboard's GET /api/state (docs/live.
 
   voltsense log show out/site-loopback.sqlite --json | jq .cycle.status
 
+'log export' writes the log's tables as Parquet into DIR: measurements.parquet in the
+'voltsense estimate' input format (as simulate's), coefficients.parquet, setpoints.parquet,
+cycles.parquet (the cycle detail as columns) and events.parquet.
+
 'log report' writes one offline HTML page of the run: the measured voltages against the
 limits, the setpoints, the cycle times, fallbacks and triggered cycles, the latest events.
 
 examples:
   voltsense log show out/site-loopback.sqlite
   voltsense log show out/site-loopback.sqlite --json
+  voltsense log export out/site-loopback.sqlite --out out/live-export
+  voltsense estimate out/live-export/measurements.parquet --out out/live-est
   voltsense log report out/site-loopback.sqlite --out out/live-report.html
 """
 
@@ -26,7 +32,7 @@ examples:
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "log",
-        help="inspect the SQLite log of a live run ('log show', 'log report')",
+        help="inspect the SQLite log of a live run ('log show', 'log export', 'log report')",
         description="Inspect the SQLite run log of 'voltsense run'.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -42,6 +48,16 @@ def register(subparsers: Any) -> None:
     show.add_argument("log", metavar="LOG", help="the run log (SQLite)")
     show.add_argument("--json", action="store_true", help="print the /api/state JSON document")
     show.set_defaults(func=run_show)
+    export = sub.add_parser(
+        "export",
+        help="the log's tables as Parquet files (measurements in the 'estimate' format)",
+        description="Write the tables of a run log (read-only) as Parquet files into DIR.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    export.add_argument("log", metavar="LOG", help="the run log (SQLite)")
+    export.add_argument("--out", required=True, metavar="DIR", help="the directory to write")
+    export.set_defaults(func=run_export)
     report = sub.add_parser(
         "report",
         help="one offline HTML page of the run",
@@ -81,6 +97,16 @@ def run_show(args: argparse.Namespace) -> int:
         print(dumps(state))
         return 0
     print(format_state(state))
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from voltsense.live.export import export_log
+
+    for item in export_log(Path(args.log), Path(args.out)):
+        print(f"log export: {item.path} ({item.rows} rows)", file=sys.stderr)
     return 0
 
 
