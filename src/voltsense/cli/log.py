@@ -18,7 +18,10 @@ status. --json prints the document of the dashboard's GET /api/state (docs/live.
 cycles.parquet (the cycle detail as columns) and events.parquet.
 
 'log report' writes one offline HTML page of the run: the measured voltages against the
-limits, the setpoints, the cycle times, fallbacks and triggered cycles, the latest events.
+limits, the plants' coefficients with their intervals, the setpoints against the MPP
+forecast and the measured P, the cycle times, fallbacks and triggered cycles, the latest
+events. --out DIR writes DIR/report.html and the PNG figures beside it. The log does not
+say where the plants are: --site FILE gives their buses (else the scenario the log names).
 
 examples:
   voltsense log show out/site-loopback.sqlite
@@ -26,6 +29,7 @@ examples:
   voltsense log export out/site-loopback.sqlite --out out/live-export
   voltsense estimate out/live-export/measurements.parquet --out out/live-est
   voltsense log report out/site-loopback.sqlite --out out/live-report.html
+  voltsense log report out/site-loopback.sqlite --out out/live --site examples/site-loopback.toml
 """
 
 
@@ -66,7 +70,20 @@ def register(subparsers: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     report.add_argument("log", metavar="LOG", help="the run log (SQLite)")
-    report.add_argument("--out", required=True, metavar="FILE.html", help="the page to write")
+    report.add_argument(
+        "--out",
+        required=True,
+        metavar="FILE.html|DIR",
+        help="the page to write; a directory (or a path without .html): DIR/report.html "
+        "and the PNG figures beside it",
+    )
+    report.add_argument(
+        "--site",
+        default=None,
+        metavar="FILE",
+        help="the run's site file: the plants' buses for the coefficient and setpoint figures "
+        "(the log does not hold them)",
+    )
     report.add_argument("--v-min", type=float, default=None, metavar="PU", help="limit drawn")
     report.add_argument("--v-max", type=float, default=None, metavar="PU", help="limit drawn")
     report.set_defaults(func=run_report)
@@ -116,7 +133,11 @@ def run_report(args: argparse.Namespace) -> int:
     from voltsense.report.live import write_live_report
 
     out = write_live_report(
-        Path(args.log), Path(args.out), v_min_pu=args.v_min, v_max_pu=args.v_max
+        Path(args.log),
+        Path(args.out),
+        v_min_pu=args.v_min,
+        v_max_pu=args.v_max,
+        site=None if args.site is None else Path(args.site),
     )
     print(f"report: {out}")
     return 0
