@@ -172,14 +172,21 @@ def test_an_open_writer_is_read_as_committed(tmp_path) -> None:
         for k in range(30):
             lg.add_measurement_row(T0_S + k, {"vm_pu.B01": 1.0, "p_kw.B03": float(k)})
         lg.add_cycle(T0_S + 30, cycle=1, duration_ms=1.0, status="optimal")
+        lg.add_event(T0_S + 30, "info", "x", data={"v": np.array([1.5, np.nan]), "n": np.int64(2)})
         lg.commit()
         for k in range(30, 45):  # buffered, not committed
             lg.add_measurement_row(T0_S + k, {"vm_pu.B01": 1.0, "p_kw.B03": float(k)})
         rows = {e.path.name: e.rows for e in export_log(path, tmp_path / "x")}
         assert rows["measurements.parquet"] == 30 and rows["cycles.parquet"] == 1
+        text = pd.read_parquet(tmp_path / "x" / "events.parquet")["data"].iloc[0]
+        assert json.loads(text, parse_constant=_no_constant) == {"n": 2, "v": [1.5, None]}
         lg.commit()
         rows = {e.path.name: e.rows for e in export_log(path, tmp_path / "x")}
         assert rows["measurements.parquet"] == 45  # rewritten, not appended
+
+
+def _no_constant(name: str) -> None:
+    raise AssertionError(f"not strict JSON: {name}")
 
 
 ROWS = 10  # measurement rows per committed batch, with one cycle

@@ -236,21 +236,31 @@ def cycle_frame(
 
 
 def event_frame(ev: pd.DataFrame) -> pd.DataFrame:
-    """The log's events with ``data`` as JSON text (``None`` where there was none)."""
+    """The log's events with ``data`` as strict JSON text (arrays as lists, NaN and
+    infinities as ``null``; ``None`` where there was no data)."""
     out = ev.copy()
     out["data"] = [
-        None if d is None else json.dumps(d, default=_json_safe, sort_keys=True) for d in ev["data"]
+        None if d is None else json.dumps(_plain(d), allow_nan=False, sort_keys=True)
+        for d in ev["data"]
     ]
     return out
 
 
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
+def _plain(obj: Any) -> Any:
+    """``obj`` with numpy values as Python ones, timestamps as ISO text, non-finite floats
+    as ``None``."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, np.ndarray | list | tuple):
+        return [_plain(v) for v in (obj.tolist() if isinstance(obj, np.ndarray) else obj)]
     if isinstance(obj, np.generic):
-        return obj.item()
+        obj = obj.item()
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
     if isinstance(obj, pd.Timestamp):
         return obj.isoformat()
+    if obj is None or isinstance(obj, bool | int | str):
+        return obj
     return str(obj)
 
 
