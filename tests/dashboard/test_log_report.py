@@ -164,3 +164,27 @@ def test_log_report_bad_out_and_site_are_one_line(recorded, tmp_path, capsys) ->
     )
     assert "cannot read site file" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()  # nothing written on a bad site file
+
+
+def test_the_plants_buses_come_from_the_runs_checkpoint(tmp_path) -> None:
+    """A log whose checkpoint has ``plant_buses`` (as ``run`` writes it) needs no --site and
+    no scenario: here the checkpoint names a site, which is no scenario."""
+    path = tmp_path / "run.sqlite"
+    write_recorded_log(path)
+    with RunLog(path) as lg:
+        state = dict(lg.checkpoint("loop").state)
+        state.update(
+            scenario="my-site",
+            plant_buses=["B11", "B09"],
+            plant_q_control=[False, True],
+        )
+        lg.set_checkpoint("loop", state, timestamp=T0_S + 300)
+        lg.commit()
+    out = tmp_path / "report.html"
+    assert main(["log", "report", str(path), "--out", str(out)]) == 0
+    page = out.read_text()
+    assert (
+        "The controllable plants&#x27; own coefficients (plants from the run&#x27;s checkpoint"
+        in page
+    )
+    assert "6 of 54 estimated" in page  # Kp, Kp of B11; Kp, Kp, Kq, Kq of the 4-quadrant B09

@@ -259,6 +259,9 @@ def test_kill_9_then_restart_resumes_and_appends(live: dict[str, Any]) -> None:
         n_meas_before = len(lg.measurements())
         last_meas_before = lg.last_time("measurements")
     assert cp.state["loop"]["cycles"] == cycles_before["cycle"].max()
+    # where each plant is, for log report (PV1 at B11 P only, PV2 at B09 four-quadrant)
+    assert cp.state["plant_buses"] == ["B11", "B09"]
+    assert cp.state["plant_q_control"] == [False, True]
 
     second = Proc("run", "--site", str(site), "--duration", "9")  # resumes: no --seed
     counters = second.finish(60)

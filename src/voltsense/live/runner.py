@@ -791,6 +791,9 @@ class Runner:
                 "features": layout.feature_names,
                 "outputs": layout.output_names,
                 "plants": self._plant_names,
+                # where each plant is (log report draws its coefficients from these)
+                "plant_buses": [p.bus for p in self.setup.loop.plants],
+                "plant_q_control": [bool(p.q_control) for p in self.setup.loop.plants],
                 "scenario": self.setup.name,
                 "controller": self.controller,
             },

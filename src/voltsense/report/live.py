@@ -9,10 +9,11 @@ counters the log knows and the latest events. Figures are PNGs embedded in the p
 one file that opens anywhere without a network; with a directory as ``out`` the PNGs are also
 written beside ``report.html``, as ``simulate`` does.
 
-The log does not say at which bus each plant is. The plants' buses (and which plants are
-four-quadrant) come from the site file when one is given, else from the scenario named in the
-log's checkpoint when it can be read, else they are unknown: then the coefficient figure
-shows each injection bus's own ``Kp[j,j]`` (and ``Kq[j,j]``), and says so in its title.
+The plants' buses (and which plants are four-quadrant) come from the site file when one is
+given, else from the run's ``loop`` checkpoint (``plant_buses``, ``plant_q_control``, written
+by ``run`` since they were added), else from the scenario named in the checkpoint when it can
+be read, else they are unknown: then the coefficient figure shows each injection bus's own
+``Kp[j,j]`` (and ``Kq[j,j]``), and says so in its title.
 """
 
 from __future__ import annotations
@@ -309,6 +310,17 @@ def _plants_from_site(site: Path) -> list[PlantInfo]:
     ]
 
 
+def _plants_from_checkpoint(state: dict[str, Any]) -> list[PlantInfo] | None:
+    """The plants as the run wrote them in its ``loop`` checkpoint (``plants``,
+    ``plant_buses``, ``plant_q_control``); ``None`` for a log written before those keys."""
+    names, buses = state.get("plants"), state.get("plant_buses")
+    q = state.get("plant_q_control")
+    if not names or not buses or len(names) != len(buses):
+        return None
+    q = q if q is not None and len(q) == len(names) else [False] * len(names)
+    return [PlantInfo(str(n), str(b), bool(c)) for n, b, c in zip(names, buses, q, strict=True)]
+
+
 def _plants_from_scenario(name: str) -> list[PlantInfo] | None:
     """The controllable plants of the scenario ``name`` as built in (``None`` if it cannot
     be read: a site's name is no scenario)."""
@@ -380,6 +392,9 @@ def write_live_report(
         cp = lg.checkpoint("loop")
     cp_state = cp.state if cp is not None else {}
     plant_source = f"the site file {site}" if site is not None else None
+    if plant_info is None:
+        plant_info = _plants_from_checkpoint(cp_state)
+        plant_source = "the run's checkpoint" if plant_info else None
     if plant_info is None and cp_state.get("scenario"):
         plant_info = _plants_from_scenario(str(cp_state["scenario"]))
         plant_source = f"scenario {cp_state['scenario']} as built in" if plant_info else None
