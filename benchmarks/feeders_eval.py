@@ -9,12 +9,15 @@ another built-in feeder over seeds 1..N x {clear, cloudy} x slack {1.02, 1.03} p
 prints per controller the seconds above the upper limit (median, max), the days above
 60 s, the worst peak, the median curtailment, the days where robust spends more time above
 the limit than non-robust, and robust's curtailment over non-robust's (docs/control.md,
-"Other feeders"). A sweep (voltsense.sweep): resumable, one worker per core.
+"Other feeders"), then the PICP, RMSE and PINAW of every self-coefficient of robust's
+estimator (docs/estimation.md, "Beyond DESL"). A sweep (voltsense.sweep): resumable, one
+worker per core.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -80,6 +83,28 @@ def table(runs: pd.DataFrame) -> tuple[pd.DataFrame, dict[str, float]]:
     return pd.DataFrame.from_dict(rows, orient="index"), compare
 
 
+def self_coefficients(runs: pd.DataFrame, controller: str = "robust") -> pd.DataFrame:
+    """PICP, RMSE and PINAW of every self-coefficient ``K[j,j]`` over the days (median and
+    worst) of ``controller``: how the estimator and its intervals fare on this feeder."""
+    rows = runs[(runs["controller"] == controller) & (runs["status"] == "ok")]
+    pattern = re.compile(r"estimation\.(K[pq])\[([^,\]]+),([^\]]+)\]\.picp$")
+    out = {}
+    for column in rows.columns:
+        m = pattern.match(column)
+        if m is None or m.group(2) != m.group(3) or rows[column].isna().all():
+            continue
+        name = f"{m.group(1)}[{m.group(2)},{m.group(3)}]"
+        picp, rmse = rows[column], rows[f"estimation.{name}.rmse"]
+        out[name] = {
+            "picp_median": round(float(picp.median()), 3),
+            "picp_worst": round(float(picp.min()), 3),
+            "rmse_median": round(float(rmse.median()), 3),
+            "rmse_worst": round(float(rmse.max()), 3),
+            "pinaw_median": round(float(rows[f"estimation.{name}.pinaw"].median()), 3),
+        }
+    return pd.DataFrame.from_dict(out, orient="index")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -110,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         print(summary.to_string())
     for key, value in compare.items():
         print(f"{key}: {value}")
+    print("\nself-coefficients of robust's estimator over the days:")
+    with pd.option_context("display.width", 160):
+        print(self_coefficients(read_runs(out)).to_string())
     return 0
 
 
