@@ -27,10 +27,10 @@ frames_rejected, cycles, fallbacks, setpoints_sent, and more.
 No grid model and no twin: everything comes from the site file (PMU channels and base
 voltages, inverters with their ratings and PV arrays, [control] limits, period and window,
 [location] for the PV model's sun; docs/live.md). The estimator starts from --seed FILE (a
-recording of 'voltsense record', seeded by the estimator code of 'voltsense estimate'; a
-recording whose buses differ from the site's is refused, naming the missing columns),
-else from the log's checkpoint, else in safe mode: an empty estimator that learns online,
-and no setpoint until every plant's Kp intervals are usable.
+recording of 'voltsense record', seeded as 'simulate' seeds its RLS, the code of
+'voltsense estimate --method sf'; a recording whose buses differ from the site's is refused,
+naming the missing columns), else from the log's checkpoint, else in safe mode: an empty
+estimator that learns online, and no setpoint until every plant's Kp intervals are usable.
 
 examples:
   voltsense run --site examples/site-loopback.toml --duration 300

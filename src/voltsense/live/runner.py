@@ -144,7 +144,8 @@ class Runner:
         See ``safe_start``.
     seed_file : path-like, optional
         A recording (``voltsense record``, the ``estimate`` input format) to seed the
-        estimator from, through the same code as ``voltsense estimate``; it replaces the
+        estimator from, through the same code as ``simulate``'s seed (``voltsense estimate
+        --method sf``); it replaces the
         setup's seed, also on resume (the rest of a checkpoint is kept).
     forecaster : MppForecaster, optional
         The loop's MPP forecaster (default: the site's PV model,

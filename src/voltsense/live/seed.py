@@ -4,9 +4,11 @@ A recording is a measurement file in the ``voltsense estimate`` input format (wh
 ``voltsense record`` writes): it is read with the same reader
 (:func:`~voltsense.measurement.table.read_measurement_table`) and seeded with the same
 estimator code (:func:`~voltsense.estimation.pipeline.measurement_regressors`,
-:func:`~voltsense.estimation.pipeline.seed_estimator`) as ``voltsense estimate``, with the
-estimation settings of the run, so the seeded estimator has exactly the features, outputs
-and options of the loop it goes into.
+:func:`~voltsense.estimation.pipeline.seed_from_settings`) as ``simulate``'s seed and
+``voltsense estimate --method sf`` (the loop's RLS; ``estimate``'s own default, the
+bias-compensated ``bc``, is not a loop estimator), with the estimation settings of the run,
+so the seeded estimator has exactly the features, outputs and options of the loop it goes
+into.
 """
 
 from __future__ import annotations
