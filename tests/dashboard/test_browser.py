@@ -128,7 +128,13 @@ def test_counters_match_api_state(live: LiveRun, page: Any) -> None:
 
 
 def test_fallback_banner_when_a_pmu_stops(live: LiveRun, page: Any) -> None:
-    assert js(page, "document.getElementById('banner-fallback')") is None
+    # A cycle can fall back on its own on a loaded machine (a 5-s period, stale after 3 s):
+    # start from a cycle that did not, so that the banner below is the silent PMU's.
+    until(
+        lambda: js(page, "document.getElementById('banner-fallback')") is None,
+        30,
+        "a cycle without fallback before the PMU stops",
+    )
     live.proxy.mute = True
     try:
         until(lambda: page.locator("#banner-pmu_silent").is_visible(), 30, "silent banner")
