@@ -92,7 +92,12 @@ def test_stream_sends_a_reset_then_updates(server: DashboardServer) -> None:
     with socket.create_connection(("127.0.0.1", server.port), timeout=10) as s:
         s.sendall(b"GET /api/stream HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
         data = b""
-        while data.count(b"event: update") < 2:
+
+        def two_whole_updates(d: bytes) -> bool:  # the second event's data ends in a blank line
+            parts = d.split(b"event: update")
+            return len(parts) >= 3 and b"\n\n" in parts[2]
+
+        while not two_whole_updates(data):
             chunk = s.recv(65536)
             assert chunk, "stream closed"
             data += chunk

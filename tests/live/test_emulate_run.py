@@ -175,6 +175,10 @@ def send_garbage(ports: list[int]) -> int:
 @pytest.mark.timeout(120)
 def test_run_against_the_emulator_counters_garbage_and_silence(live: dict[str, Any]) -> None:
     site = live["run_site"]("run")
+    emulator: Proc = live["emulator"]
+    emulator.ready()
+    # the emulator's counters before run connects: every frame run receives is counted after
+    before = emulator_status(emulator)
     run = Proc(
         "run",
         "--site",
@@ -186,9 +190,6 @@ def test_run_against_the_emulator_counters_garbage_and_silence(live: dict[str, A
         "--stale-after",
         "3",
     )
-    emulator: Proc = live["emulator"]
-    emulator.ready()
-    before = emulator_status(emulator)
     run.ready()
     n_garbage = send_garbage(live["ports"])
     log_path = live["tmp"] / "run.sqlite"
