@@ -18,7 +18,7 @@ same loop with the same settings. Nothing here imports :mod:`voltsense.simulatio
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 from voltsense.control import DisturbanceMargin, PlantSpec, make_controller
@@ -249,14 +249,7 @@ def loop_setup(
 def trigger_for(trigger: TriggerSettings, controller: str) -> TriggerSettings:
     """``trigger`` as ``controller`` runs it: off for the controllers that are not
     :data:`CENTRAL_CONTROLLERS`."""
-    return TriggerSettings(
-        enabled=bool(trigger.enabled) and controller in CENTRAL_CONTROLLERS,
-        band_pu=trigger.band_pu,
-        rise_pu=trigger.rise_pu,
-        output_jump=trigger.output_jump,
-        min_interval_s=trigger.min_interval_s,
-        max_per_period=trigger.max_per_period,
-    )
+    return replace(trigger, enabled=bool(trigger.enabled) and controller in CENTRAL_CONTROLLERS)
 
 
 def controller_for(setup: LoopSetup, name: str) -> Any:
