@@ -10,6 +10,7 @@ valid value at all forecasts NaN (counted and logged), never a made-up number.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -170,3 +171,27 @@ def persist_ghi(
         return np.full(gf.shape, np.nan)
     kt = float(last_valid(kt_hist, average_s=average_s))
     return np.clip(kt, 0.0, kt_max) * gf
+
+
+def persist_temp_air_fast(temp_air: FloatArray, *, horizon: int) -> FloatArray:
+    """:func:`persist_temp_air` with ``average_s=1`` on a float array (the loop's, every
+    cycle): the last value itself when it is finite, without the general path's checks."""
+    last = temp_air[-1] if temp_air.ndim == 1 and temp_air.shape[0] else np.nan
+    if not math.isfinite(last):
+        return persist_temp_air(temp_air, horizon=horizon)
+    return np.full(horizon, float(last))
+
+
+def persist_ghi_fast(
+    ghi: FloatArray, *, ghi_clear: FloatArray, ghi_clear_future: FloatArray
+) -> FloatArray:
+    """:func:`persist_ghi` (``clearsky_index``, ``average_s=1``, the default bounds) on 1-D
+    float arrays of one length: the last second's index itself when it is usable (the
+    general path's value, a quotient of the same two numbers), else the general path."""
+    n = ghi.shape[0]
+    if ghi.ndim == 1 and n and ghi_clear.shape == (n,):
+        g, gc = float(ghi[-1]), float(ghi_clear[-1])
+        if math.isfinite(g) and gc >= 20.0:
+            kt = min(max(g / gc, 0.0), 1.3)
+            return kt * ghi_clear_future
+    return persist_ghi(ghi, ghi_clear=ghi_clear, ghi_clear_future=ghi_clear_future)

@@ -188,8 +188,68 @@ def plant_mpp_fast(
         rows = slice(0, n)
     else:
         day, rows = found
+    plan = _Plan(plants)
+    return _chain(g, ta, ws, day, rows, np.asarray(geometry.dni_extra), plan, albedo)
+
+
+class _Plan:
+    """The plants' constants as vectors along the plants, and which plants share a plane
+    (orientation) and a thermal model (plane and SAPM parameters): the horizon's
+    arithmetic is done once per distinct plane and thermal model, then for all plants at
+    once by broadcasting (elementwise, so each value is the per-plant loop's)."""
+
+    def __init__(self, plants: Sequence[PVPlantSettings]) -> None:
+        self.n = len(plants)
+        self.planes: list[tuple[float, float]] = []
+        thermals: list[tuple[int, str]] = []
+        plane_of, thermal_of = [], []
+        for plant in plants:
+            plane = (plant.surface_tilt, plant.surface_azimuth)
+            if plane not in self.planes:
+                self.planes.append(plane)
+            thermal = (self.planes.index(plane), plant.temperature_model)
+            if thermal not in thermals:
+                thermals.append(thermal)
+            plane_of.append(self.planes.index(plane))
+            thermal_of.append(thermals.index(thermal))
+        sapm = pvlib.temperature.TEMPERATURE_MODEL_PARAMETERS["sapm"]
+        self.thermals = [(k, sapm[model]) for k, model in thermals]
+        self.plane_of = np.array(plane_of, dtype=np.intp)
+        self.thermal_of = np.array(thermal_of, dtype=np.intp)
+        vec = np.array
+        self.kwp = vec([p.kwp for p in plants], dtype=float)
+        self.gamma = vec([p.gamma_pdc for p in plants], dtype=float)
+        self.keep = vec([1.0 - p.losses_pct / 100.0 for p in plants], dtype=float)
+        self.pdc0 = vec([p.s_kva / p.eta_inv_nom for p in plants], dtype=float)
+        self.eta_scale = vec([p.eta_inv_nom / 0.9637 for p in plants], dtype=float)
+        self.pac0 = vec([p.eta_inv_nom * (p.s_kva / p.eta_inv_nom) for p in plants], dtype=float)
+        self.s_kva = vec([p.s_kva for p in plants], dtype=float)
+
+
+def _columns(parts: list[FloatArray], of: NDArray[np.intp]) -> FloatArray:
+    """``(H, n_pv)``: for each plant the column of its plane's (or thermal model's) series;
+    one distinct series broadcasts as ``(H, 1)``."""
+    if len(parts) == 1:
+        return parts[0][:, None]
+    return np.column_stack([parts[k] for k in of])
+
+
+def _chain(
+    g: FloatArray,
+    ta: FloatArray,
+    ws: FloatArray,
+    day: _DayTerms,
+    rows: slice,
+    dni_extra: FloatArray,
+    plan: _Plan,
+    albedo: float,
+) -> FloatArray:
+    """The PV chain on rows ``rows`` of ``day`` (``g``, ``ta``, ``ws``, ``dni_extra`` those
+    rows' values), ``(H, n_pv)`` [kW]: pvlib's operations in pvlib's order."""
+    n = g.shape[0]
+    if plan.n == 0:
+        return np.zeros((n, 0))
     e = day.erbs
-    dni_extra = np.asarray(geometry.dni_extra)
     g_pos = np.maximum(g, 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         # pvlib.irradiance.erbs (clearness_index with max_clearness_index=1)
@@ -210,55 +270,84 @@ def plant_mpp_fast(
         dhi = np.where(bad, g_pos, dhi)
         dni = _nan_to_zero(np.asarray(dni, dtype=float))
         dhi = _nan_to_zero(np.asarray(dhi, dtype=float))
-        out = np.zeros((n, len(plants)))
         nan = np.isnan(g) | np.isnan(ta)
-        cache: dict[tuple[float, float], tuple[FloatArray, FloatArray]] = {}
-        for j, plant in enumerate(plants):
-            orientation = (plant.surface_tilt, plant.surface_azimuth)
-            if orientation not in cache:
-                o = day.orientation(*orientation)
-                # pvlib.irradiance.haydavies, get_ground_diffuse, poa_components
-                ai = dni / dni_extra
-                term1 = 1 - ai
-                poa_isotropic = np.maximum(dhi * term1 * o.term2, 0)
-                poa_circumsolar = np.maximum(dhi * (ai * o.rb[rows]), 0)
-                sky = poa_isotropic + poa_circumsolar
-                ground = g_pos * albedo * o.ground * 0.5
-                direct = np.maximum(dni * o.cos_aoi[rows], 0)
-                diffuse = sky + ground
-                direct = _nan_to_zero(direct)
-                diffuse = _nan_to_zero(diffuse)
-                poa_global = np.maximum(direct + diffuse, 0.0)
-                effective = np.maximum(direct * o.iam[rows] + diffuse, 0.0)
-                cache[orientation] = (poa_global, effective)
-            poa_global, effective = cache[orientation]
-            params = pvlib.temperature.TEMPERATURE_MODEL_PARAMETERS["sapm"][plant.temperature_model]
-            # pvlib.temperature.sapm_cell
-            module = poa_global * np.exp(params["a"] + params["b"] * ws) + ta
-            temp_cell = module + (poa_global / 1000.0) * params["deltaT"]
-            # pvlib.pvsystem.pvwatts_dc, less the DC losses
-            p_dc = (effective * 0.001 * plant.kwp * (1 + plant.gamma_pdc * (temp_cell - 25.0))) * (
-                1.0 - plant.losses_pct / 100.0
-            )
-            p_dc = np.maximum(p_dc, 0.0)
-            # pvlib.inverter.pvwatts
-            pdc0 = plant.s_kva / plant.eta_inv_nom
-            eta_nom = plant.eta_inv_nom
-            pac0 = eta_nom * pdc0
-            zeta = p_dc / pdc0
-            eta = np.zeros_like(p_dc, dtype=float)
-            eta = (
-                eta_nom
-                / 0.9637
-                * (
-                    -0.0162 * zeta
-                    - np.divide(0.0059, zeta, out=eta, where=~np.equal(p_dc, 0))
-                    + 0.9858
-                )
-            )
-            p_ac = eta * p_dc
-            p_ac = np.minimum(pac0, p_ac)
-            p_ac = np.maximum(0, p_ac)
-            p_ac = np.clip(p_ac, 0.0, plant.s_kva)
-            out[:, j] = np.where(nan, np.nan, p_ac)
-    return out
+        # pvlib.irradiance.haydavies, get_ground_diffuse, poa_components, per plane
+        ai = dni / dni_extra
+        term1 = 1 - ai
+        g_albedo = g_pos * albedo
+        poa: list[FloatArray] = []
+        eff: list[FloatArray] = []
+        for tilt, azimuth in plan.planes:
+            o = day.orientation(tilt, azimuth)
+            poa_isotropic = np.maximum(dhi * term1 * o.term2, 0)
+            poa_circumsolar = np.maximum(dhi * (ai * o.rb[rows]), 0)
+            sky = poa_isotropic + poa_circumsolar
+            ground = g_albedo * o.ground * 0.5
+            direct = np.maximum(dni * o.cos_aoi[rows], 0)
+            diffuse = sky + ground
+            direct = _nan_to_zero(direct)
+            diffuse = _nan_to_zero(diffuse)
+            poa.append(np.maximum(direct + diffuse, 0.0))
+            eff.append(np.maximum(direct * o.iam[rows] + diffuse, 0.0))
+        # pvlib.temperature.sapm_cell, per plane and thermal model
+        cells = []
+        for k, params in plan.thermals:
+            module = poa[k] * np.exp(params["a"] + params["b"] * ws) + ta
+            cells.append(module + (poa[k] / 1000.0) * params["deltaT"])
+        effective = _columns(eff, plan.plane_of)
+        temp_cell = _columns(cells, plan.thermal_of)
+        # pvlib.pvsystem.pvwatts_dc, less the DC losses; all plants at once
+        p_dc = (effective * 0.001 * plan.kwp * (1 + plan.gamma * (temp_cell - 25.0))) * plan.keep
+        p_dc = np.maximum(p_dc, 0.0)
+        # pvlib.inverter.pvwatts
+        zeta = p_dc / plan.pdc0
+        eta = np.zeros_like(p_dc, dtype=float)
+        eta = plan.eta_scale * (
+            -0.0162 * zeta - np.divide(0.0059, zeta, out=eta, where=~np.equal(p_dc, 0)) + 0.9858
+        )
+        p_ac = eta * p_dc
+        p_ac = np.minimum(plan.pac0, p_ac)
+        p_ac = np.maximum(0, p_ac)
+        p_ac = np.clip(p_ac, 0.0, plan.s_kva)
+        return np.where(nan[:, None], np.nan, p_ac)
+
+
+class DayMpp:
+    """The PV chain of a day's plants on horizons that are rows of the day's geometry.
+
+    The geometry-only terms of the whole day are computed here, once, and each horizon is
+    a pair of row bounds: no per-call geometry object, slicing or lookup (issue 13). The
+    values are those of :func:`plant_mpp_fast` on ``geometry.take(slice(start, stop))``.
+
+    Parameters
+    ----------
+    geometry : SolarGeometry
+        The day's solar geometry.
+    plants : sequence of PVPlantSettings
+        The plants, in the order of the output's columns.
+    albedo : float
+        Ground albedo [1].
+    """
+
+    def __init__(
+        self, geometry: SolarGeometry, plants: Sequence[PVPlantSettings], *, albedo: float
+    ) -> None:
+        self.day = _DayTerms(_arrays(geometry), cached=False)
+        self.plan = _Plan(plants)
+        for plane in self.plan.planes:
+            self.day.orientation(*plane)
+        self.dni_extra = np.asarray(geometry.dni_extra, dtype=float)
+        self.albedo = float(albedo)
+        self._ones: dict[int, FloatArray] = {}
+
+    def p_mpp_kw(self, ghi: FloatArray, temp_air: FloatArray, start: int, stop: int) -> FloatArray:
+        """AC maximum power over rows ``start:stop`` for that horizon's weather, ``(H, n_pv)``
+        [kW] (wind speed 1 m/s, the forecast's default)."""
+        n = stop - start
+        ws = self._ones.get(n)
+        if ws is None:
+            ws = self._ones[n] = np.full(n, 1.0)
+        rows = slice(start, stop)
+        return _chain(
+            ghi, temp_air, ws, self.day, rows, self.dni_extra[rows], self.plan, self.albedo
+        )
