@@ -287,12 +287,15 @@ class RobustController:
         self.sign_conflict_cycles = 0
         """Cycles so far in which some coefficient contradicted the sign prior."""
         self._protected = self.xi > 0
+        self._all_protected = bool(self._protected.all())
         self._joined_for: tuple[CycleData, FloatArray, FloatArray] | None = None
         self._budget: tuple[Any, _BudgetTable] | None = None
         nominal_penalty = self.penalty * self.nominal_weight if self.nominal_floor else None
         self._s_kva = np.array([p.s_kva for p in self.plants])
         self._zeta = np.array([p.zeta for p in self.plants])
         self._q_control = np.array([p.q_control for p in self.plants], dtype=bool)
+        # the columns of [kp | kq] that enter the QP: every P, the four-quadrant plants' Q
+        self._columns = np.concatenate([np.ones(len(self.plants), dtype=bool), self._q_control])
         self._backend: QPBackend
         if formulation == "direct":
             form = StandardForm(
@@ -396,29 +399,33 @@ class RobustController:
         Also builds the coefficient intervals (sign prior at the protected nodes) and
         returns the number of sign conflicts among the enforced coefficients.
         """
+        q_meas = np.where(self._q_control, inputs.q_meas_kvar, 0.0)
         plant_arrays = {
             "p_meas_kw": inputs.p_meas_kw,
-            "q_meas_kvar": np.where(self._q_control, inputs.q_meas_kvar, 0.0),
+            "q_meas_kvar": q_meas,
             "p_mpp_kw": inputs.p_mpp_kw,
         }
         bad_plants = [
             f"{key}[{self.plants[j].name}]"
             for key, arr in plant_arrays.items()
+            if not np.isfinite(arr).all()
             for j in np.flatnonzero(~np.isfinite(arr))
         ]
+        # coefficients of P (all plants) and Q (four-quadrant plants) side by side
+        n_pv = len(self.plants)
+        columns = self._columns
+        k_all = np.concatenate([inputs.kp_pu_per_kw, inputs.kq_pu_per_kvar], axis=1)
+        dk_all = np.concatenate([inputs.dkp_pu_per_kw, inputs.dkq_pu_per_kvar], axis=1)
+        k_finite, dk_finite = np.isfinite(k_all), np.isfinite(dk_all)
+        v_max, v_min = inputs.v_max_eff_pu, inputs.v_min_eff_pu
         node_ok = (
             np.isfinite(inputs.vm_pu)
-            & np.isfinite(inputs.v_max_eff_pu)
-            & np.isfinite(inputs.v_min_eff_pu)
-            & np.all(np.isfinite(inputs.kp_pu_per_kw), axis=1)
-            & np.all(np.isfinite(inputs.dkp_pu_per_kw), axis=1)
-            & np.all(
-                np.isfinite(inputs.kq_pu_per_kvar[:, self._q_control])
-                & np.isfinite(inputs.dkq_pu_per_kvar[:, self._q_control]),
-                axis=1,
-            )
+            & np.isfinite(v_max)
+            & np.isfinite(v_min)
+            & np.all((k_finite & dk_finite)[:, columns], axis=1)
         )
-        dropped = tuple(int(i) for i in np.flatnonzero(~node_ok))
+        all_ok = bool(node_ok.all())
+        dropped = () if all_ok else tuple(int(i) for i in np.flatnonzero(~node_ok))
         if dropped:
             logger.warning(
                 "controller %s: %d node(s) left out this cycle (NaN voltage, limit or "
@@ -430,20 +437,18 @@ class RobustController:
         if bad_plants:
             return None, dropped, "non-finite plant data: " + ", ".join(bad_plants), 0
 
-        # coefficients of P (all plants) and Q (four-quadrant plants) side by side
-        n_pv = len(self.plants)
-        columns = np.concatenate([np.ones(n_pv, dtype=bool), self._q_control])
         keep = node_ok[:, None] & columns[None, :]
-        k_all = np.concatenate([inputs.kp_pu_per_kw, inputs.kq_pu_per_kvar], axis=1)
-        dk_all = np.concatenate([inputs.dkp_pu_per_kw, inputs.dkq_pu_per_kvar], axis=1)
-        k_all = np.where(keep & np.isfinite(k_all), k_all, 0.0)
-        dk_all = np.where(keep & np.isfinite(dk_all), dk_all, 0.0)
+        k_all = np.where(keep & k_finite, k_all, 0.0)
+        dk_all = np.where(keep & dk_finite, dk_all, 0.0)
         # the sign prior shapes the uncertainty sets, so only the protected nodes' rows
         protected = self._protected[:, None]
         iv = intervals(k_all, dk_all, sign_prior=self.sign_prior)
-        nominal = np.where(protected, iv.nominal, k_all)
-        up = np.where(protected, iv.up, dk_all)
-        down = np.where(protected, iv.down, dk_all)
+        if self._all_protected:  # np.where(True, a, b) would copy a
+            nominal, up, down = iv.nominal, iv.up, iv.down
+        else:
+            nominal = np.where(protected, iv.nominal, k_all)
+            up = np.where(protected, iv.up, dk_all)
+            down = np.where(protected, iv.down, dk_all)
         conflicts = int(np.count_nonzero(iv.conflicts & protected & keep))
         if conflicts:
             self.sign_conflict_cycles += 1
@@ -458,7 +463,7 @@ class RobustController:
             )
         p_mpp = np.maximum(inputs.p_mpp_kw, 0.0)
         data = CycleData(
-            vm_pu=np.where(node_ok, inputs.vm_pu, 1.0),
+            vm_pu=inputs.vm_pu.copy() if all_ok else np.where(node_ok, inputs.vm_pu, 1.0),
             kp=nominal[:, :n_pv],
             kq=nominal[:, n_pv:],
             kp_up=up[:, :n_pv],
@@ -466,10 +471,10 @@ class RobustController:
             kq_up=up[:, n_pv:],
             kq_down=down[:, n_pv:],
             p_meas_kw=np.asarray(inputs.p_meas_kw, dtype=np.float64),
-            q_meas_kvar=np.asarray(plant_arrays["q_meas_kvar"], dtype=np.float64),
+            q_meas_kvar=np.asarray(q_meas, dtype=np.float64),
             p_mpp_kw=p_mpp,
-            v_min_pu=np.where(node_ok, inputs.v_min_eff_pu, 0.0),
-            v_max_pu=np.where(node_ok, inputs.v_max_eff_pu, 2.0),
+            v_min_pu=v_min if all_ok else np.where(node_ok, v_min, 0.0),
+            v_max_pu=v_max if all_ok else np.where(node_ok, v_max, 2.0),
             active=node_ok,
         )
         return data, dropped, "", conflicts

@@ -143,6 +143,20 @@ class CycleData:
     active: NDArray[np.bool_]  # (n_meas,) nodes whose constraints are enforced
 
 
+@dataclass(frozen=True, eq=False)
+class _Terms:
+    """A cycle's coefficient terms shared by ``A`` and ``b``: the robust rows' coefficients
+    (all plants) and the intervals' asymmetry ``a`` and half-width ``h`` in mpu per unit
+    (``a`` and ``h`` of the four-quadrant plants only for Q)."""
+
+    k_rob_p: FloatArray
+    k_rob_q: FloatArray
+    ap: FloatArray
+    hp: FloatArray
+    aq: FloatArray
+    hq: FloatArray
+
+
 class StandardForm:
     """Fixed-pattern standard-form data of the robust QP for given plants and nodes.
 
@@ -369,6 +383,14 @@ class StandardForm:
         )
         self._a_static = self.A.data.copy()
         self._a_static[self._a_dynamic] = 0.0
+        self._a_gather, self._a_sign = self._gather_plan()
+        self._terms: tuple[CycleData, _Terms] | None = None
+        self._b_prot_rows = (
+            self.r_prot_p["up"].ravel(),
+            self.r_prot_p["lo"].ravel(),
+            self.r_prot_q["up"].ravel(),
+            self.r_prot_q["lo"].ravel(),
+        )
         # objective
         diag = np.zeros(self.n_x)
         diag[self.o_p : self.o_p + n] = 2.0
@@ -382,6 +404,67 @@ class StandardForm:
         self._c_static[self.o_sn : self.o_sn + mn] = penalty / VOLT_SCALE
 
     # ------------------------------------------------------------------ per cycle
+    def _gather_plan(self) -> tuple[IntArray, FloatArray]:
+        """Where each per-cycle entry of ``A`` comes from in :meth:`_sources` and its sign.
+
+        The blocks of the dynamic entries (in :data:`_DYNAMIC_KEYS` order) written with
+        positions instead of values: ``sources[gather] * sign`` is the blocks' concatenation
+        (``× ±1`` is exact), one gather instead of twenty slices, negations and ravels.
+        """
+        m, n, nq = self.n_meas, self.n_pv, self.n_q
+        mn = len(self.nom_nodes)
+        sizes = ((m, n), (m, nq), (mn, n), (mn, nq), (m, n), (m, nq), (m, n), (m, nq))
+        idx, offset = [], 0
+        for rows, cols in sizes:
+            idx.append(offset + np.arange(rows * cols).reshape(rows, cols))
+            offset += rows * cols
+        kp, kq, kpn, kqn, hp, hq, ap, aq = idx
+        box, prot = self.box_nodes, self.prot
+        blocks = (
+            (kp, 1),
+            (kp, -1),
+            (kq, 1),
+            (kq, -1),
+            (kpn, 1),
+            (kpn, -1),
+            (kqn, 1),
+            (kqn, -1),
+            (hp[box], 1),
+            (hp[box], 1),
+            (hq[box], 1),
+            (hq[box], 1),
+            (ap[prot], 1),
+            (hp[prot], 1),
+            (aq[prot], 1),
+            (hq[prot], 1),
+            (ap[prot], -1),
+            (hp[prot], 1),
+            (aq[prot], -1),
+            (hq[prot], 1),
+        )  # the order of _DYNAMIC_KEYS
+        gather = np.concatenate([b.ravel() for b, _ in blocks]).astype(np.intp)
+        sign = np.concatenate([np.full(b.size, float(sg)) for b, sg in blocks])
+        return gather, sign
+
+    def _cycle_terms(self, d: CycleData) -> _Terms:
+        """This cycle's coefficient terms, computed once for :meth:`a_data` and
+        :meth:`b_vector` (the backend calls both with the same data)."""
+        if self._terms is not None and self._terms[0] is d:
+            return self._terms[1]
+        c = VOLT_SCALE
+        q_cols = self.q_plants
+        k_rob_p, k_rob_q = self._robust_coefficients(d)
+        terms = _Terms(
+            k_rob_p=k_rob_p,
+            k_rob_q=k_rob_q,
+            ap=0.5 * c * (d.kp_up - d.kp_down),
+            hp=0.5 * c * (d.kp_up + d.kp_down),
+            aq=0.5 * c * (d.kq_up - d.kq_down)[:, q_cols],
+            hq=0.5 * c * (d.kq_up + d.kq_down)[:, q_cols],
+        )
+        self._terms = (d, terms)
+        return terms
+
     def _robust_coefficients(self, d: CycleData) -> tuple[FloatArray, FloatArray]:
         """Coefficients of the robust voltage rows [pu/kW], [pu/kvar] (all plants): the
         nominal, recentred by the asymmetry ``a = (up − down)/2`` at box nodes."""
@@ -394,44 +477,30 @@ class StandardForm:
     def a_data(self, d: CycleData) -> FloatArray:
         """CSC data of ``A`` for this cycle (same pattern as :attr:`A`)."""
         c = VOLT_SCALE
-        q_cols, box, prot, nom = self.q_plants, self.box_nodes, self.prot, self.nom_nodes
-        k_rob_p, k_rob_q = self._robust_coefficients(d)
-        kp, kq = c * k_rob_p, c * k_rob_q[:, q_cols]
-        kpn, kqn = c * d.kp[nom], c * d.kq[nom][:, q_cols]
-        ap, hp = 0.5 * c * (d.kp_up - d.kp_down), 0.5 * c * (d.kp_up + d.kp_down)
-        aq = 0.5 * c * (d.kq_up - d.kq_down)[:, q_cols]
-        hq = 0.5 * c * (d.kq_up + d.kq_down)[:, q_cols]
-        blocks = (
-            kp,
-            -kp,
-            kq,
-            -kq,
-            kpn,
-            -kpn,
-            kqn,
-            -kqn,
-            hp[box],
-            hp[box],
-            hq[box],
-            hq[box],
-            ap[prot],
-            hp[prot],
-            aq[prot],
-            hq[prot],
-            -ap[prot],
-            hp[prot],
-            -aq[prot],
-            hq[prot],
-        )  # fmt: skip  (the order of _DYNAMIC_KEYS)
+        q_cols, nom = self.q_plants, self.nom_nodes
+        t = self._cycle_terms(d)
+        sources = np.concatenate(
+            [
+                (c * t.k_rob_p).ravel(),
+                (c * t.k_rob_q[:, q_cols]).ravel(),
+                (c * d.kp[nom]).ravel(),
+                (c * d.kq[nom][:, q_cols]).ravel(),
+                t.hp.ravel(),
+                t.hq.ravel(),
+                t.ap.ravel(),
+                t.aq.ravel(),
+            ]
+        )
         out = self._a_static.copy()
-        out[self._a_dynamic] = np.concatenate([blk.ravel() for blk in blocks])
+        out[self._a_dynamic] = sources[self._a_gather] * self._a_sign
         return out
 
     def b_vector(self, d: CycleData) -> FloatArray:
         """Right-hand side ``b`` for this cycle."""
         c = VOLT_SCALE
         q_m = d.q_meas_kvar[self.q_plants]
-        k_rob_p, k_rob_q = self._robust_coefficients(d)
+        t = self._cycle_terms(d)
+        k_rob_p, k_rob_q = t.k_rob_p, t.k_rob_q
         b = np.zeros(self.n_rows)
 
         def limits(kp: FloatArray, kq: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -447,12 +516,13 @@ class StandardForm:
         b[self.r_nom_up] = up[self.nom_nodes]
         b[self.r_nom_lo] = lo[self.nom_nodes]
         prot = self.prot
-        ap = 0.5 * c * (d.kp_up - d.kp_down)[prot] * d.p_meas_kw[None, :]
-        aq = 0.5 * c * (d.kq_up - d.kq_down)[prot][:, self.q_plants] * q_m[None, :]
-        b[self.r_prot_p["up"].ravel()] = ap.ravel()
-        b[self.r_prot_p["lo"].ravel()] = -ap.ravel()
-        b[self.r_prot_q["up"].ravel()] = aq.ravel()
-        b[self.r_prot_q["lo"].ravel()] = -aq.ravel()
+        ap = (t.ap[prot] * d.p_meas_kw[None, :]).ravel()
+        aq = (t.aq[prot] * q_m[None, :]).ravel()
+        p_up, p_lo, q_up, q_lo = self._b_prot_rows
+        b[p_up] = ap
+        b[p_lo] = -ap
+        b[q_up] = aq
+        b[q_lo] = -aq
         if self.has_y:
             b[self.r_yp_pos] = d.p_meas_kw
             b[self.r_yp_neg] = -d.p_meas_kw
