@@ -109,6 +109,54 @@ _OPTIONS = (
 )
 
 
+class _Workspace:
+    """The state ``B = [X̂ | P | Q]`` of :meth:`RecursiveLeastSquares._run` and its scratch.
+
+    ``x``, ``p``, ``q`` are views on ``big`` and become the estimator's ``_x``, ``_p``,
+    ``_q``: an update works on them in place, without copying the state in and out and
+    allocating the scratch on every call (issue 13). ``key`` holds the settings the
+    affine map of RLS-SF (``scale``, ``shift``) was built with.
+    """
+
+    def __init__(
+        self, x: NDArray[np.float64], p: NDArray[np.float64], q: NDArray[np.float64], key: Any
+    ) -> None:
+        n, m = x.shape
+        width = m + 2 * n
+        self.key = key
+        self.big = np.empty((n, width))
+        self.big[:, :m] = x
+        self.big[:, m : m + n] = p
+        self.big[:, m + n :] = q
+        self.x, self.p, self.q = self.big[:, :m], self.big[:, m : m + n], self.big[:, m + n :]
+        flat = self.big.reshape(-1)
+        self.diag = flat[m :: width + 1][:n]  # P's diagonal (a view)
+        self.q_diag = flat[m + n :: width + 1][:n]
+        method, tau_min, tau_max, drift = key
+        keep = 1.0 - tau_min / tau_max if method != "f" else 1.0
+        self.scale = np.ones((n, width))
+        self.scale[:, m : m + n] = keep
+        self.shift = np.zeros((n, width))
+        if method != "f":
+            self.shift.reshape(-1)[m :: width + 1][:n] = tau_min
+            self.shift.reshape(-1)[m + n :: width + 1][:n] = drift * tau_min
+        # buf = [h X̂ | k | w | u | g]; [k; w] and [w; u; g] are views on it.
+        buf = np.empty(m + 4 * n)
+        self.v = buf[: m + 2 * n]
+        self.hx, self.k = buf[:m], buf[m : m + n]
+        self.w, self.u = buf[m + n : m + 2 * n], buf[m + 2 * n : m + 3 * n]
+        self.gain = buf[m + 3 * n :]
+        self.k_and_w = buf[m : m + 2 * n].reshape(2, n)
+        self.left = buf[m + n :].reshape(3, n).T  # (n, 3): columns w, u, g
+        self.right = np.zeros((3, width))  # [[0, 0, −g], [0, −u, 0], [e, 0, a]]
+        self.minus_g = self.right[0, m + n :]
+        self.minus_u = self.right[1, m : m + n]
+        self.e_part, self.a_part = self.right[2, :m], self.right[2, m + n :]
+        self.quad = np.empty(2)  # [h P hᵀ, h Q hᵀ]
+        self.step = np.empty((n, width))
+        self.prev_gain = np.empty(n)
+
+
 class RecursiveLeastSquares:
     """Online estimator of ``X`` in ``γ ≈ h X`` (RLS-F or RLS-SF) with intervals.
 
@@ -295,6 +343,7 @@ class RecursiveLeastSquares:
         self.n_limited = 0
         self._since_check = 0
         self._fast = method == "sf" and self._max_eig() <= t_max * (1.0 + 1e-12)
+        self._work: _Workspace | None = None
 
     # ------------------------------------------------------------------ properties
     @property
@@ -423,14 +472,34 @@ class RecursiveLeastSquares:
                 f"({hb.shape[0]}, {self.n_outputs}) to match h, got {g_arr.shape}"
             )
         gb = g_arr.reshape(hb.shape[0], self.n_outputs)
-        cont = (
-            np.ones(hb.shape[0], dtype=bool)
-            if contiguous is None
-            else np.broadcast_to(np.asarray(contiguous, dtype=bool), (hb.shape[0],))
-        )
+        if contiguous is None:
+            cont = np.ones(hb.shape[0], dtype=bool)
+        else:
+            cont = np.asarray(contiguous, dtype=bool)
+            if cont.shape != (hb.shape[0],):
+                cont = np.broadcast_to(cont, (hb.shape[0],))
         if single:
             return self._run(hb / self._d, gb, cont, carry=True)[0]
         return self._run(hb / self._d, gb, cont)
+
+    def _workspace(self) -> _Workspace:
+        """The update's workspace, rebuilt when the state arrays were replaced (a copy, a
+        restored state, a new estimate covariance) or the settings changed."""
+        key = (self.method, self.tau_min, self.tau_max, self.drift)
+        ws: _Workspace | None = getattr(self, "_work", None)  # absent in old pickles
+        if (
+            ws is None
+            or ws.key != key
+            or not (ws.x is self._x and ws.p is self._p and ws.q is self._q)
+        ):
+            ws = self._work = _Workspace(self._x, self._p, self._q, key)
+            self._x, self._p, self._q = ws.x, ws.p, ws.q
+        return ws
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_work"] = None  # views and scratch: rebuilt on the next update
+        return state
 
     def _run(
         self,
@@ -464,26 +533,18 @@ class RecursiveLeastSquares:
         res = np.full((rows, self.n_outputs), np.nan)
         if rows == 0:
             return res
-        good = np.isfinite(hs).all(axis=1) & np.isfinite(g).all(axis=1)
-        n_bad = int(rows - good.sum())
-        if n_bad:
+        if np.isfinite(hs).all() and np.isfinite(g).all():
+            order: Any = range(rows)
+        else:
+            good = np.isfinite(hs).all(axis=1) & np.isfinite(g).all(axis=1)
+            n_bad = int(rows - good.sum())
             self.n_skipped += n_bad
             logger.debug("RLS: skipped %d rows with NaN/inf", n_bad)
-        idx = np.flatnonzero(good)
+            order = np.flatnonzero(good).tolist()
         innov = np.full(rows, np.nan)  # innovation factor s of each used row
-        n, m = self.n_features, self.n_outputs
-        width = m + 2 * n
-        big = np.empty((n, width))
-        big[:, :m] = self._x
-        big[:, m : m + n] = self._p
-        big[:, m + n :] = self._q
-        x, p, q = big[:, :m], big[:, m : m + n], big[:, m + n :]
-        saved = self._x, self._p, self._q
-        # The rare paths (exact selective forgetting, a repair) work on self._p in place.
-        self._x, self._p, self._q = x, p, q
-        flat = big.reshape(-1)
-        diag = flat[m :: width + 1][:n]  # P's diagonal (a view)
-        q_diag = flat[m + n :: width + 1][:n]
+        ws = self._workspace()
+        big, p, q = ws.big, ws.p, ws.q
+        diag, q_diag = ws.diag, ws.q_diag
         sqrt, isfinite = math.sqrt, math.isfinite
         dot, multiply, subtract, add, negative = (
             np.dot,
@@ -495,106 +556,89 @@ class RecursiveLeastSquares:
         is_f = self.method == "f"
         mu = self.forgetting
         inv_mu = 1.0 / mu
-        keep = 1.0 - self.tau_min / self.tau_max if not is_f else 1.0
         tau_min = self.tau_min
         limit = self.covariance_limit
         rho = self.residual_correlation
         drift = self.drift
         drift_f = drift * (1.0 / mu - 1.0) if is_f else 0.0
         s_add = mu if is_f else 1.0
-        scale = np.ones((n, width))
-        scale[:, m : m + n] = keep
-        shift = np.zeros((n, width))
-        if not is_f:
-            shift.reshape(-1)[m :: width + 1][:n] = tau_min
-            shift.reshape(-1)[m + n :: width + 1][:n] = drift * tau_min
-        # Scratch: buf = [h X̂ | k | w | u | g]; [k; w] and [w; u; g] are views on it.
-        buf = np.empty(m + 4 * n)
-        v = buf[: m + 2 * n]
-        hx, k = buf[:m], buf[m : m + n]
-        w, u, gain = buf[m + n : m + 2 * n], buf[m + 2 * n : m + 3 * n], buf[m + 3 * n :]
-        k_and_w = buf[m : m + 2 * n].reshape(2, n)
-        left = buf[m + n :].reshape(3, n).T  # (n, 3): columns w, u, g
-        right = np.zeros((3, width))
-        minus_g = right[0, m + n :]
-        minus_u = right[1, m : m + n]
-        e_part, a_part = right[2, :m], right[2, m + n :]
-        quad = np.empty(2)  # [h P hᵀ, h Q hᵀ]
-        step = np.empty((n, width))
-        prev_gain = np.empty(n)
-        trace = float(diag.sum())  # RLS-F: tracked exactly enough for the guard
+        scale, shift = ws.scale, ws.shift
+        v, hx, k, w, u, gain = ws.v, ws.hx, ws.k, ws.w, ws.u, ws.gain
+        k_and_w, left, right, step = ws.k_and_w, ws.left, ws.right, ws.step
+        minus_g, minus_u, e_part, a_part = ws.minus_g, ws.minus_u, ws.e_part, ws.a_part
+        quad, prev_gain = ws.quad, ws.prev_gain
+        trace = float(diag.sum()) if is_f else 0.0  # RLS-F: tracked exactly enough for the guard
         previous = -1 if carry else -2
         g_prev = self._g_prev
-        try:
-            for i in idx.tolist():
-                if not cont[i] or i != previous + 1:
-                    g_prev = None  # chain broken (or a row skipped): no noise cross term
-                previous = i
-                hr = hs[i]
-                if rho and g_prev is gain:  # the gain buffer is about to be overwritten
-                    prev_gain[...] = gain
-                    g_prev = prev_gain
-                dot(hr, big, out=v)
-                dot(k_and_w, hr, out=quad)
-                hph, hqh = quad.tolist()
-                s = hph + s_add
-                if not (s > 0.0 and isfinite(s)):
-                    self._g_prev = None if g_prev is None else g_prev.copy()
-                    self._repair("non-positive innovation factor")
-                    self.n_skipped += 1
-                    previous = -2
-                    trace = float(diag.sum())
-                    continue
-                subtract(g[i], hx, out=e_part)
-                res[i] = e_part
-                inv_s = 1.0 / s
-                multiply(k, inv_s, out=gain)
-                multiply(k, 1.0 / sqrt(s), out=u)
-                negative(gain, out=minus_g)
-                negative(u, out=minus_u)
-                multiply(gain, hqh + 1.0, out=a_part)
-                subtract(a_part, w, out=a_part)
-                var = 1.0 + hqh
-                if rho and g_prev is not None:
-                    c = rho * g_prev  # Cov(X̃_{t−1}, n_t)/σ² = ρ g_{t−1}: in e_t and X̃_t
-                    hc = float(dot(hr, c))
-                    var -= 2.0 * hc
-                    cross = c - gain * hc  # (I − g hᵀ) c
-                    add(a_part, cross, out=a_part)
-                    subtract(w, cross, out=w)
-                g_prev = gain
-                innov[i] = max(var, 1e-12)
-                if drift and is_f:
-                    q += drift_f * p
-                dot(left, right, out=step)
-                add(big, step, out=big)
-                if is_f:
-                    trace -= float(dot(u, u))
-                    if trace * inv_mu <= limit:
-                        p *= inv_mu
-                        trace *= inv_mu
-                    else:
-                        self.n_limited += 1
-                elif self._fast:
-                    multiply(big, scale, out=big)
-                    add(big, shift, out=big)
+        chained = cont.tolist()
+        for i in order:
+            if not chained[i] or i != previous + 1:
+                g_prev = None  # chain broken (or a row skipped): no noise cross term
+            previous = i
+            hr = hs[i]
+            if rho and g_prev is gain:  # the gain buffer is about to be overwritten
+                prev_gain[...] = gain
+                g_prev = prev_gain
+            dot(hr, big, out=v)
+            dot(k_and_w, hr, out=quad)
+            hph, hqh = quad.tolist()
+            s = hph + s_add
+            if not (s > 0.0 and isfinite(s)):
+                self._g_prev = None if g_prev is None else g_prev.copy()
+                self._repair("non-positive innovation factor")
+                self.n_skipped += 1
+                previous = -2
+                trace = float(diag.sum())
+                continue
+            subtract(g[i], hx, out=e_part)
+            res[i] = e_part
+            inv_s = 1.0 / s
+            multiply(k, inv_s, out=gain)
+            multiply(k, 1.0 / sqrt(s), out=u)
+            negative(gain, out=minus_g)
+            negative(u, out=minus_u)
+            multiply(gain, hqh + 1.0, out=a_part)
+            subtract(a_part, w, out=a_part)
+            var = 1.0 + hqh
+            if rho and g_prev is not None:
+                c = rho * g_prev  # Cov(X̃_{t−1}, n_t)/σ² = ρ g_{t−1}: in e_t and X̃_t
+                hc = float(dot(hr, c))
+                var -= 2.0 * hc
+                cross = c - gain * hc  # (I − g hᵀ) c
+                add(a_part, cross, out=a_part)
+                subtract(w, cross, out=w)
+            g_prev = gain
+            innov[i] = max(var, 1e-12)
+            if drift and is_f:
+                q += drift_f * p
+            dot(left, right, out=step)
+            add(big, step, out=big)
+            if is_f:
+                trace -= float(dot(u, u))
+                if trace * inv_mu <= limit:
+                    p *= inv_mu
+                    trace *= inv_mu
                 else:
-                    if drift:
-                        q_diag += drift * tau_min
-                    self._selective_forgetting_exact()
-        finally:
-            self._x, self._p, self._q = saved
-            saved[0][...] = x
-            saved[1][...] = p
-            saved[2][...] = q
+                    self.n_limited += 1
+            elif self._fast:
+                multiply(big, scale, out=big)
+                add(big, shift, out=big)
+            else:
+                if drift:
+                    q_diag += drift * tau_min
+                self._selective_forgetting_exact()
         self._g_prev = None if g_prev is None else g_prev.copy()
         used = np.isfinite(innov)
-        if carry and not used.all():
+        all_used = bool(used.all())
+        if carry and not all_used:
             self._g_prev = None  # a single row skipped: the next one starts a new chain
-        n_used = int(used.sum())
+        n_used = rows if all_used else int(used.sum())
         self.n_updates += n_used
         # Standardised squared residuals e² / (1 + h Q⁻ hᵀ), Q⁻ the estimate's covariance.
-        self._push_noise(res[used] ** 2 / innov[used][:, None])
+        if all_used:
+            self._push_noise(res**2 / innov[:, None])
+        else:
+            self._push_noise(res[used] ** 2 / innov[used][:, None])
         self._since_check += n_used
         if self._since_check >= _CHECK_EVERY:
             self._since_check = 0
@@ -663,6 +707,7 @@ class RecursiveLeastSquares:
         """An independent copy (arrays copied; cheap)."""
         new = object.__new__(RecursiveLeastSquares)
         new.__dict__.update(self.__dict__)
+        new._work = None
         for name in ("_d", "_x", "_p", "_q", "_buf", "_buf_sum"):
             setattr(new, name, getattr(self, name).copy())
         if self._g_prev is not None:
