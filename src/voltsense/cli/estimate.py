@@ -377,8 +377,10 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             ma1_intervals=args.ma1_intervals,
             drift=drift,
         )
-        est = seeded.two_stage.estimator
-        seed_noise = seeded.two_stage.seed.noise_variance
+        two = seeded.two_stage
+        assert two is not None  # an RLS seed
+        est = two.estimator
+        seed_noise = two.seed.noise_variance
         if seeded.prewhitener is not None:
             h_online, g_online = seeded.prewhitener.apply(
                 h_online, g_online, reg.contiguous[n_seed:]

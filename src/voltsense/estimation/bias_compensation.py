@@ -45,6 +45,7 @@ times the coefficients, as they should).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,6 +65,12 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+_STATE_FORMAT = "voltsense.estimation.BiasCompensatedLS"
+_STATE_VERSION = 1
+_SUMS = ("_a", "_a2", "_b", "_c", "_lag")
+_SCALARS = ("_lag_weight", "_energy", "_weight", "_weight2")
+_OPTIONS = ("forgetting", "max_noise_share", "drift", "regularization", "relative_regularization")
 
 
 @dataclass(frozen=True, eq=False)
@@ -429,4 +436,104 @@ class BiasCompensatedLS:
         """Interval half-widths ``z·sqrt(σ²_i Q_jj)``, shape (n_features, n_outputs)."""
         return _half_width(
             np.diag(self.estimate_covariance), self.noise_variance, confidence=confidence
+        )
+
+    # ------------------------------------------------------------------ persistence
+    def copy(self) -> BiasCompensatedLS:
+        """An independent copy (arrays copied; cheap)."""
+        return BiasCompensatedLS.from_state(self.state())
+
+    def state(self) -> dict[str, Any]:
+        """The complete state as plain JSON-able data.
+
+        ``BiasCompensatedLS.from_state(est.state())`` continues bit for bit where ``est``
+        stands (floats survive a JSON round trip exactly).
+        """
+        out: dict[str, Any] = {
+            "format": _STATE_FORMAT,
+            "version": _STATE_VERSION,
+            "n_features": self.n_features,
+            "n_outputs": self.n_outputs,
+            "theta_limit": self._white.limit,
+            "prewhitener": self._white.state(),
+            "last_raw": None if self._last_raw is None else self._last_raw.tolist(),
+            "last_energy": self._last_energy,
+            "break_next": self._break_next,
+            "n_updates": self.n_updates,
+            "n_skipped": self.n_skipped,
+        }
+        for name in _OPTIONS:
+            out[name] = getattr(self, name)
+        for name in _SUMS:
+            out[name.lstrip("_")] = getattr(self, name).tolist()
+        for name in _SCALARS:
+            out[name.lstrip("_")] = getattr(self, name)
+        return out
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> BiasCompensatedLS:
+        """Rebuild an estimator from :meth:`state` output.
+
+        Raises
+        ------
+        ConfigError
+            The mapping is not such a state (every missing key is named) or has arrays of
+            the wrong size.
+        """
+        keys = (
+            "format",
+            "version",
+            "n_features",
+            "n_outputs",
+            "theta_limit",
+            "prewhitener",
+            "last_raw",
+            "last_energy",
+            "break_next",
+            "n_updates",
+            "n_skipped",
+            *_OPTIONS,
+            *(n.lstrip("_") for n in _SUMS + _SCALARS),
+        )
+        missing = [k for k in keys if k not in state]
+        if missing:
+            raise ConfigError([f"bias-compensated LS state: missing key {k!r}" for k in missing])
+        if state["format"] != _STATE_FORMAT or state["version"] != _STATE_VERSION:
+            raise ConfigError(
+                f"bias-compensated LS state: format {state['format']!r} version "
+                f"{state['version']!r} is not {_STATE_FORMAT!r} version {_STATE_VERSION}"
+            )
+        n, m = int(state["n_features"]), int(state["n_outputs"])
+        est = cls(
+            n,
+            m,
+            theta=float(state["prewhitener"]["theta"]),
+            theta_limit=float(state["theta_limit"]),
+            **{k: float(state[k]) for k in _OPTIONS},
+        )
+        est._white = Prewhitener.from_state(state["prewhitener"], n, m, limit=est._white.limit)
+        shapes = {"_a": (n, n), "_a2": (n, n), "_b": (n, m), "_c": (m,), "_lag": (n + m, n + m)}
+        try:
+            for name in _SUMS:
+                arr = np.array(state[name.lstrip("_")], dtype=float).reshape(shapes[name])
+                setattr(est, name, arr)
+            last = state["last_raw"]
+            est._last_raw = None if last is None else np.array(last, dtype=float).reshape(n + m)
+        except ValueError as exc:
+            raise ConfigError(
+                f"bias-compensated LS state: array of the wrong size ({exc})"
+            ) from exc
+        for name in _SCALARS:
+            setattr(est, name, float(state[name.lstrip("_")]))
+        energy = state["last_energy"]
+        est._last_energy = None if energy is None else float(energy)
+        est._break_next = bool(state["break_next"])
+        est.n_updates = int(state["n_updates"])
+        est.n_skipped = int(state["n_skipped"])
+        return est
+
+    def __repr__(self) -> str:
+        return (
+            f"BiasCompensatedLS({self.n_features}, {self.n_outputs}, theta={self.theta}, "
+            f"forgetting={self.forgetting}, n_updates={self.n_updates})"
         )

@@ -6,7 +6,10 @@ live ``run`` and the Python API share.
    (:func:`.build_regressors`);
 3. an LS fit whose residuals give the MA(1) coefficient ``θ`` of the differenced noise,
    then the rows whitened (:mod:`.prewhiten`) and LS again: the seed;
-4. the RLS estimator started from it (:func:`.seed_from_previous_period`).
+4. the RLS estimator started from it (:func:`.seed_from_previous_period`);
+
+or, with ``method = "bc"``, the raw first differences (no deadband, no decoupling) into the
+bias-compensated estimator (:mod:`.bias_compensation`), which whitens and corrects itself.
 
 Every option defaults to :data:`voltsense.estimation.defaults.DEFAULTS`.
 """
@@ -26,13 +29,14 @@ from voltsense.estimation.defaults import DEFAULTS
 from voltsense.estimation.least_squares import least_squares
 from voltsense.estimation.prewhiten import Prewhitener, lag1_autocorrelation, ma1_theta
 from voltsense.estimation.regressors import FeatureLayout, Regressors, build_regressors
-from voltsense.estimation.rls import Method
+from voltsense.estimation.rls import Method, RecursiveLeastSquares
 from voltsense.estimation.two_stage import TwoStageSeed, seed_from_previous_period
 
 __all__ = [
     "Seeded",
     "decouple_injections",
     "measurement_regressors",
+    "regressor_options",
     "seed_bias_compensated",
     "seed_estimator",
 ]
@@ -122,29 +126,58 @@ def measurement_regressors(
     return reg, dec, np.concatenate(parts, axis=1)
 
 
+def regressor_options(settings: Any) -> dict[str, Any]:
+    """The :func:`measurement_regressors` keywords an ``[estimation]`` table asks for.
+
+    ``method = "bc"`` needs the raw differences: no deadband and no decoupling (the
+    bias-compensated estimator estimates the noise from them).
+    """
+    if settings.method == "bc":
+        return {"decouple": False, "deadband_rel": 0.0, "deadband_kw": 0.0}
+    return {
+        "decouple": settings.decouple,
+        "deadband_rel": settings.deadband_rel,
+        "deadband_kw": settings.deadband_kw,
+    }
+
+
 @dataclass(frozen=True, eq=False)
 class Seeded:
     """A seeded estimator with what the online updates need.
 
     Attributes
     ----------
-    two_stage : TwoStageSeed
-        The RLS estimator (``two_stage.estimator``) and its LS seed.
+    two_stage : TwoStageSeed or None
+        The RLS estimator (``two_stage.estimator``) and its LS seed; None for ``"bc"``.
     prewhitener : Prewhitener or None
-        The MA(1) filter, its chain at the end of the seed period.
+        The MA(1) filter the loop applies before the estimator, its chain at the end of the
+        seed period (None for ``"bc"``, which filters inside).
     decoupling : Decoupling
     rho1 : float
         Lag-1 autocorrelation of the un-whitened seed residuals (pooled over outputs).
+    bias_compensated : BiasCompensatedLS or None
+        The estimator of ``method = "bc"``, fed with the seed period.
     """
 
-    two_stage: TwoStageSeed
+    two_stage: TwoStageSeed | None
     prewhitener: Prewhitener | None
     decoupling: Decoupling
     rho1: float
+    bias_compensated: BiasCompensatedLS | None = None
+
+    @property
+    def estimator(self) -> RecursiveLeastSquares | BiasCompensatedLS:
+        """The seeded online estimator, whichever kind."""
+        if self.bias_compensated is not None:
+            return self.bias_compensated
+        assert self.two_stage is not None
+        return self.two_stage.estimator
 
     @property
     def theta(self) -> float:
         """MA(1) coefficient used by the prewhitener (0 without one)."""
+        if self.bias_compensated is not None:
+            return self.bias_compensated.theta
         return self.prewhitener.theta if self.prewhitener is not None else 0.0
 
 
@@ -160,9 +193,27 @@ def seed_from_settings(
 
     ``settings`` has the scenario's estimation keys (``method``, ``forgetting``,
     ``tau_min``, ``tau_max``, ``regularization``, ``prewhiten``, ``ma1_intervals``,
-    ``drift``): a scenario's ``estimation`` or the site file's. ``simulate``'s seed and
-    ``run --seed`` map them here, so that the two seed the same way.
+    ``drift``, ``bias_compensation_*``): a scenario's ``estimation`` or the site file's.
+    ``simulate``'s seed and ``run --seed`` map them here, so that the two seed the same
+    way. ``reg`` must be built with :func:`regressor_options` of the same settings.
     """
+    if settings.method == "bc":
+        bc = seed_bias_compensated(
+            reg,
+            rows=rows,
+            forgetting=settings.bias_compensation_forgetting,
+            theta=settings.bias_compensation_theta,
+            max_noise_share=settings.bias_compensation_max_noise_share,
+            drift=settings.bias_compensation_drift,
+            regularization=settings.regularization,
+        )
+        return Seeded(
+            two_stage=None,
+            prewhitener=None,
+            decoupling=decoupling,
+            rho1=float("nan"),
+            bias_compensated=bc,
+        )
     return seed_estimator(
         reg,
         decoupling,

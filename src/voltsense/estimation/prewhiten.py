@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -93,6 +94,7 @@ class Prewhitener:
         if not (math.isfinite(th) and abs(th) <= limit):
             raise ConfigError(f"Prewhitener: theta={theta!r} must lie in [-{limit:g}, {limit:g}]")
         self.theta = th
+        self.limit = float(limit)
         self.n_features = int(n_features)
         self.n_outputs = int(n_outputs)
         self._last: FloatArray | None = None  # last filtered [h*, γ*] row, None: restart
@@ -142,9 +144,16 @@ class Prewhitener:
         return {"theta": self.theta, "last": None if self._last is None else self._last.tolist()}
 
     @classmethod
-    def from_state(cls, state: dict[str, Any], n_features: int, n_outputs: int) -> Prewhitener:
-        """Rebuild from :meth:`state`."""
-        new = cls(float(state["theta"]), n_features, n_outputs)
+    def from_state(
+        cls,
+        state: Mapping[str, Any],
+        n_features: int,
+        n_outputs: int,
+        *,
+        limit: float = THETA_LIMIT,
+    ) -> Prewhitener:
+        """Rebuild from :meth:`state` (``limit`` as the constructor's)."""
+        new = cls(float(state["theta"]), n_features, n_outputs, limit=limit)
         last = state.get("last")
         if last is not None:
             arr = np.asarray(last, dtype=float)

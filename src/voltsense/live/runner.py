@@ -59,8 +59,8 @@ from voltsense.actuation.sunspec import SunSpecInverterClient
 from voltsense.actuation.udp import SequenceCounter, UdpSetpointSender
 from voltsense.control.safety_net import SafetyNetCurves
 from voltsense.errors import ConfigError, VoltsenseError
-from voltsense.estimation import RecursiveLeastSquares
 from voltsense.estimation.identifiability import collinear_injections
+from voltsense.estimation.online import estimator_from_state
 from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.forecast.site import FALLBACK_TEMP_AIR_C
 from voltsense.live.aligner import Aligner, MeasurementRow, PmuLayout
@@ -604,7 +604,7 @@ class Runner:
         """Safe mode: no seed, no checkpoint, no twin. The estimator starts empty and
         learns online; no setpoint is sent (the inverters keep their own behaviour) until
         every plant's Kp intervals are narrower than ``safe_half_width``."""
-        self.loop.estimator = RecursiveLeastSquares.from_state(
+        self.loop.estimator = estimator_from_state(
             empty_estimator_state(
                 self.loop.layout, self.setup.estimation, window_s=self.setup.loop.window_s
             )
@@ -688,7 +688,7 @@ class Runner:
                 self._last_half_widths = hw
             return rec
         self._estimates_rejected += 1
-        loop.estimator = RecursiveLeastSquares.from_state(before)
+        loop.estimator = estimator_from_state(before)
         loop.setpoint_p_kw, loop.setpoint_q_kvar = p_before, q_before
         reason = "implausible_estimate"
         if not rec.fallback:
@@ -884,7 +884,7 @@ class Runner:
             )
             self._start_safe()
         elif self.reset_estimator:
-            self.loop.estimator = RecursiveLeastSquares.from_state(self._seed_estimator)
+            self.loop.estimator = estimator_from_state(self._seed_estimator)
             self._event(
                 self._now(),
                 "warning",
@@ -905,7 +905,7 @@ class Runner:
     def _use_seed(self, seed: SeedState) -> None:
         """Put a seeded estimator (and its prewhitener) into the loop."""
         loop = self.loop
-        loop.estimator = RecursiveLeastSquares.from_state(seed.estimator)
+        loop.estimator = estimator_from_state(seed.estimator)
         layout = loop.layout
         loop.prewhitener = (
             None
@@ -923,7 +923,7 @@ class Runner:
         if bad is not None:
             return bad
         try:
-            coef = RecursiveLeastSquares.from_state(est).coef
+            coef = estimator_from_state(est).coef
         except VoltsenseError as exc:
             return str(exc)
         layout = self.loop.layout

@@ -21,7 +21,11 @@ from typing import Any
 import numpy as np
 
 from voltsense.errors import ConfigError, InputDataError
-from voltsense.estimation.pipeline import measurement_regressors, seed_from_settings
+from voltsense.estimation.pipeline import (
+    measurement_regressors,
+    regressor_options,
+    seed_from_settings,
+)
 from voltsense.estimation.regressors import FeatureLayout
 from voltsense.measurement.table import read_measurement_table
 
@@ -117,9 +121,7 @@ def seed_from_recording(
         vm_slack_pu=vm[:, 0] if layout.slack_bus is not None else None,
         timestamps=seconds - seconds[0],
         max_step_s=1.5,
-        decouple=est.decouple,
-        deadband_rel=est.deadband_rel,
-        deadband_kw=est.deadband_kw,
+        **regressor_options(est),
     )
     if tuple(reg.layout.feature_names) != tuple(layout.feature_names) or tuple(
         reg.layout.output_names
@@ -138,7 +140,7 @@ def seed_from_recording(
             source=f"--seed {src}",
         )
     seeded = seed_from_settings(reg, decoupling, est, noise_window=window_s)
-    estimator = seeded.two_stage.estimator
+    estimator = seeded.estimator
     if not np.isfinite(estimator.coef).all():
         raise ConfigError(
             "the seed's coefficients are not finite (too little excitation in the recording)",

@@ -31,7 +31,7 @@ from typing import Any
 
 from voltsense.control import PlantSpec
 from voltsense.errors import ConfigError
-from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
+from voltsense.estimation import BiasCompensatedLS, FeatureLayout, RecursiveLeastSquares
 from voltsense.estimation.decoupling import decoupling_for
 from voltsense.estimation.defaults import DEFAULTS
 from voltsense.forecast.site import SiteMppForecaster
@@ -109,7 +109,20 @@ class LiveSetup:
 def empty_estimator_state(
     layout: FeatureLayout, estimation: EstimationSettings, *, window_s: int
 ) -> dict[str, Any]:
-    """``RecursiveLeastSquares.state()`` of an estimator that knows nothing yet."""
+    """``state()`` of an estimator that knows nothing yet (RLS, or bias-compensated LS for
+    ``method = "bc"``)."""
+    if estimation.method == "bc":
+        theta = estimation.bias_compensation_theta
+        return BiasCompensatedLS(
+            layout.n_features,
+            layout.n_outputs,
+            theta=theta,
+            theta_limit=max(abs(theta), 0.9),
+            forgetting=estimation.bias_compensation_forgetting,
+            max_noise_share=estimation.bias_compensation_max_noise_share,
+            drift=estimation.bias_compensation_drift,
+            regularization=estimation.regularization,
+        ).state()
     options: dict[str, Any] = {"method": estimation.method, "noise_window": int(window_s)}
     if estimation.method == "sf":
         options.update(tau_min=estimation.tau_min, tau_max=estimation.tau_max)

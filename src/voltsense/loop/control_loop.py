@@ -39,7 +39,7 @@ from voltsense.control import (
 )
 from voltsense.control.types import USABLE_STATUSES
 from voltsense.errors import ConfigError, VoltsenseError
-from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
+from voltsense.estimation import FeatureLayout
 from voltsense.estimation.decoupling import Decoupling, decoupling_for
 from voltsense.estimation.defaults import DEFAULTS
 from voltsense.estimation.identifiability import (
@@ -47,6 +47,7 @@ from voltsense.estimation.identifiability import (
     collinear_injections,
     combination_estimates,
 )
+from voltsense.estimation.online import OnlineEstimator, estimator_from_state
 from voltsense.estimation.pipeline import measurement_regressors
 from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.loop.trigger import EventTrigger, TriggerReason, TriggerSettings
@@ -229,8 +230,9 @@ class ControlLoop:
         Buses whose P and Q are measured.
     controller : Controller
         From :func:`voltsense.control.make_controller`.
-    estimator : RecursiveLeastSquares
-        Seeded estimator whose features follow ``layout``.
+    estimator : OnlineEstimator
+        Seeded estimator whose features follow ``layout`` (RLS or bias-compensated LS,
+        :mod:`voltsense.estimation.online`).
     layout : FeatureLayout
         Outputs = ``pmu_buses[1:]``, p features = ``injection_buses``, q features =
         ``q_buses``, and the slack regressor if the estimator has one.
@@ -257,7 +259,7 @@ class ControlLoop:
         pmu_buses: Sequence[str],
         injection_buses: Sequence[str],
         controller: Controller,
-        estimator: RecursiveLeastSquares,
+        estimator: OnlineEstimator,
         layout: FeatureLayout,
         mpp_forecaster: MppForecaster,
         settings: LoopSettings,
@@ -714,7 +716,7 @@ class ControlLoop:
 
     def restore(self, state: dict[str, Any]) -> None:
         """Resume from :meth:`state`: the estimator and the setpoints in force."""
-        self.estimator = RecursiveLeastSquares.from_state(state["estimator"])
+        self.estimator = estimator_from_state(state["estimator"])
         if self.margin is not None and state.get("margin"):
             self.margin.restore(state["margin"])
             self._margin_cache = None

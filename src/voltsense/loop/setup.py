@@ -23,8 +23,10 @@ from typing import Any, Literal
 
 from voltsense.control import DisturbanceMargin, PlantSpec, make_controller
 from voltsense.control.safety_net import SafetyNet, SafetyNetCurves
-from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
+from voltsense.estimation import FeatureLayout
 from voltsense.estimation.decoupling import Decoupling
+from voltsense.estimation.online import estimator_from_state
+from voltsense.estimation.pipeline import regressor_options
 from voltsense.estimation.prewhiten import Prewhitener
 from voltsense.loop.control_loop import ControlLoop, LoopSettings, MppForecaster
 from voltsense.loop.trigger import TriggerSettings
@@ -112,7 +114,8 @@ class LoopSetup:
     layout : FeatureLayout
         Features and outputs of the estimator.
     seed_state : dict
-        ``RecursiveLeastSquares.state()`` the estimator starts from.
+        ``state()`` of the estimator the loop starts from (RLS or bias-compensated LS,
+        :func:`voltsense.estimation.online.estimator_from_state`).
     whitener_state : dict or None
         ``Prewhitener.state()`` of the seed, or None (rows unfiltered).
     decoupling : Decoupling or None
@@ -197,9 +200,10 @@ def loop_setup(
         ``xi``, ``sign_prior``, ``nominal_floor``, ``slack_penalty``, ``capability``,
         ``polygon_sides``.
     estimation : EstimationSettings
-        ``deadband_rel``, ``deadband_kw``, ``bridge_control_samples``.
+        ``method``, ``deadband_rel``, ``deadband_kw``, ``bridge_control_samples``.
     """
     c, est = control, estimation
+    deadband = regressor_options(est)  # method "bc": none (it needs the raw noise)
     t = c.trigger
     period = int(c.period_s)
     return LoopSetup(
@@ -217,8 +221,8 @@ def loop_setup(
         v_min_pu=c.v_min_pu,
         v_max_pu=c.v_max_pu,
         confidence=c.confidence,
-        deadband_rel=est.deadband_rel,
-        deadband_kw=est.deadband_kw,
+        deadband_rel=deadband["deadband_rel"],
+        deadband_kw=deadband["deadband_kw"],
         bridge_control_samples=est.bridge_control_samples,
         trigger=TriggerSettings(
             enabled=bool(t.enabled),
@@ -366,7 +370,7 @@ def build_loop(
         pmu_buses=setup.pmu_buses,
         injection_buses=setup.injection_buses,
         controller=controller_for(setup, controller),
-        estimator=RecursiveLeastSquares.from_state(setup.seed_state),
+        estimator=estimator_from_state(setup.seed_state),
         layout=setup.layout,
         mpp_forecaster=forecaster,
         settings=settings,

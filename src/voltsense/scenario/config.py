@@ -531,10 +531,14 @@ class ControlSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class EstimationSettings:
-    """``[estimation]``: the coefficient estimator (LS seed, RLS-F or RLS-SF)."""
+    """``[estimation]``: the coefficient estimator (LS seed, RLS-F or RLS-SF, or
+    bias-compensated least squares)."""
 
-    method: Literal["sf", "f"] = _key(
-        doc="'sf': RLS with selective forgetting; 'f': RLS with a forgetting factor"
+    method: Literal["sf", "f", "bc"] = _key(
+        doc="'sf': RLS with selective forgetting; 'f': RLS with a forgetting factor; 'bc': "
+        "bias-compensated least squares (errors in variables, the sensor noise estimated "
+        "from the data; the deadband, prewhiten, decouple and drift keys do not apply, the "
+        "bias_compensation_* keys do)"
     )
     forgetting: float = _key(
         DEFAULTS.forgetting, "forgetting factor mu of RLS-F", lo=0, hi=1, lo_open=True
@@ -582,6 +586,32 @@ class EstimationSettings:
         DEFAULTS.drift,
         "random-walk allowance of the coefficients in their intervals, as a share of the "
         "forgetting (0: sensor noise only; 1: the forgetting's own covariance P)",
+        lo=0,
+        hi=1,
+    )
+    bias_compensation_forgetting: float = _key(
+        DEFAULTS.bias_compensation_forgetting,
+        "method 'bc': weight decay per 1-s row (memory 1/(1 - mu))",
+        lo=0,
+        hi=1,
+        lo_open=True,
+    )
+    bias_compensation_theta: float = _key(
+        DEFAULTS.bias_compensation_theta,
+        "method 'bc': MA(1) coefficient of its prewhitening filter",
+        lo=-0.99,
+        hi=0.99,
+    )
+    bias_compensation_max_noise_share: float = _key(
+        DEFAULTS.bias_compensation_max_noise_share,
+        "method 'bc': largest share of a direction's energy removed as sensor noise",
+        lo=0,
+        hi=1,
+        hi_open=True,
+    )
+    bias_compensation_drift: float = _key(
+        DEFAULTS.bias_compensation_drift,
+        "method 'bc': share of the forgetting's covariance in the intervals",
         lo=0,
         hi=1,
     )

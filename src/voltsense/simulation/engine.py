@@ -31,7 +31,11 @@ from voltsense.control.safety_net import SafetyNet, settle
 from voltsense.errors import ConfigError
 from voltsense.estimation import FeatureLayout
 from voltsense.estimation.decoupling import Decoupling
-from voltsense.estimation.pipeline import measurement_regressors, seed_from_settings
+from voltsense.estimation.pipeline import (
+    measurement_regressors,
+    regressor_options,
+    seed_from_settings,
+)
 from voltsense.grid.catalog import load_network
 from voltsense.grid.loading import LineModel, line_loading_summary
 from voltsense.grid.network import Network
@@ -185,7 +189,14 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
             ]
         )
     )
-    p_only = {p.bus for p in plants if not p.q_control}
+    # A P-only plant's bus has no reactive-power regressor only if nothing else there
+    # moves Q: a load beside it does, and leaving its Q out biases the plant's Kp.
+    q_moving = {
+        *(p.bus for p in plants if p.q_control),
+        *(ld.bus for ld in scenario.load),
+        *(pr.bus for pr in scenario.prosumer),
+    }
+    p_only = {p.bus for p in plants if not p.q_control} - q_moving
     q_buses = tuple(b for b in injection_buses if b not in p_only)
 
     no_control, _, _ = _open_loop(network, inputs.day, inputs.plant_bus_index)
@@ -213,9 +224,7 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         vm_slack_pu=seen.vm_pu[:, 0],
         timestamps=np.arange(inputs.previous.n_steps, dtype=float),
         max_step_s=1.5,
-        decouple=est.decouple,
-        deadband_rel=est.deadband_rel,
-        deadband_kw=est.deadband_kw,
+        **regressor_options(est),
     )
     seed = seed_from_settings(reg, decoupling, est, noise_window=scenario.control.window_s)
     return Prepared(
@@ -229,7 +238,7 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         pmu_idx=network.index(list(pmu_buses)),
         inj_idx=network.index(list(injection_buses)),
         vm_no_control_pu=no_control.vm_pu,
-        seed_state=seed.two_stage.estimator.state(),
+        seed_state=seed.estimator.state(),
         layout=reg.layout,
         whitener_state=None if seed.prewhitener is None else seed.prewhitener.state(),
         decoupling=decoupling,

@@ -1,0 +1,75 @@
+"""Either online estimator behind one interface: state round trips and the dispatch back."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from voltsense.errors import ConfigError
+from voltsense.estimation import BiasCompensatedLS, RecursiveLeastSquares
+from voltsense.estimation.online import estimator_from_state, estimator_kind
+
+
+def _rows(seed: int = 0, n: int = 600) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    h = rng.normal(size=(n, 4))
+    x = rng.normal(size=(4, 2))
+    return h, h @ x + 0.1 * rng.normal(size=(n, 2))
+
+
+def test_bias_compensated_state_continues_bit_for_bit() -> None:
+    h, g = _rows()
+    chain = np.ones(len(h), dtype=bool)
+    chain[[0, 250]] = False
+    h[100, 1] = np.nan  # a skipped row inside the first part
+    a = BiasCompensatedLS(
+        4, 2, theta=-0.97, theta_limit=0.97, forgetting=0.999, max_noise_share=0.95, drift=1
+    )
+    a.update(h[:300], g[:300], contiguous=chain[:300])
+    b = estimator_from_state(json.loads(json.dumps(a.state())))
+    assert isinstance(b, BiasCompensatedLS)
+    c = a.copy()
+    for est in (a, b, c):
+        est.update(h[300:], g[300:], contiguous=chain[300:])
+    for other in (b, c):
+        np.testing.assert_array_equal(a.coef, other.coef)
+        np.testing.assert_array_equal(a.half_width(0.99), other.half_width(0.99))
+        np.testing.assert_array_equal(a.estimate_covariance, other.estimate_covariance)
+        assert (other.n_updates, other.n_skipped) == (a.n_updates, a.n_skipped)
+
+
+def test_a_state_that_ended_on_a_skipped_row_breaks_the_next_chain() -> None:
+    h, g = _rows(1)
+    h[299] = np.nan
+    a = BiasCompensatedLS(4, 2, theta=-0.9)
+    a.update(h[:300], g[:300])
+    b = BiasCompensatedLS.from_state(a.state())
+    a.update(h[300:], g[300:])
+    b.update(h[300:], g[300:])
+    np.testing.assert_array_equal(a.coef, b.coef)
+
+
+def test_the_dispatch_knows_both_kinds_and_names_the_bad_one() -> None:
+    h, g = _rows(2)
+    rls = RecursiveLeastSquares(4, 2, method="sf")
+    rls.update(h, g)
+    assert estimator_kind(rls.state()) == "rls"
+    assert isinstance(estimator_from_state(rls.state()), RecursiveLeastSquares)
+    bc = BiasCompensatedLS(4, 2)
+    assert estimator_kind(bc.state()) == "bc"
+    with pytest.raises(ConfigError, match="format 'nonsense'"):
+        estimator_from_state({"format": "nonsense"})
+
+
+def test_a_truncated_state_names_every_missing_key() -> None:
+    state = BiasCompensatedLS(4, 2).state()
+    del state["lag"], state["energy"]
+    with pytest.raises(ConfigError) as err:
+        BiasCompensatedLS.from_state(state)
+    assert "'lag'" in str(err.value) and "'energy'" in str(err.value)
+    state = BiasCompensatedLS(4, 2).state()
+    state["a"] = [1.0, 2.0]
+    with pytest.raises(ConfigError, match="wrong size"):
+        BiasCompensatedLS.from_state(state)
