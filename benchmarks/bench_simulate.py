@@ -10,6 +10,8 @@ against the paper's 12.8 s mean cycle.
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 import warnings
 from typing import Any
@@ -90,12 +92,38 @@ def _day() -> tuple[float, float, float, Any, Any]:
     return time.perf_counter() - start, t_prepare, cpu, prep, result
 
 
+_FRESH = """
+import time
+start = time.perf_counter()
+from voltsense.simulation.engine import prepare, simulate
+prep = prepare("desl-2022-07-18")
+ready = time.perf_counter()
+simulate(prep, "robust")
+print(time.perf_counter() - start, ready - start)
+"""
+
+
+def _fresh_day() -> tuple[float, float]:
+    """A day in a new interpreter, as ``voltsense simulate`` runs one: (total s, of it the
+    imports and the first prepare s), wall. This process has imported pandapower for the
+    peer, so its own first prepare no longer shows what the imports cost."""
+    out = subprocess.run(
+        [sys.executable, "-c", _FRESH], capture_output=True, text=True, check=True
+    ).stdout.split()
+    return float(out[-2]), float(out[-1])
+
+
 def run() -> None:
     # The first prepare in a process builds the network and the solar geometry of both days;
     # later ones of the same date and site reuse them (a sweep's seeds and controllers).
     start = time.perf_counter()
     prepare("desl-2022-07-18")
     t_first = time.perf_counter() - start
+    fresh, fresh_ready = _fresh_day()
+    print(
+        f"closed-loop day in a fresh process: {fresh:.2f} s wall "
+        f"(imports and the first prepare {fresh_ready:.2f} s)"
+    )
     days = [_day() for _ in range(REPEAT)]
     ranked = sorted(days, key=lambda d: d[0])
     ours, t_prepare, loop_cpu, prep, result = ranked[len(ranked) // 2]  # the median day
