@@ -15,6 +15,7 @@ grid's sensitivities: ``kp_pu_per_kw[i, j] = ∂|v_i|/∂p_j``.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -215,7 +216,34 @@ def _names(given: Sequence[str] | None, count: int, what: str, prefix: str) -> t
     return names
 
 
+def _key(names: Sequence[str] | None) -> tuple[str, ...] | None:
+    return None if names is None else tuple(str(b) for b in names)
+
+
+@functools.lru_cache(maxsize=64)
+def _layout(
+    output_buses: tuple[str, ...] | None,
+    injection_buses: tuple[str, ...] | None,
+    q_buses: tuple[str, ...] | None,
+    counts: tuple[int, int, int],
+    slack_bus: str | None,
+) -> FeatureLayout:
+    """The layout of :func:`build_regressors`' columns, built once per set of names (it is
+    frozen; validating it every cycle cost more than a difference of the rows)."""
+    n_out, n_p, n_q = counts
+    inj = _names(injection_buses, n_p, "injection_buses", "inj")
+    qn = inj if q_buses is None and n_q == n_p else _names(q_buses, n_q, "q_buses", "inj")
+    return FeatureLayout(
+        output_buses=_names(output_buses, n_out, "output_buses", "out"),
+        p_buses=inj,
+        q_buses=qn,
+        slack_bus=slack_bus,
+    )
+
+
 def _seconds(timestamps: ArrayLike | pd.DatetimeIndex) -> NDArray[np.float64]:
+    if isinstance(timestamps, np.ndarray) and timestamps.dtype == np.float64:
+        return timestamps  # seconds already (the loop's, every cycle): read, never written
     if isinstance(timestamps, pd.DatetimeIndex):
         return np.asarray(timestamps.asi8, dtype=float) / 1e9
     arr = np.asarray(timestamps)
@@ -340,16 +368,12 @@ def build_regressors(
     if problems:
         raise InputDataError("build_regressors: " + "; ".join(problems))
 
-    inj = _names(injection_buses, p.shape[1], "injection_buses", "inj")
-    if q_buses is None and q.shape[1] == p.shape[1]:
-        qn = inj
-    else:
-        qn = _names(q_buses, q.shape[1], "q_buses", "inj")
-    layout = FeatureLayout(
-        output_buses=_names(output_buses, v.shape[1], "output_buses", "out"),
-        p_buses=inj,
-        q_buses=qn,
-        slack_bus=(slack_bus or "slack") if vs is not None else None,
+    layout = _layout(
+        _key(output_buses),
+        _key(injection_buses),
+        _key(q_buses),
+        (v.shape[1], p.shape[1], q.shape[1]),
+        (slack_bus or "slack") if vs is not None else None,
     )
 
     cols = [p, q] + ([vs[:, None]] if vs is not None else [])
@@ -376,7 +400,7 @@ def build_regressors(
         if ts_all.shape != (t_len,):
             raise InputDataError(f"build_regressors: {ts_all.size} timestamps for T={t_len} rows")
         step_all = ts_all[1:] - ts_all[:-1]
-        if np.any(~(step_all > 0)):
+        if not (step_all > 0).all():
             bad = int(np.flatnonzero(~(step_all > 0))[0]) + 1
             raise InputDataError(
                 f"build_regressors: timestamps must be strictly increasing (row {bad} is not)"
@@ -392,11 +416,12 @@ def build_regressors(
     nan = ~(np.isfinite(dx).all(axis=1) & np.isfinite(dv).all(axis=1)) & ~gap
     n_pq = p.shape[1] + q.shape[1]
     if deadband_rel or deadband_kw:
-        pq = x[:, :n_pq]
+        size = np.abs(x[:, :n_pq])
+        d_pq = dx[:, :n_pq]
         with np.errstate(invalid="ignore"):
-            level = np.maximum(np.abs(pq[1:]), np.abs(pq[:-1]))
-            small = np.abs(dx[:, :n_pq]) < float(deadband_kw) + float(deadband_rel) * level
-        dx[:, :n_pq][small] = 0.0
+            level = np.maximum(size[1:], size[:-1])
+            small = np.abs(d_pq) < float(deadband_kw) + float(deadband_rel) * level
+        np.copyto(d_pq, 0.0, where=small)
     low = np.zeros(n_pairs, dtype=bool)
     if excitation_threshold_kw is not None:
         thr = float(excitation_threshold_kw)
@@ -420,9 +445,10 @@ def build_regressors(
             n_pairs,
             *counts,
         )
+    every = pair.size == n_pairs  # dx, dv are fresh contiguous arrays: no copy needed
     return Regressors(
-        H=np.ascontiguousarray(dx[keep]),
-        Gamma=np.ascontiguousarray(dv[keep]),
+        H=dx if every else np.ascontiguousarray(dx[keep]),
+        Gamma=dv if every else np.ascontiguousarray(dv[keep]),
         index=index.astype(np.int64),
         valid=valid,
         layout=layout,
