@@ -73,3 +73,17 @@ def test_a_truncated_state_names_every_missing_key() -> None:
     state["a"] = [1.0, 2.0]
     with pytest.raises(ConfigError, match="wrong size"):
         BiasCompensatedLS.from_state(state)
+
+
+def test_the_model_error_widens_every_interval_in_quadrature() -> None:
+    h, g = _rows(3)
+    plain = BiasCompensatedLS(4, 2, theta=-0.9)
+    wide = BiasCompensatedLS(4, 2, theta=-0.9, model_error=0.01)
+    plain.update(h, g)
+    wide.update(h, g)
+    np.testing.assert_array_equal(plain.coef, wide.coef)
+    expected = np.hypot(plain.half_width(0.95), 1.959963984540054 * 0.01 * plain.coef)
+    np.testing.assert_allclose(wide.half_width(0.95), expected, rtol=1e-12)
+    assert BiasCompensatedLS.from_state(wide.state()).model_error == 0.01
+    with pytest.raises(ConfigError, match="model_error"):
+        BiasCompensatedLS(4, 2, model_error=-0.1)

@@ -55,6 +55,7 @@ from numpy.typing import ArrayLike, NDArray
 from voltsense._options import reject_unknown
 from voltsense.errors import ConfigError, InputDataError
 from voltsense.estimation.intervals import half_width as _half_width
+from voltsense.estimation.intervals import z_score
 from voltsense.estimation.prewhiten import Prewhitener
 
 __all__ = [
@@ -70,7 +71,14 @@ _STATE_FORMAT = "voltsense.estimation.BiasCompensatedLS"
 _STATE_VERSION = 1
 _SUMS = ("_a", "_a2", "_b", "_c", "_lag")
 _SCALARS = ("_lag_weight", "_energy", "_weight", "_weight2")
-_OPTIONS = ("forgetting", "max_noise_share", "drift", "regularization", "relative_regularization")
+_OPTIONS = (
+    "forgetting",
+    "max_noise_share",
+    "drift",
+    "regularization",
+    "relative_regularization",
+    "model_error",
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,6 +226,12 @@ class BiasCompensatedLS:
     relative_regularization : float, default 1e-9
         Extra ridge relative to the diagonal of ``HᵀH`` (keeps a direction without
         excitation solvable: its estimate stays near 0 with a wide interval).
+    model_error : float, default 0
+        Relative error of the linear model itself [1], added to each interval in
+        quadrature (:meth:`half_width`): the coefficients are tangents at the operating
+        point, the rows measure secants over steps of up to kilowatts, and the operating
+        point moves within the estimator's memory. The sensor-noise covariance does not
+        count either.
 
     Notes
     -----
@@ -238,6 +252,7 @@ class BiasCompensatedLS:
         drift: float = 0.0,
         regularization: float = 0.0,
         relative_regularization: float = 1e-9,
+        model_error: float = 0.0,
         **unknown: Any,
     ) -> None:
         if unknown:
@@ -252,6 +267,7 @@ class BiasCompensatedLS:
                     "drift",
                     "regularization",
                     "relative_regularization",
+                    "model_error",
                 ],
             )
         if not (math.isfinite(forgetting) and 0.0 < forgetting <= 1.0):
@@ -264,6 +280,8 @@ class BiasCompensatedLS:
             raise ConfigError(f"BiasCompensatedLS: drift={drift!r} must lie in [0, 1]")
         if regularization < 0 or relative_regularization < 0:
             raise ConfigError("BiasCompensatedLS: regularization must be >= 0")
+        if not (math.isfinite(model_error) and 0.0 <= model_error < 1.0):
+            raise ConfigError(f"BiasCompensatedLS: model_error={model_error!r} must lie in [0, 1)")
         self.n_features = int(n_features)
         self.n_outputs = int(n_outputs)
         self.forgetting = float(forgetting)
@@ -271,6 +289,7 @@ class BiasCompensatedLS:
         self.drift = float(drift)
         self.regularization = float(regularization)
         self.relative_regularization = float(relative_regularization)
+        self.model_error = float(model_error)
         self._white = Prewhitener(theta, self.n_features, self.n_outputs, limit=theta_limit)
         n, m = self.n_features, self.n_outputs
         self._a = np.zeros((n, n))  # Σ w h hᵀ (whitened)
@@ -433,10 +452,14 @@ class BiasCompensatedLS:
         return np.maximum(sse, 0.0) / self._weight * n_eff / (n_eff - self.n_features)
 
     def half_width(self, confidence: float = 0.99) -> FloatArray:
-        """Interval half-widths ``z·sqrt(σ²_i Q_jj)``, shape (n_features, n_outputs)."""
-        return _half_width(
+        """Interval half-widths ``z·sqrt(σ²_i Q_jj + (ε·X̂_ji)²)``, shape (n_features,
+        n_outputs), ``ε`` the ``model_error``."""
+        hw = _half_width(
             np.diag(self.estimate_covariance), self.noise_variance, confidence=confidence
         )
+        if self.model_error > 0:
+            hw = np.hypot(hw, z_score(confidence) * self.model_error * self.coef)
+        return hw
 
     # ------------------------------------------------------------------ persistence
     def copy(self) -> BiasCompensatedLS:

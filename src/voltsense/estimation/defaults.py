@@ -63,6 +63,8 @@ class EstimatorDefaults:
         Its guard: the largest share of a direction's energy removed as noise.
     bias_compensation_drift : float
         Share of the forgetting's covariance in its intervals.
+    bias_compensation_model_error : float
+        Relative error of the linear model added to its intervals in quadrature [1].
     """
 
     method: Literal["sf", "f"] = "sf"
@@ -83,6 +85,7 @@ class EstimatorDefaults:
     bias_compensation_theta: float = -0.97
     bias_compensation_max_noise_share: float = 0.95
     bias_compensation_drift: float = 1.0
+    bias_compensation_model_error: float = 0.0075
 
 
 DEFAULTS = EstimatorDefaults()

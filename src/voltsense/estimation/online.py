@@ -29,7 +29,8 @@ _KINDS: dict[str, type[RecursiveLeastSquares] | type[BiasCompensatedLS]] = {
 
 
 class OnlineEstimator(Protocol):
-    """An online estimator of ``X`` in ``γ = h X`` (features × outputs)."""
+    """An online estimator of ``X`` in ``γ = h X`` (features × outputs): what the control
+    loop and :func:`~voltsense.estimation.series.track_coefficients` need of one."""
 
     n_features: int
     n_outputs: int

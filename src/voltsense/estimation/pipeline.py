@@ -206,6 +206,7 @@ def seed_from_settings(
             max_noise_share=settings.bias_compensation_max_noise_share,
             drift=settings.bias_compensation_drift,
             regularization=settings.regularization,
+            model_error=settings.bias_compensation_model_error,
         )
         return Seeded(
             two_stage=None,
@@ -299,6 +300,7 @@ def seed_bias_compensated(
     max_noise_share: float = DEFAULTS.bias_compensation_max_noise_share,
     drift: float = DEFAULTS.bias_compensation_drift,
     regularization: float = DEFAULTS.regularization,
+    model_error: float = DEFAULTS.bias_compensation_model_error,
 ) -> BiasCompensatedLS:
     """A bias-compensated estimator fed with ``reg``'s rows ``rows`` (default all).
 
@@ -318,6 +320,7 @@ def seed_bias_compensated(
         max_noise_share=max_noise_share,
         drift=drift,
         regularization=regularization,
+        model_error=model_error,
     )
     est.update(reg.H[sl], reg.Gamma[sl], contiguous=contiguous)
     return est

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -19,34 +19,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from voltsense._options import reject_unknown
 from voltsense.errors import ConfigError, InputDataError
+from voltsense.estimation.online import OnlineEstimator
 from voltsense.estimation.regressors import FeatureLayout
 
 __all__ = ["CoefficientSeries", "OnlineEstimator", "track_coefficients"]
-
-
-class OnlineEstimator(Protocol):
-    """What :func:`track_coefficients` needs of an estimator:
-    :class:`~voltsense.estimation.rls.RecursiveLeastSquares` and
-    :class:`~voltsense.estimation.bias_compensation.BiasCompensatedLS` both have it."""
-
-    n_features: int
-    n_outputs: int
-    n_updates: int
-
-    @property
-    def coef(self) -> NDArray[np.float64]: ...
-
-    @property
-    def noise_variance(self) -> NDArray[np.float64]: ...
-
-    @property
-    def estimate_covariance(self) -> NDArray[np.float64]: ...
-
-    def half_width(self, confidence: float = 0.99) -> NDArray[np.float64]: ...
-
-    def update(
-        self, h: ArrayLike, gamma: ArrayLike, *, contiguous: ArrayLike | None = None
-    ) -> Any: ...
 
 
 #: Long-form ``kind`` of each feature block: ∂|v_i|/∂p_j, ∂|v_i|/∂q_j, ∂|v_i|/∂|v_0|.

@@ -122,6 +122,7 @@ def empty_estimator_state(
             max_noise_share=estimation.bias_compensation_max_noise_share,
             drift=estimation.bias_compensation_drift,
             regularization=estimation.regularization,
+            model_error=estimation.bias_compensation_model_error,
         ).state()
     options: dict[str, Any] = {"method": estimation.method, "noise_window": int(window_s)}
     if estimation.method == "sf":

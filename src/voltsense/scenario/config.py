@@ -615,6 +615,14 @@ class EstimationSettings:
         lo=0,
         hi=1,
     )
+    bias_compensation_model_error: float = _key(
+        DEFAULTS.bias_compensation_model_error,
+        "method 'bc': relative error of the linear model itself, added to every interval in "
+        "quadrature (tangent against the secants the rows measure; 0 = sensor noise only)",
+        lo=0,
+        hi=1,
+        hi_open=True,
+    )
     seed_probe_share: float = _key(
         0.05,
         "previous day (LS seed): each controllable plant's cap is lowered by this share of "
