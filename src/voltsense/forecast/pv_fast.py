@@ -153,6 +153,8 @@ _BIG = float(np.finfo(np.float64).max)
 
 def _nan_to_zero(x: FloatArray) -> FloatArray:
     """``np.nan_to_num(x, nan=0.0)`` (infinities to ±max) without its per-call overhead."""
+    if np.isfinite(x).all():
+        return x  # nothing to replace (the common case): the values as they are
     out = np.where(np.isnan(x), 0.0, x)
     if not np.isfinite(out).all():
         out = np.clip(out, -_BIG, _BIG)
@@ -265,7 +267,8 @@ def _chain(
         df = np.where(kt > 0.8, 0.165, df)
         dhi = df * g_pos
         dni = (g_pos - dhi) / e.cos_zenith[rows]
-        bad = e.high_sun_bad[rows] | (g_pos < 0) | (dni < 0)
+        # pvlib also tests ghi < 0, which g_pos = max(ghi, 0) never is (NaN compares False)
+        bad = e.high_sun_bad[rows] | (dni < 0)
         dni = np.where(bad, 0, dni)
         dhi = np.where(bad, g_pos, dhi)
         dni = _nan_to_zero(np.asarray(dni, dtype=float))
