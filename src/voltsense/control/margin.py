@@ -359,8 +359,14 @@ class DisturbanceMargin:
         first = (self._next - n) % self.capacity
         if first + n <= self.capacity:  # one stretch of the ring
             return self._v[first : first + n].copy(), self._u[first : first + n].copy()
-        idx = (self._next - n + np.arange(n)) % self.capacity
-        return self._v[idx], self._u[idx]
+        # wrapped: the two stretches joined (issue 13: a modulo fancy-index of the whole
+        # hour cost ~0.15 ms per refresh, and the ring is wrapped at most refreshes)
+        tail = slice(first, self.capacity)
+        head = slice(0, n - (self.capacity - first))
+        return (
+            np.concatenate([self._v[tail], self._v[head]]),
+            np.concatenate([self._u[tail], self._u[head]]),
+        )
 
     def margin(
         self,
