@@ -52,7 +52,8 @@ def test_the_loop_state_of_bc_resumes_bit_for_bit() -> None:
 def test_a_p_only_plant_beside_a_load_keeps_its_bus_q_regressor() -> None:
     prep = prepare("cigre-lv-residential", overrides=["time.start_s=43200", "time.duration_s=60"])
     # PV-R15 is P-only, but Load R15 moves the bus's Q with its power factor: leaving that Q
-    # out put the plant's Kp off by twice its interval (PICP 0.07 on seed 1)
+    # out put the plant's Kp off by twice its interval (PICP 0.07 on seed 1). The rule reads
+    # the day's uncontrolled Q at the bus, so a pandapower net's own loads count too.
     assert "Bus R15" in prep.q_buses
     desl = prepare("desl-2022-07-18", overrides=["time.start_s=43200", "time.duration_s=60"])
     assert "B11" not in desl.q_buses  # PV1 alone at B11: P only, no Q regressor

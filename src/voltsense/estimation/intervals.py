@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import norm
+from scipy.special import ndtri  # norm.ppf without importing scipy.stats (~1 s)
 
 from voltsense._options import reject_unknown
 from voltsense.errors import ConfigError
@@ -23,7 +23,7 @@ __all__ = ["half_width", "z_score"]
 
 @lru_cache(maxsize=64)
 def _z(confidence: float) -> float:
-    return float(norm.ppf(0.5 + 0.5 * confidence))
+    return float(ndtri(0.5 + 0.5 * confidence))
 
 
 def z_score(confidence: float) -> float:

@@ -190,11 +190,11 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         )
     )
     # A P-only plant's bus has no reactive-power regressor only if nothing else there
-    # moves Q: a load beside it does, and leaving its Q out biases the plant's Kp.
-    q_moving = {
-        *(p.bus for p in plants if p.q_control),
-        *(ld.bus for ld in scenario.load),
-        *(pr.bus for pr in scenario.prosumer),
+    # moves Q: a load beside it does (a scenario's, the net's own, a file's), and leaving
+    # that Q out biases the plant's Kp.
+    q_day = inputs.day.q_kvar
+    q_moving = {p.bus for p in plants if p.q_control} | {
+        b for b in injection_buses if np.ptp(q_day[:, network.index([b])[0]]) > 0.0
     }
     p_only = {p.bus for p in plants if not p.q_control} - q_moving
     q_buses = tuple(b for b in injection_buses if b not in p_only)
