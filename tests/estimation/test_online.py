@@ -87,3 +87,47 @@ def test_the_model_error_widens_every_interval_in_quadrature() -> None:
     assert BiasCompensatedLS.from_state(wide.state()).model_error == 0.01
     with pytest.raises(ConfigError, match="model_error"):
         BiasCompensatedLS(4, 2, model_error=-0.1)
+
+
+def _jackknifed(n_features: int = 4, n_outputs: int = 2, **kw: float) -> BiasCompensatedLS:
+    return BiasCompensatedLS(
+        n_features, n_outputs, jackknife_blocks=6, jackknife_block_rows=200, **kw
+    )
+
+
+def test_the_jackknife_state_continues_bit_for_bit_and_a_long_call_is_cut_in_blocks() -> None:
+    h, g = _rows(4, n=3000)
+    a = _jackknifed()
+    a.update(h[:1700], g[:1700])
+    # 1 700 rows in blocks of 200, the last 6 kept: the older rows are the 7th group
+    assert [blk.rows for blk in a._blocks] == [200] * 5 + [100]
+    b = BiasCompensatedLS.from_state(json.loads(json.dumps(a.state())))
+    for est in (a, b):
+        for start in range(1700, 3000, 30):  # the loop's cycles
+            est.update(h[start : start + 30], g[start : start + 30])
+    np.testing.assert_array_equal(a.half_width(), b.half_width())
+    assert a.jackknife_variance() is not None
+    one = BiasCompensatedLS(4, 2)
+    one.update(h, g)
+    np.testing.assert_allclose(a.coef, one.coef, rtol=1e-10)  # blocks change no estimate
+
+
+def test_the_jackknife_counts_a_coefficient_that_moves() -> None:
+    rng = np.random.default_rng(5)
+    n = 4000
+    h = rng.normal(size=(n, 2))
+    steady = np.array([[1.0], [0.5]])
+    drift = np.linspace(0.8, 1.2, n)  # the first coefficient moves by 40 % over the rows
+    noise = 0.05 * rng.normal(size=(n, 1))
+    still, moving = (_jackknifed(2, 1, forgetting=0.9995) for _ in range(2))
+    still.update(h, h @ steady + noise)
+    moving.update(h, h[:, :1] * drift[:, None] + 0.5 * h[:, 1:] + noise)
+    for est in (still, moving):
+        var = est.jackknife_variance()
+        assert var is not None and np.all(var > 0)
+    sandwich = still.estimate_covariance[0, 0] * still.noise_variance[0]
+    # data that follow the model: the jackknife agrees with the sandwich within its noise
+    assert 0.3 < still.jackknife_variance()[0, 0] / sandwich < 3.0
+    # a moving coefficient: the stretches disagree and the interval widens
+    assert moving.jackknife_variance()[0, 0] > 5 * still.jackknife_variance()[0, 0]
+    assert moving.half_width()[0, 0] > still.half_width()[0, 0]

@@ -26,7 +26,10 @@ PERIOD_S = 8
 
 async def _run(prep: Any, site: Any, seconds: float) -> dict[str, Any]:
     emulator = Emulator(prep, site, start_s=43200 + 60)
-    runner = Runner(setup_with_twin_seed(prep, site), site, stale_after_s=3.0)
+    # the twin's sun, not the wall clock's (at night the PV model would forecast no power)
+    runner = Runner(
+        setup_with_twin_seed(prep, site), site, stale_after_s=3.0, sun_clock=emulator.sun_time
+    )
     flow = prep.network.power_flow
     stepped: list[int] = []
 

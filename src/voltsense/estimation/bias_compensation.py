@@ -204,6 +204,68 @@ def whitened_noise_energy(
     return out
 
 
+@dataclass(eq=False)
+class _Group:
+    """The sums one group of rows adds (a jackknife block): ``Σ w h hᵀ``, ``Σ w h γᵀ``, the
+    lag products, their weight, the noise energy and the weight (whitened rows)."""
+
+    a: FloatArray
+    b: FloatArray
+    lag: FloatArray
+    lag_weight: float
+    energy: float
+    weight: float
+    rows: int = 0
+
+    def scaled(self, factor: float) -> None:
+        self.a *= factor
+        self.b *= factor
+        self.lag *= factor
+        self.lag_weight *= factor
+        self.energy *= factor
+        self.weight *= factor
+
+    def copy(self) -> _Group:
+        return _Group(self.a.copy(), self.b.copy(), self.lag.copy(), self.lag_weight,
+                      self.energy, self.weight, self.rows)  # fmt: skip
+
+    def minus(self, other: _Group) -> _Group:
+        return _Group(self.a - other.a, self.b - other.b, self.lag - other.lag,
+                      self.lag_weight - other.lag_weight, self.energy - other.energy,
+                      self.weight - other.weight)  # fmt: skip
+
+    def add(self, other: _Group) -> None:
+        self.a += other.a
+        self.b += other.b
+        self.lag += other.lag
+        self.lag_weight += other.lag_weight
+        self.energy += other.energy
+        self.weight += other.weight
+
+    def to_state(self) -> dict[str, Any]:
+        return {
+            "a": self.a.tolist(),
+            "b": self.b.tolist(),
+            "lag": self.lag.tolist(),
+            "lag_weight": self.lag_weight,
+            "energy": self.energy,
+            "weight": self.weight,
+            "rows": self.rows,
+        }
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any], n: int, m: int) -> _Group:
+        return cls(
+            np.array(state["a"], dtype=float).reshape(n, n),
+            np.array(state["b"], dtype=float).reshape(n, m),
+            np.array(state["lag"], dtype=float).reshape(n + m, n + m),
+            float(state["lag_weight"]),
+            float(state["energy"]),
+            float(state["weight"]),
+            int(state["rows"]),
+        )
+
+
 class BiasCompensatedLS:
     """Exponentially weighted, bias-compensated least squares on first-difference rows.
 
@@ -232,6 +294,14 @@ class BiasCompensatedLS:
         point, the rows measure secants over steps of up to kilowatts, and the operating
         point moves within the estimator's memory. The sensor-noise covariance does not
         count either.
+    jackknife_blocks : int, default 0
+        With ``K > 0``: the last ``K`` blocks of ``jackknife_block_rows`` rows, and the older
+        rows as one more group, are kept apart, and every interval is at least the
+        delete-one-group jackknife's (:meth:`jackknife_variance`): the spread of the estimate
+        when one stretch of the data is left out, which counts whatever makes the stretches
+        disagree (the operating point moving, the model's curvature, the noise estimate).
+    jackknife_block_rows : int, default 1200
+        Rows per jackknife block.
 
     Notes
     -----
@@ -253,6 +323,8 @@ class BiasCompensatedLS:
         regularization: float = 0.0,
         relative_regularization: float = 1e-9,
         model_error: float = 0.0,
+        jackknife_blocks: int = 0,
+        jackknife_block_rows: int = 1200,
         **unknown: Any,
     ) -> None:
         if unknown:
@@ -268,6 +340,8 @@ class BiasCompensatedLS:
                     "regularization",
                     "relative_regularization",
                     "model_error",
+                    "jackknife_blocks",
+                    "jackknife_block_rows",
                 ],
             )
         if not (math.isfinite(forgetting) and 0.0 < forgetting <= 1.0):
@@ -290,6 +364,15 @@ class BiasCompensatedLS:
         self.regularization = float(regularization)
         self.relative_regularization = float(relative_regularization)
         self.model_error = float(model_error)
+        if int(jackknife_blocks) < 0 or int(jackknife_block_rows) < 1:
+            raise ConfigError(
+                f"BiasCompensatedLS: jackknife_blocks={jackknife_blocks!r} must be >= 0 and "
+                f"jackknife_block_rows={jackknife_block_rows!r} >= 1"
+            )
+        self.jackknife_blocks = int(jackknife_blocks)
+        self.jackknife_block_rows = int(jackknife_block_rows)
+        self._blocks: list[_Group] = []
+        self._jackknife: FloatArray | None = None
         self._white = Prewhitener(theta, self.n_features, self.n_outputs, limit=theta_limit)
         n, m = self.n_features, self.n_outputs
         self._a = np.zeros((n, n))  # Σ w h hᵀ (whitened)
@@ -342,6 +425,12 @@ class BiasCompensatedLS:
             raise InputDataError(
                 f"BiasCompensatedLS.update: {c.size} contiguous flags for {len(h)} rows"
             )
+        size = self.jackknife_block_rows
+        if self.jackknife_blocks and len(h) > size:
+            for start in range(0, len(h), size):  # a seed period: block by block
+                rows = slice(start, start + size)
+                self.update(h[rows], g[rows], contiguous=c[rows])
+            return
         if self._break_next and c.size:
             c[0] = False  # the previous call ended on a skipped row
         finite = np.isfinite(h).all(axis=1) & np.isfinite(g).all(axis=1)
@@ -370,21 +459,85 @@ class BiasCompensatedLS:
         w = lam ** np.arange(k - 1, -1, -1, dtype=float)  # weight of each row at the end
         decay = lam**k
         w2 = w * w
-        self._a = decay * self._a + (hw * w[:, None]).T @ hw
-        self._a2 = decay * decay * self._a2 + (hw * w2[:, None]).T @ hw
-        self._b = decay * self._b + (hw * w[:, None]).T @ gw
-        self._c = decay * self._c + w @ (gw * gw)
+        da = (hw * w[:, None]).T @ hw
+        db = (hw * w[:, None]).T @ gw
         wl = np.where(has_prev, w, 0.0)
         lag = (raw * wl[:, None]).T @ prev
-        self._lag = decay * self._lag - 0.5 * (lag + lag.T)
-        self._lag_weight = decay * self._lag_weight + float(wl.sum())
-        self._energy = decay * self._energy + float(w @ energy)
-        self._weight = decay * self._weight + float(w.sum())
+        dlag = -0.5 * (lag + lag.T)
+        part = _Group(da, db, dlag, float(wl.sum()), float(w @ energy), float(w.sum()))
+        self._a = decay * self._a + da
+        self._a2 = decay * decay * self._a2 + (hw * w2[:, None]).T @ hw
+        self._b = decay * self._b + db
+        self._c = decay * self._c + w @ (gw * gw)
+        self._lag = decay * self._lag + dlag
+        self._lag_weight = decay * self._lag_weight + part.lag_weight
+        self._energy = decay * self._energy + part.energy
+        self._weight = decay * self._weight + part.weight
+        if self.jackknife_blocks:
+            self._add_to_blocks(decay, part, k)
         self._weight2 = decay * decay * self._weight2 + float(w2.sum())
         self._last_raw = raw[-1].copy()
         self._last_energy = float(energy[-1])
         self._solution = None
+        self._jackknife = None
         self.n_updates += k
+
+    def _add_to_blocks(self, decay: float, part: _Group, rows: int) -> None:
+        for block in self._blocks:
+            block.scaled(decay)
+        if not self._blocks or self._blocks[-1].rows >= self.jackknife_block_rows:
+            block = part.copy()
+            block.rows = rows
+            self._blocks.append(block)
+            if len(self._blocks) > self.jackknife_blocks:
+                self._blocks.pop(0)  # its rows stay in the totals, in the older group
+        else:
+            self._blocks[-1].add(part)
+            self._blocks[-1].rows += rows
+
+    def jackknife_variance(self) -> FloatArray | None:
+        """Delete-one-group jackknife variance of every coefficient, shape (n_features,
+        n_outputs), or None (off, or fewer than three groups with weight).
+
+        The groups are the last ``jackknife_blocks`` blocks and the older rows together.
+        For weighted groups, ``Σ_g ((W − w_g)/W)² (X̂_(g) − X̂)² · G/(G − 1)``, ``X̂_(g)`` the
+        guarded solution without group ``g``, ``w_g`` its weight of the total ``W``
+        (equal groups give the usual ``(G − 1)/G Σ (X̂_(g) − X̂)²`` to first order).
+        """
+        if not self.jackknife_blocks:
+            return None
+        if self._jackknife is None:
+            total = _Group(self._a, self._b, self._lag, self._lag_weight, self._energy,
+                           self._weight)  # fmt: skip
+            older = total
+            for block in self._blocks:
+                older = older.minus(block)
+            groups = [g for g in [*self._blocks, older] if 1e-9 * total.weight < g.weight]
+            if len(groups) < 3:
+                return None
+            coef = self.coef
+            var = np.zeros_like(coef)
+            n = self.n_features
+            for g in groups:
+                rest = total.minus(g)
+                if rest.lag_weight <= 0 or rest.weight <= 0:
+                    return None
+                noise = rest.lag / rest.lag_weight * rest.energy
+                ridge = self.regularization + self.relative_regularization * np.diag(rest.a)
+                try:
+                    left = compensated_solve(
+                        rest.a + np.diag(np.where(ridge > 0, ridge, 1e-300)),
+                        rest.b,
+                        noise[:n, :n],
+                        noise[:n, n:],
+                        max_noise_share=self.max_noise_share,
+                    ).coef
+                except InputDataError:
+                    return None
+                share = rest.weight / total.weight
+                var += share * share * (left - coef) ** 2
+            self._jackknife = var * len(groups) / (len(groups) - 1)
+        return self._jackknife
 
     @property
     def level_noise_covariance(self) -> FloatArray:
@@ -459,6 +612,9 @@ class BiasCompensatedLS:
         )
         if self.model_error > 0:
             hw = np.hypot(hw, z_score(confidence) * self.model_error * self.coef)
+        jack = self.jackknife_variance()
+        if jack is not None:
+            hw = np.maximum(hw, z_score(confidence) * np.sqrt(jack))
         return hw
 
     # ------------------------------------------------------------------ persistence
@@ -484,6 +640,9 @@ class BiasCompensatedLS:
             "break_next": self._break_next,
             "n_updates": self.n_updates,
             "n_skipped": self.n_skipped,
+            "jackknife_blocks": self.jackknife_blocks,
+            "jackknife_block_rows": self.jackknife_block_rows,
+            "blocks": [b.to_state() for b in self._blocks],
         }
         for name in _OPTIONS:
             out[name] = getattr(self, name)
@@ -532,6 +691,8 @@ class BiasCompensatedLS:
             m,
             theta=float(state["prewhitener"]["theta"]),
             theta_limit=float(state["theta_limit"]),
+            jackknife_blocks=int(state.get("jackknife_blocks", 0)),
+            jackknife_block_rows=int(state.get("jackknife_block_rows", 1200)),
             **{k: float(state[k]) for k in _OPTIONS},
         )
         est._white = Prewhitener.from_state(state["prewhitener"], n, m, limit=est._white.limit)
@@ -551,6 +712,10 @@ class BiasCompensatedLS:
         energy = state["last_energy"]
         est._last_energy = None if energy is None else float(energy)
         est._break_next = bool(state["break_next"])
+        try:
+            est._blocks = [_Group.from_state(b, n, m) for b in state.get("blocks", [])]
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"bias-compensated LS state: a jackknife block ({exc})") from exc
         est.n_updates = int(state["n_updates"])
         est.n_skipped = int(state["n_skipped"])
         return est

@@ -65,6 +65,8 @@ class EstimatorDefaults:
         Share of the forgetting's covariance in its intervals.
     bias_compensation_model_error : float
         Relative error of the linear model added to its intervals in quadrature [1].
+    bias_compensation_jackknife_blocks : int
+        Blocks of its delete-one-group jackknife interval floor (0: off).
     """
 
     method: Literal["sf", "f"] = "sf"
@@ -86,6 +88,7 @@ class EstimatorDefaults:
     bias_compensation_max_noise_share: float = 0.95
     bias_compensation_drift: float = 1.0
     bias_compensation_model_error: float = 0.0075
+    bias_compensation_jackknife_blocks: int = 0
 
 
 DEFAULTS = EstimatorDefaults()

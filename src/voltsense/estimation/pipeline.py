@@ -207,6 +207,7 @@ def seed_from_settings(
             drift=settings.bias_compensation_drift,
             regularization=settings.regularization,
             model_error=settings.bias_compensation_model_error,
+            jackknife_blocks=settings.bias_compensation_jackknife_blocks,
         )
         return Seeded(
             two_stage=None,
@@ -301,6 +302,7 @@ def seed_bias_compensated(
     drift: float = DEFAULTS.bias_compensation_drift,
     regularization: float = DEFAULTS.regularization,
     model_error: float = DEFAULTS.bias_compensation_model_error,
+    jackknife_blocks: int = DEFAULTS.bias_compensation_jackknife_blocks,
 ) -> BiasCompensatedLS:
     """A bias-compensated estimator fed with ``reg``'s rows ``rows`` (default all).
 
@@ -321,6 +323,7 @@ def seed_bias_compensated(
         drift=drift,
         regularization=regularization,
         model_error=model_error,
+        jackknife_blocks=jackknife_blocks,
     )
     est.update(reg.H[sl], reg.Gamma[sl], contiguous=contiguous)
     return est

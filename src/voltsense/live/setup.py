@@ -123,6 +123,7 @@ def empty_estimator_state(
             drift=estimation.bias_compensation_drift,
             regularization=estimation.regularization,
             model_error=estimation.bias_compensation_model_error,
+            jackknife_blocks=estimation.bias_compensation_jackknife_blocks,
         ).state()
     options: dict[str, Any] = {"method": estimation.method, "noise_window": int(window_s)}
     if estimation.method == "sf":

@@ -623,6 +623,13 @@ class EstimationSettings:
         hi=1,
         hi_open=True,
     )
+    bias_compensation_jackknife_blocks: int = _key(
+        DEFAULTS.bias_compensation_jackknife_blocks,
+        "method 'bc': every interval at least the delete-one-group jackknife's over this "
+        "many 20-min blocks and the older rows (0 = off)",
+        lo=0,
+        hi=64,
+    )
     seed_probe_share: float = _key(
         0.05,
         "previous day (LS seed): each controllable plant's cap is lowered by this share of "
