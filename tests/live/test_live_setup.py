@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 
 from voltsense.errors import ConfigError
+from voltsense.estimation.online import estimator_kind
 from voltsense.forecast.site import FALLBACK_TEMP_AIR_C, SiteMppForecaster
 from voltsense.live.runner import Runner
 from voltsense.live.setup import live_setup
@@ -51,6 +52,11 @@ def test_the_example_site_gives_the_scenarios_setup(tmp_path: Path) -> None:
     assert setup.bases_v["B14"] == pytest.approx(400 / np.sqrt(3))
     faster = live_setup(site, overrides=["control.period_s=10", "estimation.method=f"])
     assert faster.loop.period_s == 10 and faster.estimation.method == "f"
+    # the bias-compensated estimator starts empty too, and the loop feeds it raw rows
+    bc = live_setup(site, overrides=["estimation.method=bc"])
+    assert estimator_kind(bc.loop.seed_state) == "bc"
+    assert (bc.loop.deadband_rel, bc.loop.deadband_kw) == (0.0, 0.0)
+    assert estimator_kind(setup.loop.seed_state) == "rls"
 
 
 def test_run_set_keys_outside_control_and_estimation_are_refused(tmp_path: Path) -> None:

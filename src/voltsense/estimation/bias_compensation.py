@@ -331,18 +331,7 @@ class BiasCompensatedLS:
             reject_unknown(
                 "BiasCompensatedLS",
                 unknown,
-                [
-                    "theta",
-                    "theta_limit",
-                    "forgetting",
-                    "max_noise_share",
-                    "drift",
-                    "regularization",
-                    "relative_regularization",
-                    "model_error",
-                    "jackknife_blocks",
-                    "jackknife_block_rows",
-                ],
+                ["theta", "theta_limit", *_OPTIONS, "jackknife_blocks", "jackknife_block_rows"],
             )
         if not (math.isfinite(forgetting) and 0.0 < forgetting <= 1.0):
             raise ConfigError(f"BiasCompensatedLS: forgetting={forgetting!r} must lie in (0, 1]")

@@ -34,8 +34,10 @@ from voltsense.estimation.two_stage import TwoStageSeed, seed_from_previous_peri
 
 __all__ = [
     "Seeded",
+    "bias_compensated_options",
     "decouple_injections",
     "measurement_regressors",
+    "new_bias_compensated",
     "regressor_options",
     "seed_bias_compensated",
     "seed_estimator",
@@ -198,17 +200,7 @@ def seed_from_settings(
     way. ``reg`` must be built with :func:`regressor_options` of the same settings.
     """
     if settings.method == "bc":
-        bc = seed_bias_compensated(
-            reg,
-            rows=rows,
-            forgetting=settings.bias_compensation_forgetting,
-            theta=settings.bias_compensation_theta,
-            max_noise_share=settings.bias_compensation_max_noise_share,
-            drift=settings.bias_compensation_drift,
-            regularization=settings.regularization,
-            model_error=settings.bias_compensation_model_error,
-            jackknife_blocks=settings.bias_compensation_jackknife_blocks,
-        )
+        bc = seed_bias_compensated(reg, rows=rows, **bias_compensated_options(settings))
         return Seeded(
             two_stage=None,
             prewhitener=None,
@@ -292,10 +284,24 @@ def seed_estimator(
     return Seeded(two_stage=two, prewhitener=white, decoupling=decoupling, rho1=rho1)
 
 
-def seed_bias_compensated(
-    reg: Regressors,
+def bias_compensated_options(settings: Any) -> dict[str, Any]:
+    """The :func:`new_bias_compensated` keywords of an ``[estimation]`` table's
+    ``bias_compensation_*`` keys (and its seed ridge)."""
+    return {
+        "forgetting": settings.bias_compensation_forgetting,
+        "theta": settings.bias_compensation_theta,
+        "max_noise_share": settings.bias_compensation_max_noise_share,
+        "drift": settings.bias_compensation_drift,
+        "regularization": settings.regularization,
+        "model_error": settings.bias_compensation_model_error,
+        "jackknife_blocks": settings.bias_compensation_jackknife_blocks,
+    }
+
+
+def new_bias_compensated(
+    n_features: int,
+    n_outputs: int,
     *,
-    rows: slice | None = None,
     forgetting: float = DEFAULTS.bias_compensation_forgetting,
     theta: float = DEFAULTS.bias_compensation_theta,
     max_noise_share: float = DEFAULTS.bias_compensation_max_noise_share,
@@ -304,18 +310,12 @@ def seed_bias_compensated(
     model_error: float = DEFAULTS.bias_compensation_model_error,
     jackknife_blocks: int = DEFAULTS.bias_compensation_jackknife_blocks,
 ) -> BiasCompensatedLS:
-    """A bias-compensated estimator fed with ``reg``'s rows ``rows`` (default all).
-
-    ``reg`` must be built without the deadband: the noise estimate needs the noise
-    (:mod:`voltsense.estimation.bias_compensation`). The first row starts the chain.
-    """
-    sl = rows if rows is not None else slice(None)
-    contiguous = reg.contiguous[sl].copy()
-    if contiguous.size:
-        contiguous[0] = False
-    est = BiasCompensatedLS(
-        reg.layout.n_features,
-        reg.layout.n_outputs,
+    """An empty bias-compensated estimator with the defaults of
+    :data:`~voltsense.estimation.defaults.DEFAULTS` (its filter accepts ``|θ|`` up to
+    ``max(|θ|, 0.9)``)."""
+    return BiasCompensatedLS(
+        n_features,
+        n_outputs,
         theta=theta,
         theta_limit=max(abs(theta), 0.9),
         forgetting=forgetting,
@@ -325,5 +325,21 @@ def seed_bias_compensated(
         model_error=model_error,
         jackknife_blocks=jackknife_blocks,
     )
+
+
+def seed_bias_compensated(
+    reg: Regressors, *, rows: slice | None = None, **options: Any
+) -> BiasCompensatedLS:
+    """A bias-compensated estimator (:func:`new_bias_compensated` with ``options``) fed
+    with ``reg``'s rows ``rows`` (default all).
+
+    ``reg`` must be built without the deadband: the noise estimate needs the noise
+    (:mod:`voltsense.estimation.bias_compensation`). The first row starts the chain.
+    """
+    sl = rows if rows is not None else slice(None)
+    contiguous = reg.contiguous[sl].copy()
+    if contiguous.size:
+        contiguous[0] = False
+    est = new_bias_compensated(reg.layout.n_features, reg.layout.n_outputs, **options)
     est.update(reg.H[sl], reg.Gamma[sl], contiguous=contiguous)
     return est

@@ -31,9 +31,10 @@ from typing import Any
 
 from voltsense.control import PlantSpec
 from voltsense.errors import ConfigError
-from voltsense.estimation import BiasCompensatedLS, FeatureLayout, RecursiveLeastSquares
+from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
 from voltsense.estimation.decoupling import decoupling_for
 from voltsense.estimation.defaults import DEFAULTS
+from voltsense.estimation.pipeline import bias_compensated_options, new_bias_compensated
 from voltsense.forecast.site import SiteMppForecaster
 from voltsense.live.channels import StreamLayout, site_layouts
 from voltsense.live.site import SiteConfig
@@ -112,19 +113,8 @@ def empty_estimator_state(
     """``state()`` of an estimator that knows nothing yet (RLS, or bias-compensated LS for
     ``method = "bc"``)."""
     if estimation.method == "bc":
-        theta = estimation.bias_compensation_theta
-        return BiasCompensatedLS(
-            layout.n_features,
-            layout.n_outputs,
-            theta=theta,
-            theta_limit=max(abs(theta), 0.9),
-            forgetting=estimation.bias_compensation_forgetting,
-            max_noise_share=estimation.bias_compensation_max_noise_share,
-            drift=estimation.bias_compensation_drift,
-            regularization=estimation.regularization,
-            model_error=estimation.bias_compensation_model_error,
-            jackknife_blocks=estimation.bias_compensation_jackknife_blocks,
-        ).state()
+        bc = bias_compensated_options(estimation)
+        return new_bias_compensated(layout.n_features, layout.n_outputs, **bc).state()
     options: dict[str, Any] = {"method": estimation.method, "noise_window": int(window_s)}
     if estimation.method == "sf":
         options.update(tau_min=estimation.tau_min, tau_max=estimation.tau_max)
