@@ -51,7 +51,9 @@ def test_the_plants_own_coefficients_are_reported(run) -> None:
     names = report_coefficients(result)
     assert f"Kp[{ends[0]},{ends[0]}]" in names and f"Kp[{ends[1]},{ends[1]}]" in names
     assert f"Kq[{ends[0]},{ends[0]}]" in names  # the four-quadrant plant
-    assert not any(n.startswith(f"Kq[{ends[1]}") and n.endswith(f",{ends[1]}]") for n in names)
+    # the P-only plant's bus has a load whose Q moves: that Q is a regressor, so its Kq is
+    # estimated and reported too (leaving it out biased the plant's Kp)
+    assert f"Kq[{ends[1]},{ends[1]}]" in names
     files = {p.name for p in result.save(folder / "out", outputs="light")}
     assert "coefficients.png" in files
     html = (folder / "out" / "report.html").read_text()

@@ -25,14 +25,25 @@ DPI = 110
 MAX_POINTS = 20_000  # per line: a day at 1 s is drawn at about 5 s, peaks kept (see _thin)
 
 
-def _thin(t: pd.DatetimeIndex, *ys: np.ndarray) -> tuple[pd.DatetimeIndex, list[np.ndarray]]:
-    """Every k-th sample of long series, k chosen so that at most MAX_POINTS remain.
+def _utc(t: pd.DatetimeIndex) -> np.ndarray:
+    """Timestamps as naive UTC ``datetime64``: the same date numbers, but matplotlib
+    converts them in one vectorised step (a zone-aware index goes datetime by datetime in
+    Python: 4.6 s of the 8.5 s a day's figures took)."""
+    index = pd.DatetimeIndex(t)
+    if index.tz is not None:
+        index = index.tz_convert("UTC").tz_localize(None)
+    return index.to_numpy()
+
+
+def _thin(t: pd.DatetimeIndex, *ys: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Every k-th sample of long series, k chosen so that at most MAX_POINTS remain, the
+    times as :func:`_utc`.
 
     Drawing 86 400 points per line costs seconds and shows nothing more at figure size;
     voltages use :func:`_block_max` instead, so that no excursion disappears.
     """
     k = max(1, len(t) // MAX_POINTS)
-    return t[::k], [np.asarray(y)[::k] for y in ys]
+    return _utc(t[::k]), [np.asarray(y)[::k] for y in ys]
 
 
 def _block_max(y: np.ndarray, k: int) -> np.ndarray:
@@ -144,7 +155,7 @@ def coefficient_figure(
     axes = np.atleast_1d(axes)
     for ax, name in zip(axes, names, strict=True):
         rows = coefs[coefs["name"] == name]
-        t = pd.DatetimeIndex(rows["timestamp"])
+        t = _utc(pd.DatetimeIndex(rows["timestamp"]))
         est = rows["coef"].to_numpy()
         hw = rows["half_width"].to_numpy()
         ax.fill_between(t, est - hw, est + hw, color="0.75", step="post", label="interval")
@@ -173,7 +184,7 @@ def voltage_figure(
     zone = _zone(result, tz)
     fig, ax = plt.subplots(figsize=(9, 3.8))
     k = max(1, len(result.index) // MAX_POINTS)
-    t = result.index[::k]
+    t = _utc(result.index[::k])
     lo = -_block_max(-np.nanmin(result.vm_no_control_pu, axis=1), k)
     hi = _block_max(np.nanmax(result.vm_no_control_pu, axis=1), k)
     ax.fill_between(t, lo, hi, color="0.8", label="no control (all buses)")
