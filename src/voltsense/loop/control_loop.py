@@ -92,6 +92,15 @@ class LoopSettings:
         of history, so a refresh every few minutes loses nothing and saves most of its cost).
     trigger : TriggerSettings
         When an extra cycle is due between the regular ones (:mod:`voltsense.loop.trigger`).
+    probe_share : float
+        Share of the cycles in which each plant is probed (0: never): its P setpoint is
+        lowered by ``probe_depth`` of its forecast MPP for one period (only lowered, so a
+        probe cannot raise a voltage), so that a plant the controller holds still keeps
+        exciting the estimator.
+    probe_depth : float
+        Depth of a probe, as a share of the plant's forecast MPP [1].
+    probe_seed : int or None
+        Seed of the probes' random draws (None: fresh entropy).
     sensor_margin_pu : float
         Both limits tightened by this much more [pu]: an allowance for the voltage
         transducers' ratio error, which no measurement-based method can see (the loop
@@ -111,9 +120,16 @@ class LoopSettings:
     bridge_control_samples: bool = DEFAULTS.bridge_control_samples
     trigger: TriggerSettings = field(default_factory=TriggerSettings)
     sensor_margin_pu: float = 0.0
+    probe_share: float = 0.0
+    probe_depth: float = 0.05
+    probe_seed: int | None = None
 
     def __post_init__(self) -> None:
         problems = []
+        if not (math.isfinite(self.probe_share) and 0 <= self.probe_share <= 0.5):
+            problems.append(f"probe_share={self.probe_share!r} must lie in [0, 0.5]")
+        if not (math.isfinite(self.probe_depth) and 0 < self.probe_depth <= 0.5):
+            problems.append(f"probe_depth={self.probe_depth!r} must lie in (0, 0.5]")
         if not (math.isfinite(self.sensor_margin_pu) and 0 <= self.sensor_margin_pu < 0.1):
             problems.append(f"sensor_margin_pu={self.sensor_margin_pu!r} must lie in [0, 0.1) [pu]")
         if not (isinstance(self.period_s, int) and self.period_s >= 1):
@@ -204,6 +220,7 @@ class LoopCounters:
     rls_updates: int = 0
     rows_ingested: int = 0
     triggered_cycles: int = 0
+    probes: int = 0
 
 
 @dataclass(frozen=True)
@@ -323,6 +340,7 @@ class ControlLoop:
         self._control_seconds: list[int] = []  # recent cycles' control samples
         self._event_seconds: list[int] = []  # triggered cycles' control samples (left out)
         self.counters = LoopCounters()
+        self._probe_rng = np.random.default_rng(settings.probe_seed)
         n_pv = len(self.plants)
         self.setpoint_p_kw = np.array([p.s_kva for p in self.plants], dtype=float)
         self.setpoint_q_kvar = np.zeros(n_pv)
@@ -572,7 +590,7 @@ class ControlLoop:
             )
             log.warning("cycle at %s s: fallback (%s), previous setpoints kept", second, reason)
         else:
-            self.setpoint_p_kw = np.asarray(setpoints.p_kw, dtype=float).copy()
+            self.setpoint_p_kw = self._probed(np.asarray(setpoints.p_kw, dtype=float), p_mpp)
             self.setpoint_q_kvar = np.asarray(setpoints.q_kvar, dtype=float).copy()
         self._reset_trigger(
             second, setpoints if not reason else None, period, regular=not triggered
@@ -606,6 +624,22 @@ class ControlLoop:
             combination_half_width=self._combos[1].copy(),
             triggered=str(triggered),
         )
+
+    def _probed(self, p_kw: FloatArray, p_mpp_kw: FloatArray) -> FloatArray:
+        """``p_kw`` with the plants drawn for a probe lowered by ``probe_depth`` of their
+        forecast MPP (never below 0; a plant without a forecast is not probed)."""
+        out = p_kw.copy()
+        share = self.settings.probe_share
+        if share <= 0:
+            return out
+        drawn = self._probe_rng.random(out.size) < share
+        mpp = np.nan_to_num(np.asarray(p_mpp_kw, dtype=float), nan=0.0)
+        drawn &= mpp > 0
+        if drawn.any():
+            cap = np.minimum(out, mpp) - self.settings.probe_depth * mpp
+            out[drawn] = np.maximum(cap[drawn], 0.0)
+            self.counters.probes += int(drawn.sum())
+        return out
 
     def _reset_trigger(
         self,

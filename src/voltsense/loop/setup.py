@@ -141,6 +141,10 @@ class LoopSetup:
         The learned disturbance margin.
     controller : ControllerSettings
         The central controllers' parameters.
+    probe_share, probe_depth : float
+        Probing of the plants by robust and non-robust (:class:`LoopSettings`).
+    probe_seed : int or None
+        Seed of the probes' draws (``simulate``: the scenario's; live: None, fresh).
     """
 
     plants: tuple[PlantSpec, ...]
@@ -164,6 +168,9 @@ class LoopSetup:
     sensor_margin_pu: float
     margin: MarginSettings
     controller: ControllerSettings
+    probe_share: float = 0.0
+    probe_depth: float = 0.05
+    probe_seed: int | None = None
 
     @property
     def n_meas(self) -> int:
@@ -183,6 +190,7 @@ def loop_setup(
     decoupling: Decoupling | None,
     control: Any,
     estimation: Any,
+    probe_seed: int | None = None,
 ) -> LoopSetup:
     """A :class:`LoopSetup` from the scenario schema's ``[control]`` and ``[estimation]``.
 
@@ -233,6 +241,9 @@ def loop_setup(
             max_per_period=t.max_per_period,
         ),
         sensor_margin_pu=c.sensor_margin_pu,
+        probe_share=c.probe_share,
+        probe_depth=c.probe_depth,
+        probe_seed=probe_seed,
         margin=MarginSettings(
             kind=c.margin,
             window_s=int(c.margin_window_s),
@@ -352,6 +363,9 @@ def build_loop(
         bridge_control_samples=setup.bridge_control_samples,
         trigger=trigger_for(setup.trigger, controller),
         sensor_margin_pu=setup.sensor_margin_pu,
+        probe_share=setup.probe_share if controller in ("robust", "nonrobust") else 0.0,
+        probe_depth=setup.probe_depth,
+        probe_seed=setup.probe_seed,
     )
     m = setup.margin
     margin = None

@@ -516,6 +516,21 @@ class ControlSettings:
         hi_open=True,
         unit="pu",
     )
+    probe_share: float = _key(
+        0.0,
+        "share of the cycles in which each controllable plant is probed: its P setpoint "
+        "lowered by probe_depth of its forecast MPP for one period, so that a plant the "
+        "controller holds still keeps being identified (0 = off)",
+        lo=0,
+        hi=0.5,
+    )
+    probe_depth: float = _key(
+        0.05,
+        "how far a probe lowers the plant's P setpoint, as a share of its forecast MPP",
+        lo=0,
+        hi=0.5,
+        lo_open=True,
+    )
     mpp_forecast: Literal["persistence", "clearsky"] = _key(
         "persistence",
         "the MPP the controller caps at: smart persistence of the measured GHI over the "

@@ -328,6 +328,7 @@ def _setup(prep: Prepared) -> LoopSetup:
         decoupling=prep.decoupling,
         control=prep.scenario.control,
         estimation=prep.scenario.estimation,
+        probe_seed=int(stream(prep.scenario.seed, "loop-probe").integers(2**62)),
     )
 
 
@@ -774,6 +775,7 @@ def _result(
         "fallback_reasons": dict(loop.counters.fallback_reasons),
         "controller_slack_cycles": int(np.sum(cycles["slack_max_pu"] > 1e-9)) if len(cycles) else 0,
         "rls_updates": loop.counters.rls_updates,
+        "probes": loop.counters.probes,
         "rows_ingested": loop.counters.rows_ingested,
         "triggered_cycles": dict(loop.trigger.counters.by_reason),
         "triggers_suppressed": {
