@@ -59,6 +59,19 @@ def test_the_example_site_gives_the_scenarios_setup(tmp_path: Path) -> None:
     assert estimator_kind(setup.loop.seed_state) == "rls"
 
 
+def test_a_p_only_inverter_on_a_shared_bus_keeps_the_bus_q_regressor(tmp_path: Path) -> None:
+    site = _site(
+        tmp_path,
+        lambda t: t.replace('plant = "PV1"\n', 'plant = "PV1"\nshared_bus = true\n', 1),
+    )
+    assert site.inverters[0].shared_bus
+    assert "B11" in live_setup(site).loop.q_buses
+    with pytest.raises(ConfigError, match=r"inverter\[0\]\.shared_bus"):
+        _site(
+            tmp_path, lambda t: t.replace('plant = "PV1"\n', 'plant = "PV1"\nshared_bus = 3\n', 1)
+        )
+
+
 def test_run_set_keys_outside_control_and_estimation_are_refused(tmp_path: Path) -> None:
     site = _site(tmp_path)
     with pytest.raises(ConfigError, match=r"--set weather\.sky: run takes the keys"):

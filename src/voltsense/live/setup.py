@@ -209,7 +209,10 @@ def live_setup(site: SiteConfig, *, overrides: Sequence[str] = ()) -> LiveSetup:
         PlantSpec(name=p.name, bus=p.bus, s_kva=p.s_kva, pf_min=p.pf_min, q_control=p.q_control)
         for p in pv
     )
-    p_only = {p.bus for p in plants if not p.q_control}
+    # a P-only inverter's bus has no Q regressor unless the site says a load shares it
+    # (the PMU sees the bus's current, not what is behind it; docs/live.md)
+    shared = {inv.bus for inv in site.inverters if inv.shared_bus}
+    p_only = {p.bus for p in plants if not p.q_control} - shared
     q_buses = tuple(b for b in injection_buses if b not in p_only)
     layout = FeatureLayout(
         output_buses=pmu_buses[1:],

@@ -84,6 +84,8 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     kwp = 20.0                       #   [kVA], DC nameplate [kW], P only or four-quadrant,
     q_control = false                #   pf_min, surface_tilt, surface_azimuth, gamma_pdc,
                                      #   eta_inv_nom, losses_pct, temperature_model
+    # shared_bus = false             # true: a load or another generator shares the bus, so
+                                     #   its Q stays a regressor when the inverter is P only
 
 :func:`load_site` checks everything and raises one :class:`~voltsense.errors.ConfigError`
 listing every problem with its file, key and the allowed values. Loopback by default:
@@ -179,7 +181,17 @@ _PMU_KEYS = (
     "voltage_buses",
     "current_buses",
 )
-_INVERTER_KEYS = ("name", "plant", "bus", "protocol", "host", "port", "unit_id", *PLANT_KEYS)
+_INVERTER_KEYS = (
+    "name",
+    "plant",
+    "bus",
+    "protocol",
+    "host",
+    "port",
+    "unit_id",
+    "shared_bus",
+    *PLANT_KEYS,
+)
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,32}$")
 _DEFAULT_SCENARIO = "desl-2022-07-18"
 
@@ -213,6 +225,9 @@ class InverterEndpoint:
     plant_keys: tuple[tuple[str, Any], ...] = ()
     """The plant's keys of the entry (``s_kva``, ``q_control``, ``pf_min``, ``kwp``, ...),
     checked by ``run`` against the scenario's ``[[pv]]`` schema."""
+    shared_bus: bool = False
+    """Something else on the bus moves its Q (a load, another generator): the bus's Q is a
+    regressor even when the inverter is P only (leaving it out biases the plant's Kp)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -820,6 +835,7 @@ def _inverters(p: _Problems, value: Any, allow: bool) -> list[InverterEndpoint]:
                 unit_id = _int(p, f"{where}.unit_id", e["unit_id"], 1, 247)
         elif protocol == "sunspec":
             unit_id = 1
+        shared = _bool(p, f"{where}.shared_bus", e["shared_bus"]) if "shared_bus" in e else False
         complete = plant and bus and name and host and port is not None
         if complete and (protocol == "udp" or (protocol == "sunspec" and unit_id is not None)):
             assert plant and bus and name and host and port is not None
@@ -833,6 +849,7 @@ def _inverters(p: _Problems, value: Any, allow: bool) -> list[InverterEndpoint]:
                     port,
                     unit_id,
                     tuple((k, e[k]) for k in PLANT_KEYS if k in e),
+                    bool(shared),
                 )
             )
     _duplicates(p, "inverter", [(i, e.get("plant")) for i, e in enumerate(entries)], "plant")
