@@ -1,6 +1,7 @@
 """Estimation over the evaluation days: PICP, PINAW, RMSE and the standardised-error spread.
 
     python benchmarks/estimation_calibration.py [--out out/estimation_calibration] [--workers 2]
+        [--days evaluation|tuning] [--set KEY=VALUE ...]
 
 Runs (or resumes) a sweep of the robust controller over the evaluation days of
 ``benchmarks/tune_defaults.py`` (seeds 1-20 x sky {clear, cloudy} x slack {1.02, 1.03} pu,
@@ -11,6 +12,10 @@ the paper's four coefficients and the plants' own, the median and worst PICP, PI
 (:func:`voltsense.estimation.calibration.standardized_errors`: near 1 = calibrated, below 1
 too wide, above 1 too narrow or biased), and the median over all reported coefficients.
 The table of docs/estimation.md ("Calibration over the evaluation days") is this output.
+
+``--days tuning`` runs the tuning days instead (seeds 101-104, the same grid), and every
+``--set`` adds a scenario override to all runs: this is how the interval defaults were
+compared (docs/estimation.md, "Calibration: choosing the interval defaults").
 """
 
 from __future__ import annotations
@@ -30,11 +35,13 @@ from voltsense.sweep.store import flatten_metrics
 SPEC = """\
 scenario = "desl-2022-07-18"
 controllers = ["robust"]
-seeds = {start = 1, count = 20}
+seeds = {{start = {start}, count = {count}}}
 [grid]
 "weather.sky" = ["clear", "cloudy"]
 "slack.vm_pu" = [1.02, 1.03]
 """
+#: Seeds of the two day sets (benchmarks/tune_defaults.py): never mixed.
+DAYS = {"evaluation": (1, 20), "tuning": (101, 4)}
 PAPER = ["Kp[B09,B03]", "Kp[B09,B09]", "Kp[B11,B03]", "Kp[B11,B11]"]
 PLANTS = ["Kp[B09,B09]", "Kp[B11,B11]", "Kq[B09,B09]"]
 CONFIDENCE = 0.99  # control.confidence of the scenario: the half-widths' level
@@ -110,11 +117,29 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--no-run", action="store_true", help="only summarise the runs finished so far"
     )
+    parser.add_argument("--days", choices=sorted(DAYS), default="evaluation")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a scenario override for every run (repeatable; TOML value)",
+    )
     args = parser.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     spec_path = out / "spec.toml"
-    spec_path.write_text(SPEC)
+    start, count = DAYS[args.days]
+    spec = SPEC.format(start=start, count=count)
+    overrides = []
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set {item!r}: expected KEY=VALUE")
+        overrides.append(f'"{key.strip()}" = {value.strip()}')
+    if overrides:
+        spec += "[set]\n" + "\n".join(overrides) + "\n"
+    spec_path.write_text(spec)
     if args.no_run:
         runs = finished_runs(out)
     else:

@@ -4,7 +4,9 @@ identifiable combination ``Kp + tanφ·Kq``; a bus whose P and Q move independen
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from voltsense.errors import ConfigError
 from voltsense.estimation import FeatureLayout, least_squares
 from voltsense.estimation.identifiability import collinear_injections, combination_estimates
 
@@ -35,3 +37,35 @@ def test_constant_power_factor_load_is_flagged_with_its_tan_phi():
     # the combination is pinned down far better than Kp alone
     kp_width = 2.5758 * np.sqrt(ls.covariance[0, 0] * ls.noise_variance[0])
     assert width[0, 0] < 0.2 * kp_width
+
+
+def test_combination_model_error_adds_each_coefficients_relative_error() -> None:
+    layout = FeatureLayout(output_buses=("X", "Y"), p_buses=("L",), q_buses=("L",))
+    pairs = collinear_injections(np.array([[1.0, -0.999], [-0.999, 1.0]]), layout)
+    assert len(pairs) == 1
+    t = pairs[0].q_weight
+    coef = np.array([[2.0e-3, -1.0e-3], [0.5e-3, 0.25e-3]])  # rows: Kp[L], Kq[L]
+    zero_cov = np.zeros((2, 2))
+    _, plain = combination_estimates(coef, zero_cov, np.ones(2), pairs, confidence=0.99)
+    np.testing.assert_array_equal(plain, 0.0)
+    value, width = combination_estimates(
+        coef, zero_cov, np.ones(2), pairs, confidence=0.99, model_error=0.1
+    )
+    np.testing.assert_allclose(value[0], coef[0] + t * coef[1])
+    expected = 2.5758293035489 * 0.1 * np.hypot(coef[0], t * coef[1])
+    np.testing.assert_allclose(width[0], expected, rtol=1e-12)
+    # with a covariance too, the two add in quadrature
+    cov = np.array([[4e-8, 0.0], [0.0, 1e-8]])
+    _, both = combination_estimates(coef, cov, np.ones(2), pairs, confidence=0.99, model_error=0.1)
+    stat = 2.5758293035489 * np.sqrt(cov[0, 0] + t**2 * cov[1, 1])
+    np.testing.assert_allclose(both[0], np.hypot(stat, expected), rtol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.0, float("nan")])
+def test_combination_model_error_out_of_range_is_a_config_error(bad: float) -> None:
+    layout = FeatureLayout(output_buses=("X",), p_buses=("L",), q_buses=("L",))
+    pairs = collinear_injections(np.array([[1.0, -0.999], [-0.999, 1.0]]), layout)
+    with pytest.raises(ConfigError, match="model_error"):
+        combination_estimates(
+            np.ones((2, 1)), np.eye(2), np.ones(1), pairs, confidence=0.99, model_error=bad
+        )

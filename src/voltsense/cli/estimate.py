@@ -240,6 +240,8 @@ class EstimateOutcome:
     series: CoefficientSeries
     summary: dict[str, Any]
     collinear: tuple[CollinearPair, ...] = ()
+    #: the estimator's relative model error, which widens the combinations too
+    model_error: float = 0.0
 
 
 def _not_identifiable(frame: pd.DataFrame) -> list[str]:
@@ -486,7 +488,12 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             for c in collinear
         ],
     }
-    return EstimateOutcome(series=series, summary=summary, collinear=collinear)
+    return EstimateOutcome(
+        series=series,
+        summary=summary,
+        collinear=collinear,
+        model_error=float(getattr(est, "model_error", 0.0)),
+    )
 
 
 def _estimator_options(est: OnlineEstimator, seeded: Seeded | None) -> dict[str, Any]:
@@ -592,10 +599,14 @@ def plot_main(series: CoefficientSeries, path: Path) -> None:
 
 
 def combinations_frame(
-    series: CoefficientSeries, collinear: tuple[CollinearPair, ...]
+    series: CoefficientSeries,
+    collinear: tuple[CollinearPair, ...],
+    *,
+    model_error: float = 0.0,
 ) -> pd.DataFrame:
     """Long form of the identifiable combinations ``Kp + t·Kq`` of the collinear buses:
-    ``timestamp, bus, wrt_bus, combination, q_weight, coef, half_width``."""
+    ``timestamp, bus, wrt_bus, combination, q_weight, coef, half_width`` (``model_error``:
+    the estimator's, see :func:`combination_estimates`)."""
     rows: list[dict[str, Any]] = []
     if not collinear or series.covariance is None:
         return pd.DataFrame(
@@ -609,6 +620,7 @@ def combinations_frame(
             series.noise_variance[k],
             collinear,
             confidence=series.confidence,
+            model_error=model_error,
         )
         for c_idx, pair in enumerate(collinear):
             for i, bus in enumerate(lay.output_buses):
@@ -725,7 +737,9 @@ def run(args: argparse.Namespace) -> int:
         "coefficients": write_coefficients(outcome.series, out, args.format, outcome.collinear).name
     }
     if outcome.collinear:
-        combos = combinations_frame(outcome.series, outcome.collinear)
+        combos = combinations_frame(
+            outcome.series, outcome.collinear, model_error=outcome.model_error
+        )
         files["combinations"] = _write_table(combos, out, "combinations", args.format).name
     if not args.no_plots:
         plot_main(outcome.series, out / "coefficients.png")

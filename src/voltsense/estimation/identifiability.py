@@ -14,12 +14,13 @@ scaled to weight 1 on Kp.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from voltsense.errors import InputDataError
+from voltsense.errors import ConfigError, InputDataError
 from voltsense.estimation.intervals import z_score
 from voltsense.estimation.regressors import FeatureLayout
 
@@ -109,8 +110,18 @@ def combination_estimates(
     pairs: tuple[CollinearPair, ...],
     *,
     confidence: float,
+    model_error: float = 0.0,
 ) -> tuple[FloatArray, FloatArray]:
     """``Kp + t·Kq`` of each pair for every output, and its half-width.
+
+    Parameters
+    ----------
+    model_error : float, default 0
+        The estimator's relative model error ``ε`` (its ``model_error``): each coefficient's
+        own ``(ε·K)²`` is added to the combination's variance as it is to the coefficient's
+        (``z·sqrt(σ² wᵀCw + ε² Σ_j (w_j K_j)²)``), so that the combination is as wide as the
+        coefficients it is made of allow (docs/estimation.md, "Calibration: choosing the
+        interval defaults").
 
     Returns
     -------
@@ -120,6 +131,9 @@ def combination_estimates(
     c = np.asarray(covariance, dtype=float)
     s2 = np.maximum(np.asarray(noise_variance, dtype=float), 0.0)
     z = z_score(confidence)
+    eps = float(model_error)
+    if not (math.isfinite(eps) and 0.0 <= eps < 1.0):
+        raise ConfigError(f"combination_estimates: model_error={model_error!r} must lie in [0, 1)")
     values = np.empty((len(pairs), x.shape[1]))
     widths = np.empty_like(values)
     for k, pair in enumerate(pairs):
@@ -127,5 +141,8 @@ def combination_estimates(
         w[pair.p_feature] = 1.0
         w[pair.q_feature] = pair.q_weight
         values[k] = w @ x
-        widths[k] = z * np.sqrt(max(float(w @ c @ w), 0.0) * s2)
+        variance = max(float(w @ c @ w), 0.0) * s2
+        if eps > 0.0:
+            variance = variance + eps**2 * np.sum((w[:, None] * x) ** 2, axis=0)
+        widths[k] = z * np.sqrt(variance)
     return values, widths

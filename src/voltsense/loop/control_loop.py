@@ -506,7 +506,12 @@ class ControlLoop:
             )
         if self.collinear:
             self._combos = combination_estimates(
-                coef, cov, est.noise_variance, self.collinear, confidence=conf
+                coef,
+                cov,
+                est.noise_variance,
+                self.collinear,
+                confidence=conf,
+                model_error=float(getattr(est, "model_error", 0.0)),
             )
         return self.layout.split(coef), self.layout.split(hw)
 
