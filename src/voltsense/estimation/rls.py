@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections.abc import Mapping
 from typing import Any, Literal, cast
 
@@ -89,6 +90,56 @@ DEFAULT_TAU_MAX = 1.0
 DEFAULT_INITIAL_COVARIANCE_F = 1e3
 #: RLS-F stops forgetting while the trace of the scaled covariance would exceed this.
 DEFAULT_COVARIANCE_LIMIT = 1e8
+
+#: The block update's kernel: ``"numba"`` (compiled, :mod:`voltsense.estimation._rls_kernel`;
+#: the default) or ``"numpy"`` (the reference the tests compare against). Read from the
+#: environment variable ``VOLTSENSE_RLS_KERNEL`` at import; an estimator's ``_kernel``
+#: attribute, when set, takes precedence (tests run both side by side).
+KERNEL: Literal["numba", "numpy"] = "numba"
+_kernel_env = os.environ.get("VOLTSENSE_RLS_KERNEL", "").strip().lower()
+if _kernel_env == "numpy":
+    KERNEL = "numpy"
+elif _kernel_env not in ("", "numba"):
+    logger.warning(
+        "VOLTSENSE_RLS_KERNEL=%r is neither 'numba' nor 'numpy'; using 'numba'", _kernel_env
+    )
+_compiled_kernel: Any = None
+_compiled_failed = False
+
+
+def _compiled() -> Any:
+    """The compiled kernel module, imported on the first update that uses it (importing
+    numba costs ~0.5 s, which a process that never updates an estimator does not pay);
+    ``None``, logged once, when numba cannot be imported or the kernel cannot be compiled
+    (the numpy kernel is used then)."""
+    global _compiled_kernel, _compiled_failed
+    if _compiled_kernel is None and not _compiled_failed:
+        try:
+            from voltsense.estimation import _rls_kernel
+
+            _warm_up(_rls_kernel)
+        except Exception as exc:  # any failure of numba: fall back, do not crash
+            _compiled_failed = True
+            logger.warning("RLS: numba kernel unavailable (%s); using the numpy kernel", exc)
+            return None
+        _compiled_kernel = _rls_kernel
+    return _compiled_kernel
+
+
+def _warm_up(kernel: Any) -> None:
+    """Compile (or load from the disk cache) the kernel's functions for the argument types
+    :meth:`RecursiveLeastSquares._run_numba` passes, on a one-feature, one-output row: a
+    failure to compile or to write the cache shows here, inside :func:`_compiled`'s
+    fallback, not in the middle of an update."""
+    one = np.ones((1, 1))
+    res, innov = np.full((1, 1), np.nan), np.full(1, np.nan)
+    kernel.run_rows(
+        one, one.copy(), np.ones(1, dtype=np.bool_), 0, -2, np.zeros((1, 1)), one.copy(),
+        one.copy(), np.zeros(1), False, True, 1.0, 0.0, 1.0, 0.0, 1e8, 0.0, 0.0, 1.0,
+        res, innov, np.empty((5, 1)),
+    )  # fmt: skip
+    kernel.push_noise(res, innov, np.zeros((2, 1)), np.zeros(1), 0, 0)
+
 
 _CHECK_EVERY = 10_000
 _STATE_FORMAT = "voltsense.estimation.RecursiveLeastSquares"
@@ -510,6 +561,96 @@ class RecursiveLeastSquares:
         carry: bool = False,
     ) -> NDArray[np.float64]:
         """Process the (scaled) rows ``hs`` in order; the a-priori residuals (NaN: skipped).
+
+        The compiled kernel (:mod:`voltsense.estimation._rls_kernel`) when :data:`KERNEL`
+        (or the estimator's ``_kernel``) is ``"numba"`` and the update is its fast path
+        (RLS-F, or RLS-SF once every eigenvalue is within ``τ_max``); otherwise the numpy
+        kernel :meth:`_run_numpy`, the reference.
+        """
+        choice = getattr(self, "_kernel", None) or KERNEL
+        if choice == "numba" and (self.method == "f" or self._fast):
+            kernel = _compiled()
+            if kernel is not None:
+                return self._run_numba(kernel, hs, g, cont, carry=carry)
+        return self._run_numpy(hs, g, cont, carry=carry)
+
+    def _run_numba(
+        self,
+        kernel: Any,
+        hs: NDArray[np.float64],
+        g: NDArray[np.float64],
+        cont: NDArray[np.bool_],
+        *,
+        carry: bool = False,
+    ) -> NDArray[np.float64]:
+        """:meth:`_run_numpy`'s arithmetic in the compiled kernel (rounding-level equal)."""
+        rows = hs.shape[0]
+        m, n = self.n_outputs, self.n_features
+        res = np.full((rows, m), np.nan)
+        if rows == 0:
+            return res
+        if getattr(self, "_work", None) is not None:
+            # leave the numpy kernel's workspace (views on one array): own contiguous arrays
+            self._x, self._p, self._q = self._x.copy(), self._p.copy(), self._q.copy()
+            self._work = None
+        # fresh, writable, C-contiguous arguments: one compiled specialisation for every call
+        gb = np.array(g, dtype=np.float64, order="C")
+        cb = np.array(cont, dtype=np.bool_)
+        innov = np.full(rows, np.nan)
+        scratch = np.empty((5, n))
+        g_prev = np.zeros(n) if self._g_prev is None else np.array(self._g_prev, dtype=float)
+        has_prev = self._g_prev is not None
+        is_f = self.method == "f"
+        mu = self.forgetting
+        keep = 1.0 - self.tau_min / self.tau_max if not is_f else 1.0
+        q_shift = self.drift * self.tau_min if not is_f else 0.0
+        drift_f = self.drift * (1.0 / mu - 1.0) if is_f else 0.0
+        p = self._p
+        trace = float(p.reshape(-1)[:: n + 1].sum()) if is_f else 0.0
+        start, previous = 0, (-1 if carry else -2)
+        n_bad = 0
+        while True:
+            stop, bad, has_prev, limited, trace = kernel.run_rows(
+                hs, gb, cb, start, previous, self._x, p, self._q, g_prev, has_prev,
+                is_f, mu, self.tau_min, keep, q_shift, self.covariance_limit,
+                self.residual_correlation, drift_f, trace, res, innov, scratch,
+            )  # fmt: skip
+            n_bad += bad
+            self.n_limited += limited
+            if stop >= rows:
+                break
+            self._repair("non-positive innovation factor")
+            self.n_skipped += 1
+            trace = float(p.reshape(-1)[:: n + 1].sum())
+            start, previous = stop + 1, -2
+        if n_bad:
+            self.n_skipped += n_bad
+            logger.debug("RLS: skipped %d rows with NaN/inf", n_bad)
+        self._g_prev = g_prev if has_prev else None
+        used = np.isfinite(innov)
+        all_used = bool(used.all())
+        if carry and not all_used:
+            self._g_prev = None  # a single row skipped: the next one starts a new chain
+        n_used = rows if all_used else int(used.sum())
+        self.n_updates += n_used
+        self._buf_pos, self._buf_filled = kernel.push_noise(
+            res, innov, self._buf, self._buf_sum, self._buf_pos, self._buf_filled
+        )
+        self._since_check += n_used
+        if self._since_check >= _CHECK_EVERY:
+            self._since_check = 0
+            self._check_positive_definite()
+        return res
+
+    def _run_numpy(
+        self,
+        hs: NDArray[np.float64],
+        g: NDArray[np.float64],
+        cont: NDArray[np.bool_],
+        *,
+        carry: bool = False,
+    ) -> NDArray[np.float64]:
+        """Process the (scaled) rows ``hs`` in order with numpy: the reference kernel.
 
         ``carry``: the first row's MA(1) cross term follows the last update's gain when
         ``cont[0]`` (a single row); a block starts its chain afresh.
