@@ -109,7 +109,7 @@ _compiled_failed = False
 
 def _compiled() -> Any:
     """The compiled kernel module, imported on the first update that uses it (importing
-    numba costs ~0.5 s, which a process that never updates an estimator does not pay);
+    numba costs ~0.4 s, which a process that never updates an estimator does not pay);
     ``None``, logged once, when numba cannot be imported or the kernel cannot be compiled
     (the numpy kernel is used then)."""
     global _compiled_kernel, _compiled_failed
