@@ -351,3 +351,18 @@ def test_an_unwritable_cache_directory_does_not_crash(tmp_path: Path) -> None:
     # no writable cache anywhere: compiled in memory (the kernel's own fallback)
     only_user_dir = {**env, "NUMBA_CACHE_LOCATOR_CLASSES": "UserProvidedCacheLocator"}
     assert _probe(only_user_dir) == ["numba", "True", "False"]
+
+
+def test_a_state_put_in_as_views_or_read_only_still_agrees() -> None:
+    rng = np.random.default_rng(10)
+    n, m = 4, 3
+    ref, fast = _pair(n=n, m=m, residual_correlation=-0.5)
+    scale = _feed(ref, fast, _blocks(rng, n, m, [10]))
+    wide = np.zeros((n, 2 * n))
+    wide[:, ::2] = fast._p
+    fast._p = wide[:, ::2]  # a strided view
+    fast._q = fast._q.copy()
+    fast._q.flags.writeable = False
+    fast._buf = np.asfortranarray(fast._buf)
+    _feed(ref, fast, _blocks(rng, n, m, [10, 10]), scale)
+    assert len(rls._compiled().run_rows.signatures) == 1  # no other specialisation compiled

@@ -141,6 +141,13 @@ def _warm_up(kernel: Any) -> None:
     kernel.push_noise(res, innov, np.zeros((2, 1)), np.zeros(1), 0, 0)
 
 
+def _c_array(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a`` if it is a writable, C-contiguous float64 array, else such a copy of it."""
+    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
 _CHECK_EVERY = 10_000
 _STATE_FORMAT = "voltsense.estimation.RecursiveLeastSquares"
 _STATE_VERSION = 1
@@ -593,6 +600,10 @@ class RecursiveLeastSquares:
             # leave the numpy kernel's workspace (views on one array): own contiguous arrays
             self._x, self._p, self._q = self._x.copy(), self._p.copy(), self._q.copy()
             self._work = None
+        # the state as the one specialisation compiled in _warm_up takes it (a state put in
+        # by hand may be a view or read-only: numba would compile another one, or fail)
+        self._x, self._p, self._q = _c_array(self._x), _c_array(self._p), _c_array(self._q)
+        self._buf, self._buf_sum = _c_array(self._buf), _c_array(self._buf_sum)
         # fresh, writable, C-contiguous arguments: one compiled specialisation for every call
         gb = np.array(g, dtype=np.float64, order="C")
         cb = np.array(cont, dtype=np.bool_)
