@@ -350,6 +350,32 @@ def test_half_width_shape_and_formula() -> None:
     np.testing.assert_allclose(hw, ref, rtol=1e-10)
 
 
+def test_model_error_adds_a_relative_term_in_quadrature() -> None:
+    rng = np.random.default_rng(8)
+    h, g, _ = _model(rng, 400, 4, 3)
+    plain = RecursiveLeastSquares(4, 3, method="sf")
+    widened = RecursiveLeastSquares(4, 3, method="sf", model_error=0.05)
+    plain.update(h, g)
+    widened.update(h, g)
+    # the relative term touches the intervals only, never the estimate or its covariance
+    np.testing.assert_array_equal(widened.coef, plain.coef)
+    np.testing.assert_array_equal(widened.estimate_covariance, plain.estimate_covariance)
+    z = 2.5758293035489
+    expected = np.hypot(plain.half_width(0.99), z * 0.05 * plain.coef)
+    np.testing.assert_allclose(widened.half_width(0.99), expected, rtol=1e-12)
+    assert np.all(widened.half_width(0.99) >= plain.half_width(0.99))
+    clone = RecursiveLeastSquares.from_state(json.loads(json.dumps(widened.state())))
+    assert clone.model_error == 0.05
+    np.testing.assert_array_equal(clone.half_width(0.99), widened.half_width(0.99))
+    assert widened.copy().model_error == 0.05
+
+
+@pytest.mark.parametrize("bad", [-0.01, 1.0, float("inf")])
+def test_model_error_out_of_range_is_rejected(bad: float) -> None:
+    with pytest.raises(ConfigError, match="model_error"):
+        RecursiveLeastSquares(2, 1, model_error=bad)
+
+
 def _reference_joseph(q, p_before, h, gain, *, c_prev, drift_add):
     """The estimate's covariance, written literally: ``(I − g hᵀ) Q (I − g hᵀ)ᵀ + g gᵀ``,
     the MA(1) cross term of ``c_prev = ρ g_{t−1}`` and the drift allowance; returns the new

@@ -161,6 +161,15 @@ def register(subparsers: Any) -> None:
         f"{DEFAULTS.drift:g} with sf/f; docs/estimation.md)",
     )
     parser.add_argument(
+        "--model-error",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="relative error of the linear model itself, added to every interval in "
+        f"quadrature (default {DEFAULTS.bias_compensation_model_error:g} with bc, "
+        f"{DEFAULTS.model_error:g} with sf/f; docs/estimation.md)",
+    )
+    parser.add_argument(
         "--prewhiten",
         action=argparse.BooleanOptionalAction,
         default=DEFAULTS.prewhiten,
@@ -300,6 +309,9 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
     drift = args.drift
     if drift is None:
         drift = DEFAULTS.bias_compensation_drift if compensate else DEFAULTS.drift
+    model_error = args.model_error
+    if model_error is None:
+        model_error = DEFAULTS.bias_compensation_model_error if compensate else DEFAULTS.model_error
     reg, decoupling, _ = measurement_regressors(
         table.vm_pu[outputs].to_numpy(),
         table.p_kw[p_buses].to_numpy().reshape(len(table.timestamp), len(p_buses)),
@@ -361,7 +373,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
     seeded: Seeded | None = None
     h_online, g_online = reg.H[n_seed:], reg.Gamma[n_seed:]
     if compensate:
-        bc = seed_bias_compensated(reg, rows=slice(0, n_seed), drift=drift)
+        bc = seed_bias_compensated(reg, rows=slice(0, n_seed), drift=drift, model_error=model_error)
         est = bc
         seed_noise = bc.noise_variance
     else:
@@ -378,6 +390,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             prewhiten=args.prewhiten,
             ma1_intervals=args.ma1_intervals,
             drift=drift,
+            model_error=model_error,
         )
         two = seeded.two_stage
         assert two is not None  # an RLS seed
@@ -457,6 +470,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             "excitation_threshold_kw": args.excitation_threshold,
             "deadband": list(deadband),
             "drift": drift,
+            "model_error": model_error,
             "control_samples_bridged": reg.n_bridged,
         },
         "regressors": {

@@ -45,6 +45,9 @@ class EstimatorDefaults:
     drift : float
         Random-walk allowance of the coefficients in the interval covariance, as a share of
         the estimator's forgetting (:class:`RecursiveLeastSquares`, ``drift``).
+    model_error : float
+        Relative error of the linear model added to the RLS intervals in quadrature
+        (:class:`RecursiveLeastSquares`, ``model_error``) [1].
     regularization : float
         Ridge ``λ`` of the LS seed, in feature units².
     relative_regularization : float
@@ -80,6 +83,7 @@ class EstimatorDefaults:
     prewhiten: bool = True
     ma1_intervals: bool = True
     drift: float = 0.3
+    model_error: float = 0.0
     regularization: float = 1e-6
     relative_regularization: float = 1e-6
     estimate_bias_compensation: bool = True

@@ -221,6 +221,7 @@ def seed_from_settings(
         prewhiten=settings.prewhiten,
         ma1_intervals=settings.ma1_intervals,
         drift=settings.drift,
+        model_error=settings.model_error,
     )
 
 
@@ -239,6 +240,7 @@ def seed_estimator(
     prewhiten: bool = DEFAULTS.prewhiten,
     ma1_intervals: bool = DEFAULTS.ma1_intervals,
     drift: float = DEFAULTS.drift,
+    model_error: float = DEFAULTS.model_error,
 ) -> Seeded:
     """Seed an RLS estimator on ``reg`` (its rows ``rows``; default all).
 
@@ -251,7 +253,12 @@ def seed_estimator(
     if contiguous.size:
         contiguous[0] = False
     names = reg.feature_names
-    options: dict[str, Any] = {"method": method, "noise_window": noise_window, "drift": drift}
+    options: dict[str, Any] = {
+        "method": method,
+        "noise_window": noise_window,
+        "drift": drift,
+        "model_error": model_error,
+    }
     if method == "sf":
         options.update(
             tau_min=DEFAULTS.tau_min if tau_min is None else tau_min,

@@ -65,6 +65,7 @@ from numpy.typing import ArrayLike, NDArray
 from voltsense._options import check_choice, reject_unknown
 from voltsense.errors import ConfigError, InputDataError
 from voltsense.estimation.intervals import half_width as _half_width
+from voltsense.estimation.intervals import z_score
 
 __all__ = [
     "DEFAULT_FORGETTING",
@@ -164,6 +165,7 @@ _OPTIONS = (
     "covariance_limit",
     "drift",
     "residual_correlation",
+    "model_error",
 )
 
 
@@ -260,6 +262,14 @@ class RecursiveLeastSquares:
         (first differences of white sensor noise: −0.5). The estimate's covariance then
         carries the cross term of consecutive noises exactly (see :meth:`update`'s
         ``contiguous``), which the white-noise formula gets wrong in both directions.
+    model_error : float, default 0
+        Relative error ``ε`` of the linear model itself, in ``[0, 1)``: each half-width
+        becomes ``z·sqrt(σ²_i Q_jj + (ε·X̂_ji)²)`` (:meth:`half_width`), as for
+        :class:`~voltsense.estimation.bias_compensation.BiasCompensatedLS`. It covers what
+        no noise model counts: the coefficients' change with the operating point faster
+        than the memory follows, and the errors-in-variables attenuation of the
+        best-excited coefficients (docs/estimation.md, "Calibration: choosing the interval
+        defaults"). :attr:`estimate_covariance` does not include it.
 
     Raises
     ------
@@ -284,6 +294,7 @@ class RecursiveLeastSquares:
         covariance_limit: float = DEFAULT_COVARIANCE_LIMIT,
         drift: float = 0.0,
         residual_correlation: float = 0.0,
+        model_error: float = 0.0,
         **unknown: Any,
     ) -> None:
         where = "RecursiveLeastSquares"
@@ -332,6 +343,9 @@ class RecursiveLeastSquares:
         drift_share = float(drift)
         if not (math.isfinite(drift_share) and drift_share >= 0.0):
             problems.append(f"{where}: drift={drift!r} must be a finite number >= 0")
+        eps = float(model_error)
+        if not (math.isfinite(eps) and 0.0 <= eps < 1.0):
+            problems.append(f"{where}: model_error={model_error!r} must lie in [0, 1)")
         rho = float(residual_correlation)
         if not (math.isfinite(rho) and -0.5 <= rho <= 0.5):
             problems.append(
@@ -385,6 +399,7 @@ class RecursiveLeastSquares:
         self.covariance_limit = limit
         self.drift = drift_share
         self.residual_correlation = rho
+        self.model_error = eps
         self._g_prev: NDArray[np.float64] | None = None  # last gain (scaled), for the MA(1) term
         self._d = d
         self._x = np.ascontiguousarray(x * d[:, None])
@@ -474,12 +489,17 @@ class RecursiveLeastSquares:
         return self._buf_filled
 
     def half_width(self, confidence: float = 0.99) -> NDArray[np.float64]:
-        """Interval half-widths ``z·sqrt(σ²_i Q_jj)``, shape (n_features, n_outputs).
+        """Interval half-widths ``z·sqrt(σ²_i Q_jj + (ε·X̂_ji)²)``, shape (n_features,
+        n_outputs).
 
-        ``Q`` is :attr:`estimate_covariance`, the exact covariance of the estimate.
+        ``Q`` is :attr:`estimate_covariance`, the exact covariance of the estimate under
+        the noise model; ``ε`` the ``model_error``.
         """
         diag = np.diag(self._q) / self._d**2
-        return _half_width(diag, self.noise_variance, confidence=confidence)
+        hw = _half_width(diag, self.noise_variance, confidence=confidence)
+        if self.model_error > 0.0:
+            hw = np.hypot(hw, z_score(confidence) * self.model_error * self.coef)
+        return hw
 
     def predict(self, h: ArrayLike) -> NDArray[np.float64]:
         """Predicted outputs ``h X̂`` for rows ``h`` of shape (n_features,) or (m, n_features)."""
@@ -887,6 +907,7 @@ class RecursiveLeastSquares:
             "covariance_limit": self.covariance_limit,
             "drift": self.drift,
             "residual_correlation": self.residual_correlation,
+            "model_error": self.model_error,
             "last_gain_scaled": None if self._g_prev is None else self._g_prev.tolist(),
             "feature_scale": self._d.tolist(),
             "coef_scaled": self._x.tolist(),
@@ -963,6 +984,7 @@ class RecursiveLeastSquares:
             covariance_limit=float(state["covariance_limit"]),
             drift=float(state.get("drift", 0.0)),
             residual_correlation=float(state.get("residual_correlation", 0.0)),
+            model_error=float(state.get("model_error", 0.0)),
             feature_scale=state["feature_scale"],
             **kwargs,
         )

@@ -87,6 +87,7 @@ def seed_from_previous_period(
     noise_window: int = 300,
     drift: float = 0.0,
     residual_correlation: float = 0.0,
+    model_error: float = 0.0,
     contiguous: ArrayLike | None = None,
     feature_scale: Literal["auto"] | ArrayLike = "auto",
     feature_names: Sequence[str] | None = None,
@@ -109,7 +110,7 @@ def seed_from_previous_period(
         feature scale (``= r·Σ_t h_tj²`` for the RMS scale; a column without any
         excitation gets the median scale). 1e-6 keeps a collinear or unexcited seed
         solvable at negligible bias.
-    forgetting, tau_min, tau_max, noise_window, drift, residual_correlation
+    forgetting, tau_min, tau_max, noise_window, drift, residual_correlation, model_error
         Passed to :class:`RecursiveLeastSquares`.
     contiguous : array_like of bool, shape (M,), optional
         Whether each seed row's noise follows the previous row's (default: all but the
@@ -145,6 +146,7 @@ def seed_from_previous_period(
                 "noise_window",
                 "drift",
                 "residual_correlation",
+                "model_error",
                 "contiguous",
                 "feature_scale",
                 "feature_names",
@@ -196,6 +198,7 @@ def seed_from_previous_period(
         noise_window=noise_window,
         drift=drift,
         residual_correlation=residual_correlation,
+        model_error=model_error,
         feature_scale=d,
         **options,
     )

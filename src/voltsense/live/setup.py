@@ -115,7 +115,12 @@ def empty_estimator_state(
     if estimation.method == "bc":
         bc = bias_compensated_options(estimation)
         return new_bias_compensated(layout.n_features, layout.n_outputs, **bc).state()
-    options: dict[str, Any] = {"method": estimation.method, "noise_window": int(window_s)}
+    options: dict[str, Any] = {
+        "method": estimation.method,
+        "noise_window": int(window_s),
+        "drift": estimation.drift,
+        "model_error": estimation.model_error,
+    }
     if estimation.method == "sf":
         options.update(tau_min=estimation.tau_min, tau_max=estimation.tau_max)
     else:

@@ -604,6 +604,14 @@ class EstimationSettings:
         lo=0,
         hi=1,
     )
+    model_error: float = _key(
+        DEFAULTS.model_error,
+        "methods 'sf' and 'f': relative error of the linear model itself, added to every "
+        "interval in quadrature (0 = the noise model alone; 'bc' has its own key)",
+        lo=0,
+        hi=1,
+        hi_open=True,
+    )
     bias_compensation_forgetting: float = _key(
         DEFAULTS.bias_compensation_forgetting,
         "method 'bc': weight decay per 1-s row (memory 1/(1 - mu))",
