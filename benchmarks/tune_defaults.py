@@ -42,10 +42,12 @@ EVALUATION: dict[str, Any] = {
     "grid": {"weather.sky": ["clear", "cloudy"], "slack.vm_pu": [1.02, 1.03]},
 }
 #: Candidate defaults: name -> overrides on top of the built-in scenario.
+#: The interval defaults' comparison (docs/estimation.md, "Calibration: choosing the
+#: interval defaults"); the earlier rounds compared ``estimation.drift = 1`` and
+#: ``control.margin_quantile = 0.995`` against the defaults of their time.
 CANDIDATES: dict[str, dict[str, Any]] = {
-    "defaults": {},
-    "drift=1 (P-based intervals)": {"estimation.drift": 1.0},
-    "margin_quantile=0.995": {"control.margin_quantile": 0.995},
+    "drift=0.3 (the previous default)": {"estimation.drift": 0.3, "estimation.model_error": 0.0},
+    "drift=0.1, model_error=0.02": {"estimation.drift": 0.1, "estimation.model_error": 0.02},
 }
 PAPER = ["Kp[B09,B03]", "Kp[B09,B09]", "Kp[B11,B03]", "Kp[B11,B11]"]
 PLANTS = ["Kp[B09,B09]", "Kp[B11,B11]", "Kq[B09,B09]"]

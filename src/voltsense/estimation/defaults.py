@@ -82,8 +82,8 @@ class EstimatorDefaults:
     bridge_control_samples: bool = True
     prewhiten: bool = True
     ma1_intervals: bool = True
-    drift: float = 0.3
-    model_error: float = 0.0
+    drift: float = 0.1
+    model_error: float = 0.02
     regularization: float = 1e-6
     relative_regularization: float = 1e-6
     estimate_bias_compensation: bool = True
