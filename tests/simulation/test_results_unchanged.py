@@ -3,6 +3,9 @@
 The reference values were recorded on main at 2003f82, before the cycle's speed-ups (the
 RLS kernel, the margin, the forecast, the controller's fast paths). A change that moves
 them on purpose (another issue's) records new ones here and says so in its commit.
+Re-recorded for the interval defaults of issue 9 (``estimation.drift`` 0.3 -> 0.1,
+``estimation.model_error`` 0.02): robust's metrics and both PINAWs moved; non-robust's
+estimates and voltages did not (the defaults touch the intervals only).
 
 The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
 estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
@@ -20,14 +23,14 @@ MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
 RECORDED = {
     "robust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937859790023447,
+        "voltage.min_pu": 0.9937885535793323,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.0427727068146011,
-        "curtailment.delivered_kwh": 14.211943486637033,
-        "curtailment.curtailed_kwh": 3.356156731309955,
-        "estimation.Kp[B09,B09].rmse": 0.02512155413512116,
-        "estimation.Kp[B09,B09].pinaw": 0.3907922677672289,
-        "estimation.Kp[B11,B03].rmse": 0.8093593927788723,
+        "voltage.violation_pu_s": 0.042771140928868245,
+        "curtailment.delivered_kwh": 14.21727307615695,
+        "curtailment.curtailed_kwh": 3.3508271417900417,
+        "estimation.Kp[B09,B09].rmse": 0.025411617759633034,
+        "estimation.Kp[B09,B09].pinaw": 0.36587220073513593,
+        "estimation.Kp[B11,B03].rmse": 0.808722479111427,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
@@ -37,7 +40,7 @@ RECORDED = {
         "curtailment.delivered_kwh": 14.216998027532505,
         "curtailment.curtailed_kwh": 3.3511021904144833,
         "estimation.Kp[B09,B09].rmse": 0.02671639224302343,
-        "estimation.Kp[B09,B09].pinaw": 0.38607676513242906,
+        "estimation.Kp[B09,B09].pinaw": 0.3629706018447766,
         "estimation.Kp[B11,B03].rmse": 0.8075497866655424,
     },
     "oracle": {
