@@ -216,6 +216,8 @@ def test_errors_are_clear(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert code == 1 and "--every 'often': not a duration" in err
     code, _, err = _run([str(path), "--out", str(tmp_path / "g"), "--forgetting", "0.9"], capsys)
     assert code == 1 and "--forgetting applies to --method f" in err
+    code, _, err = _run([str(path), "--out", str(tmp_path / "h"), "--model-error", "1.5"], capsys)
+    assert code == 1 and "--model-error 1.5: must lie in [0, 1)" in err
 
 
 def test_help_lists_examples(capsys: pytest.CaptureFixture[str]) -> None:

@@ -369,6 +369,8 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         raise ConfigError("--forgetting applies to --method f")
     if not (math.isfinite(drift) and 0.0 <= drift <= 1.0):
         raise ConfigError(f"--drift {drift}: must lie in [0, 1]")
+    if not (math.isfinite(model_error) and 0.0 <= model_error < 1.0):
+        raise ConfigError(f"--model-error {model_error}: must lie in [0, 1)")
     est: OnlineEstimator
     seeded: Seeded | None = None
     h_online, g_online = reg.H[n_seed:], reg.Gamma[n_seed:]
