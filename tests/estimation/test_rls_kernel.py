@@ -366,3 +366,27 @@ def test_a_state_put_in_as_views_or_read_only_still_agrees() -> None:
     fast._buf = np.asfortranarray(fast._buf)
     _feed(ref, fast, _blocks(rng, n, m, [10, 10]), scale)
     assert len(rls._compiled().run_rows.signatures) == 1  # no other specialisation compiled
+
+
+_LOAD_PROBE = """
+import sys
+from voltsense.estimation import rls
+before = "voltsense.estimation._rls_kernel" in sys.modules
+print(rls.KERNEL, before, rls.load_kernel(), "voltsense.estimation._rls_kernel" in sys.modules)
+"""
+
+
+def test_load_kernel_loads_the_selected_kernel_before_any_update() -> None:
+    def probe(env: dict[str, str]) -> list[str]:
+        done = subprocess.run(
+            [sys.executable, "-c", _LOAD_PROBE],
+            env={**os.environ, **env},
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 0, done.stderr
+        return done.stdout.split()
+
+    assert probe({"VOLTSENSE_RLS_KERNEL": ""}) == ["numba", "False", "True", "True"]
+    assert probe({"VOLTSENSE_RLS_KERNEL": "numpy"}) == ["numpy", "False", "False", "False"]

@@ -220,3 +220,12 @@ def test_the_sensor_margin_tightens_both_limits():
     assert np.all(v <= 1.038 + 1e-4) and p2.sum() < p0.sum()
     with pytest.raises(ConfigError, match="sensor_margin_pu"):
         LoopSettings(sensor_margin_pu=-0.001)
+
+
+def test_building_a_loop_loads_the_rls_kernel(monkeypatch) -> None:
+    import voltsense.loop.control_loop as control_loop
+
+    calls: list[int] = []
+    monkeypatch.setattr(control_loop, "load_kernel", lambda: calls.append(1) or True)
+    _seeded_loop()
+    assert calls == [1]  # when it is built, not in its first cycle

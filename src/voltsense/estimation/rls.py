@@ -73,6 +73,7 @@ __all__ = [
     "DEFAULT_TAU_MIN",
     "Method",
     "RecursiveLeastSquares",
+    "load_kernel",
 ]
 
 logger = logging.getLogger(__name__)
@@ -125,6 +126,14 @@ def _compiled() -> Any:
             return None
         _compiled_kernel = _rls_kernel
     return _compiled_kernel
+
+
+def load_kernel() -> bool:
+    """Load (or compile) the compiled kernel now, if it is the one selected; ``True`` when
+    it is ready. A loop calls this when it is built, so that its first cycle does not pay
+    the 0.3–3 s of importing numba and loading or compiling the kernel (docs/performance.md,
+    fourth round). Safe to call more than once; a failure falls back to numpy, logged once."""
+    return KERNEL == "numba" and _compiled() is not None
 
 
 def _warm_up(kernel: Any) -> None:

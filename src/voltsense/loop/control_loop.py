@@ -50,6 +50,7 @@ from voltsense.estimation.identifiability import (
 from voltsense.estimation.online import OnlineEstimator, estimator_from_state
 from voltsense.estimation.pipeline import measurement_regressors
 from voltsense.estimation.prewhiten import Prewhitener
+from voltsense.estimation.rls import RecursiveLeastSquares, load_kernel
 from voltsense.loop.trigger import EventTrigger, TriggerReason, TriggerSettings
 from voltsense.loop.window import MeasurementWindow, WindowView
 
@@ -290,6 +291,8 @@ class ControlLoop:
         self.injection_buses = tuple(injection_buses)
         self.controller = controller
         self.estimator = estimator
+        if isinstance(estimator, RecursiveLeastSquares):
+            load_kernel()  # now, not in the first cycle (its deadline)
         self.layout = layout
         self.mpp_forecaster = mpp_forecaster
         self.settings = settings
