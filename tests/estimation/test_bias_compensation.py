@@ -204,3 +204,11 @@ def test_estimate_with_no_options_recovers_the_plants_own_coefficients(tmp_path)
         if kind == "p":
             assert np.median(rel) <= 0.15, (bus, np.median(rel))
         assert inside.mean() >= 0.95, (kind, bus, inside.mean())
+
+
+def test_unknown_options_of_the_factory_are_config_errors_naming_them() -> None:
+    from voltsense.estimation.pipeline import new_bias_compensated
+
+    with pytest.raises(ConfigError, match=r"'forgeting'.*allowed: drift, forgetting"):
+        new_bias_compensated(2, 1, forgeting=0.9)
+    assert new_bias_compensated(2, 1, model_error=0.01).model_error == 0.01

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from voltsense._options import reject_unknown
 from voltsense.estimation.bias_compensation import BiasCompensatedLS
 from voltsense.estimation.decoupling import Decoupling, decoupling_for
 from voltsense.estimation.defaults import DEFAULTS
@@ -305,6 +306,17 @@ def bias_compensated_options(settings: Any) -> dict[str, Any]:
     }
 
 
+_BC_OPTIONS = (
+    "forgetting",
+    "theta",
+    "max_noise_share",
+    "drift",
+    "regularization",
+    "model_error",
+    "jackknife_blocks",
+)
+
+
 def new_bias_compensated(
     n_features: int,
     n_outputs: int,
@@ -316,10 +328,19 @@ def new_bias_compensated(
     regularization: float = DEFAULTS.regularization,
     model_error: float = DEFAULTS.bias_compensation_model_error,
     jackknife_blocks: int = DEFAULTS.bias_compensation_jackknife_blocks,
+    **unknown: Any,
 ) -> BiasCompensatedLS:
     """An empty bias-compensated estimator with the defaults of
     :data:`~voltsense.estimation.defaults.DEFAULTS` (its filter accepts ``|θ|`` up to
-    ``max(|θ|, 0.9)``)."""
+    ``max(|θ|, 0.9)``).
+
+    Raises
+    ------
+    ConfigError
+        An unknown keyword (every one named, with the allowed ones), or a bad value.
+    """
+    if unknown:
+        reject_unknown("new_bias_compensated", unknown, _BC_OPTIONS)
     return BiasCompensatedLS(
         n_features,
         n_outputs,
