@@ -390,3 +390,31 @@ def test_load_kernel_loads_the_selected_kernel_before_any_update() -> None:
 
     assert probe({"VOLTSENSE_RLS_KERNEL": ""}) == ["numba", "False", "True", "True"]
     assert probe({"VOLTSENSE_RLS_KERNEL": "numpy"}) == ["numpy", "False", "False", "False"]
+
+
+def test_a_failed_load_is_retried_then_falls_back_to_numpy(monkeypatch, caplog) -> None:
+    monkeypatch.setattr(rls, "_compiled_kernel", None)
+    monkeypatch.setattr(rls, "_compiled_failed", False)
+    monkeypatch.setattr(rls, "_LOAD_RETRY_S", 0.0)
+    real = rls._warm_up
+    failures = [RuntimeError("cache index being rewritten")]
+
+    def flaky(kernel):
+        if failures:
+            raise failures.pop()
+        real(kernel)
+
+    monkeypatch.setattr(rls, "_warm_up", flaky)
+    assert rls._compiled() is not None  # the second attempt loads it
+    assert not rls._compiled_failed
+
+    monkeypatch.setattr(rls, "_compiled_kernel", None)
+
+    def broken(kernel):
+        raise RuntimeError("no numba here")
+
+    monkeypatch.setattr(rls, "_warm_up", broken)
+    with caplog.at_level("WARNING", logger="voltsense.estimation.rls"):
+        assert rls._compiled() is None
+    assert rls._compiled_failed
+    assert "numba kernel unavailable (no numba here)" in caplog.text

@@ -56,6 +56,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import time
 from collections.abc import Mapping
 from typing import Any, Literal, cast
 
@@ -109,6 +110,12 @@ _compiled_kernel: Any = None
 _compiled_failed = False
 
 
+#: Attempts to load the compiled kernel, and the pause between them [s]: a process that
+#: finds the disk cache half-rewritten by another one tries again before it falls back.
+_LOAD_ATTEMPTS = 3
+_LOAD_RETRY_S = 0.25
+
+
 def _compiled() -> Any:
     """The compiled kernel module, imported on the first update that uses it (importing
     numba costs ~0.4 s, which a process that never updates an estimator does not pay);
@@ -116,15 +123,22 @@ def _compiled() -> Any:
     (the numpy kernel is used then)."""
     global _compiled_kernel, _compiled_failed
     if _compiled_kernel is None and not _compiled_failed:
-        try:
-            from voltsense.estimation import _rls_kernel
+        for attempt in range(1, _LOAD_ATTEMPTS + 1):
+            try:
+                from voltsense.estimation import _rls_kernel
 
-            _warm_up(_rls_kernel)
-        except Exception as exc:  # any failure of numba: fall back, do not crash
-            _compiled_failed = True
-            logger.warning("RLS: numba kernel unavailable (%s); using the numpy kernel", exc)
-            return None
-        _compiled_kernel = _rls_kernel
+                _warm_up(_rls_kernel)
+            except Exception as exc:  # any failure of numba: fall back, do not crash
+                if attempt < _LOAD_ATTEMPTS:
+                    # e.g. another process rewriting the disk cache at this moment
+                    logger.info("RLS: loading the numba kernel failed (%s); retrying", exc)
+                    time.sleep(_LOAD_RETRY_S)
+                    continue
+                _compiled_failed = True
+                logger.warning("RLS: numba kernel unavailable (%s); using the numpy kernel", exc)
+                return None
+            _compiled_kernel = _rls_kernel
+            break
     return _compiled_kernel
 
 
