@@ -681,19 +681,11 @@ class RecursiveLeastSquares:
             self.n_skipped += n_bad
             logger.debug("RLS: skipped %d rows with NaN/inf", n_bad)
         self._g_prev = g_prev if has_prev else None
-        used = np.isfinite(innov)
-        all_used = bool(used.all())
-        if carry and not all_used:
-            self._g_prev = None  # a single row skipped: the next one starts a new chain
-        n_used = rows if all_used else int(used.sum())
-        self.n_updates += n_used
+        used, all_used = self._count_used(innov, carry)
         self._buf_pos, self._buf_filled = kernel.push_noise(
             res, innov, self._buf, self._buf_sum, self._buf_pos, self._buf_filled
         )
-        self._since_check += n_used
-        if self._since_check >= _CHECK_EVERY:
-            self._since_check = 0
-            self._check_positive_definite()
+        self._check_now_and_then(rows if all_used else int(used.sum()))
         return res
 
     def _run_numpy(
@@ -823,22 +815,33 @@ class RecursiveLeastSquares:
                     q_diag += drift * tau_min
                 self._selective_forgetting_exact()
         self._g_prev = None if g_prev is None else g_prev.copy()
-        used = np.isfinite(innov)
-        all_used = bool(used.all())
-        if carry and not all_used:
-            self._g_prev = None  # a single row skipped: the next one starts a new chain
-        n_used = rows if all_used else int(used.sum())
-        self.n_updates += n_used
+        used, all_used = self._count_used(innov, carry)
         # Standardised squared residuals e² / (1 + h Q⁻ hᵀ), Q⁻ the estimate's covariance.
         if all_used:
             self._push_noise(res**2 / innov[:, None])
         else:
             self._push_noise(res[used] ** 2 / innov[used][:, None])
+        self._check_now_and_then(rows if all_used else int(used.sum()))
+        return res
+
+    def _count_used(
+        self, innov: NDArray[np.float64], carry: bool
+    ) -> tuple[NDArray[np.bool_], bool]:
+        """Both kernels' bookkeeping after a block: the rows used (finite innovation factor),
+        whether all were, ``n_updates``; a skipped single row breaks the MA(1) chain."""
+        used = np.isfinite(innov)
+        all_used = bool(used.all())
+        if carry and not all_used:
+            self._g_prev = None  # a single row skipped: the next one starts a new chain
+        self.n_updates += innov.shape[0] if all_used else int(used.sum())
+        return used, all_used
+
+    def _check_now_and_then(self, n_used: int) -> None:
+        """The positive-definiteness check, every :data:`_CHECK_EVERY` rows used."""
         self._since_check += n_used
         if self._since_check >= _CHECK_EVERY:
             self._since_check = 0
             self._check_positive_definite()
-        return res
 
     def _selective_forgetting_exact(self) -> None:
         """Apply the SF eigenvalue map through an eigendecomposition of ``P̄`` (in place)."""
