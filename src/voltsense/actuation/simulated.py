@@ -148,9 +148,15 @@ def deliver_injection(
         ``q_kvar = clip(q_set, −q_max, q_max)`` with
         ``q_max = min(sqrt(S² − p²), ζ·p)``, 0 where not ``q_capable``.
     """
-    p_set = np.nan_to_num(np.asarray(p_set_kw, dtype=float), nan=0.0, posinf=np.inf)
-    q_set = np.nan_to_num(np.asarray(q_set_kvar, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
-    p_av = np.nan_to_num(np.asarray(p_available_kw, dtype=float), nan=0.0, posinf=0.0)
+    # np.where instead of np.nan_to_num (~10x its cost on a 30-s block, issue 13): the same
+    # p and q, since a -inf cap or availability (nan_to_num: the most negative float) is
+    # clipped to 0 either way.
+    p_set = np.asarray(p_set_kw, dtype=float)
+    p_set = np.where(np.isnan(p_set), 0.0, p_set)
+    q_set = np.asarray(q_set_kvar, dtype=float)
+    q_set = np.where(np.isfinite(q_set), q_set, 0.0)
+    p_av = np.asarray(p_available_kw, dtype=float)
+    p_av = np.where(np.isfinite(p_av), p_av, 0.0)
     s = np.asarray(s_kva, dtype=float)
     pf = np.asarray(pf_min, dtype=float)
     q_ok = np.asarray(q_capable, dtype=bool)
@@ -158,7 +164,7 @@ def deliver_injection(
     zeta = np.sqrt(1.0 - pf**2) / pf
     q_max = np.minimum(np.sqrt(np.maximum(s**2 - p**2, 0.0)), zeta * p)
     q_max = np.where(q_ok, q_max, 0.0)
-    q = np.clip(q_set, -q_max, q_max)
+    q = np.minimum(np.maximum(q_set, -q_max), q_max)  # np.clip, without its overhead
     return DeliveredInjection(p_kw=p, q_kvar=q + 0.0)  # + 0.0 turns -0.0 into 0.0
 
 

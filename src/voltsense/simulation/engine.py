@@ -102,18 +102,28 @@ def _network(scenario: Scenario) -> Network:
     return load_network(scenario.grid.network, scenario.base_dir)
 
 
-def _deliver(
-    plants: Sequence[PlantSpec], p_set: FloatArray, q_set: FloatArray, p_avail: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    out = deliver_injection(
-        p_set,
-        q_set,
-        p_avail,
-        s_kva=np.array([p.s_kva for p in plants]),
-        pf_min=np.array([p.pf_min for p in plants]),
-        q_capable=np.array([p.q_control for p in plants]),
-    )
-    return out.p_kw, out.q_kvar
+class _Delivery:
+    """The plants' delivery rule (:func:`deliver_injection`) with their ratings as arrays,
+    built once per day instead of every block."""
+
+    def __init__(self, plants: Sequence[PlantSpec]) -> None:
+        self.s_kva = np.array([p.s_kva for p in plants], dtype=float)
+        self.pf_min = np.array([p.pf_min for p in plants], dtype=float)
+        self.q_capable = np.array([p.q_control for p in plants], dtype=bool)
+
+    def __call__(
+        self, p_set: FloatArray, q_set: FloatArray, p_avail: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Delivered ``(p_kw, q_kvar)``; the setpoints broadcast against ``p_avail``."""
+        out = deliver_injection(
+            p_set,
+            q_set,
+            p_avail,
+            s_kva=self.s_kva,
+            pf_min=self.pf_min,
+            q_capable=self.q_capable,
+        )
+        return out.p_kw, out.q_kvar
 
 
 def probe_caps(n_t: int, n_pv: int, *, share: float, period_s: int, seed: int) -> FloatArray:
@@ -428,10 +438,11 @@ def _closed_loop(
     bar = progress(n_t, f"{sc.name} / {name}") if progress else None
     seconds = np.arange(n_t, dtype=np.int64)
     lines = LineModel(network.lines, network.bus_names, network.vn_kv)
-    # float32 as in the Parquet files: 1e-5 % of loading is far below anything judged
-    loading = np.full((n_t, lines.n_line), np.nan, dtype=np.float32)
+    # the twin's angles, for the line loading computed after the run (elementwise per row)
+    va = np.full((n_t, network.n_bus), np.nan)
 
     net = safety_net(sc, plants, name)
+    delivery = _Delivery(plants)
     net_seconds = 0
     net_unsettled = 0
 
@@ -465,7 +476,7 @@ def _closed_loop(
                     return np.asarray(flow(acting, pv_p, pv_q)[0].vm_pu[:, bus_idx])
 
                 def deliver(cap: FloatArray, q_cap: FloatArray) -> tuple[FloatArray, FloatArray]:
-                    return _deliver(plants, cap, q_cap, avail)
+                    return delivery(cap, q_cap, avail)
 
                 settled = settle(
                     net, solve, deliver, p_set[rows][acting], q_set[rows][acting], avail
@@ -479,8 +490,7 @@ def _closed_loop(
                 p_pv[base], q_pv[base] = settled.p_kw, settled.q_kvar
                 res, p_tot, q_tot = flow(everything, p_pv[rows], q_pv[rows])
         vm[rows] = res.vm_pu
-        if lines.n_line:
-            loading[rows] = lines.loading_percent(res.vm_pu, res.va_degree)
+        va[rows] = res.va_degree
         seen = sensors.measure(res.vm_pu, res.va_degree, p_tot, q_tot)
         vm_meas[rows], p_meas[rows], q_meas[rows] = seen.vm_pu, seen.p_kw, seen.q_kvar
         return res
@@ -505,12 +515,8 @@ def _closed_loop(
             last = solved.snapshot(-1)
         else:
             # Inverters deliver min(setpoint, available) within their capability all period.
-            p_pv[sl], q_pv[sl] = _deliver(
-                plants,
-                np.broadcast_to(cap_p, (stop - start, n_pv)),
-                np.broadcast_to(cap_q, (stop - start, n_pv)),
-                day.p_mpp_kw[sl],
-            )
+            # (the setpoints broadcast along the block: elementwise, the same numbers)
+            p_pv[sl], q_pv[sl] = delivery(cap_p, cap_q, day.p_mpp_kw[sl])
             p_set[sl], q_set[sl] = cap_p, cap_q
             solved = twin(sl)
             found = loop.check_trigger(seconds[sl], vm_meas[sl], p_meas[sl])
@@ -579,8 +585,24 @@ def _closed_loop(
         loop,
         wall_start,
         details_extra,
-        line_loading_summary(lines, loading, day.index),
+        line_loading_summary(lines, _day_loading(lines, vm, va), day.index),
     )
+
+
+def _day_loading(lines: LineModel, vm: FloatArray, va: FloatArray) -> NDArray[np.float32]:
+    """The day's line loading [%] from the twin's voltages, in cache-sized blocks of rows.
+
+    Each row's loading depends on that row alone (elementwise arithmetic), so this is the
+    loading the twin's blocks would give one by one, at the cost of one call per 4 096 s
+    instead of one per 30-s block (issue 13). float32 as in the Parquet files: 1e-5 % of
+    loading is far below anything judged.
+    """
+    loading = np.full((vm.shape[0], lines.n_line), np.nan, dtype=np.float32)
+    if lines.n_line:
+        for c0 in range(0, vm.shape[0], 4096):
+            rows = slice(c0, c0 + 4096)
+            loading[rows] = lines.loading_percent(vm[rows], va[rows])
+    return loading
 
 
 def _batched_truth(network: Network, snaps: Sequence[tuple[int, Any]]) -> list[tuple[int, Any]]:
