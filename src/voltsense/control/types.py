@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal, Protocol
+from typing import TYPE_CHECKING, Literal, Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -175,49 +175,36 @@ class ControlInputs:
         margin_upper_pu: ArrayLike = 0.0,
         margin_lower_pu: ArrayLike = 0.0,
     ) -> None:
-        problems: list[str] = []
-        vm = np.asarray(vm_pu, dtype=np.float64)
-        kp = np.asarray(kp_pu_per_kw, dtype=np.float64)
-        if vm.ndim != 1:
-            raise InputDataError(f"ControlInputs: vm_pu must be 1-D (n_meas,), got {vm.shape}")
-        if kp.ndim != 2:
-            raise InputDataError(
-                f"ControlInputs: kp_pu_per_kw must be 2-D (n_meas, n_pv), got {kp.shape}"
+        values = _checked_quickly(
+            vm_pu,
+            kp_pu_per_kw,
+            kq_pu_per_kvar,
+            dkp_pu_per_kw,
+            dkq_pu_per_kvar,
+            p_meas_kw,
+            q_meas_kvar,
+            p_mpp_kw,
+            v_min_pu,
+            v_max_pu,
+            margin_upper_pu,
+            margin_lower_pu,
+        )
+        if values is None:
+            values = _checked(
+                vm_pu=vm_pu,
+                kp_pu_per_kw=kp_pu_per_kw,
+                kq_pu_per_kvar=kq_pu_per_kvar,
+                dkp_pu_per_kw=dkp_pu_per_kw,
+                dkq_pu_per_kvar=dkq_pu_per_kvar,
+                p_meas_kw=p_meas_kw,
+                q_meas_kvar=q_meas_kvar,
+                p_mpp_kw=p_mpp_kw,
+                v_min_pu=v_min_pu,
+                v_max_pu=v_max_pu,
+                margin_upper_pu=margin_upper_pu,
+                margin_lower_pu=margin_lower_pu,
             )
-        n_meas, n_pv = vm.shape[0], kp.shape[1]
-        shape = (n_meas, n_pv)
-        values = {
-            "vm_pu": vm.copy(),
-            "kp_pu_per_kw": _as_array("kp_pu_per_kw", kp, shape, problems),
-            "kq_pu_per_kvar": _as_array("kq_pu_per_kvar", kq_pu_per_kvar, shape, problems),
-            "dkp_pu_per_kw": (
-                np.zeros(shape)
-                if dkp_pu_per_kw is None
-                else _as_array("dkp_pu_per_kw", dkp_pu_per_kw, shape, problems)
-            ),
-            "dkq_pu_per_kvar": (
-                np.zeros(shape)
-                if dkq_pu_per_kvar is None
-                else _as_array("dkq_pu_per_kvar", dkq_pu_per_kvar, shape, problems)
-            ),
-            "p_meas_kw": _as_array("p_meas_kw", p_meas_kw, (n_pv,), problems),
-            "q_meas_kvar": _as_array("q_meas_kvar", q_meas_kvar, (n_pv,), problems),
-            "p_mpp_kw": _as_array("p_mpp_kw", p_mpp_kw, (n_pv,), problems),
-            "v_min_pu": _as_vector("v_min_pu", v_min_pu, n_meas, problems),
-            "v_max_pu": _as_vector("v_max_pu", v_max_pu, n_meas, problems),
-            "margin_upper_pu": _as_vector("margin_upper_pu", margin_upper_pu, n_meas, problems),
-            "margin_lower_pu": _as_vector("margin_lower_pu", margin_lower_pu, n_meas, problems),
-        }
-        for name in ("dkp_pu_per_kw", "dkq_pu_per_kvar", "margin_upper_pu", "margin_lower_pu"):
-            if np.any(values[name] < 0):
-                problems.append(f"{name}: must be >= 0 (got min {np.nanmin(values[name])!r})")
-        if problems:
-            raise InputDataError(
-                "ControlInputs: " + "; ".join(problems)
-                if len(problems) == 1
-                else "ControlInputs: " + str(len(problems)) + " problems: " + "; ".join(problems)
-            )
-        for name, value in values.items():
+        for name, value in zip(_FIELDS, values, strict=True):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
 
@@ -240,6 +227,127 @@ class ControlInputs:
     def v_min_eff_pu(self) -> FloatArray:
         """The lower limit the controller enforces, ``v_min_pu + margin_lower_pu`` [pu]."""
         return self.v_min_pu + self.margin_lower_pu
+
+
+_FIELDS = (
+    "vm_pu",
+    "kp_pu_per_kw",
+    "kq_pu_per_kvar",
+    "dkp_pu_per_kw",
+    "dkq_pu_per_kvar",
+    "p_meas_kw",
+    "q_meas_kvar",
+    "p_mpp_kw",
+    "v_min_pu",
+    "v_max_pu",
+    "margin_upper_pu",
+    "margin_lower_pu",
+)
+
+
+def _checked_quickly(*args: ArrayLike | None) -> list[FloatArray] | None:
+    """The fields of :class:`ControlInputs` (copies, in ``_FIELDS`` order) when every
+    argument is already what the constructor would make of it: ``float64`` arrays of the
+    right shapes (the limits and margins also floats) and no negative half-width or margin.
+    None otherwise, and :func:`_checked` does the work and names the problems.
+
+    The control loop's inputs take this path every cycle: the same outcome as the checks
+    one field at a time, without their ~12 calls' overhead (issue 13).
+    """
+    f64 = np.dtype(np.float64)
+    for a in args[:8]:
+        if type(a) is not np.ndarray or a.dtype != f64:
+            return None
+    arrays = cast("tuple[FloatArray, ...]", args[:8])
+    vm, kp, kq, dkp, dkq, p_meas, q_meas, p_mpp = arrays
+    if vm.ndim != 1 or kp.ndim != 2:
+        return None
+    n_meas, n_pv = vm.shape[0], kp.shape[1]
+    shape = (n_meas, n_pv)
+    if (
+        kp.shape != shape
+        or kq.shape != shape
+        or dkp.shape != shape
+        or dkq.shape != shape
+        or p_meas.shape != (n_pv,)
+        or q_meas.shape != (n_pv,)
+        or p_mpp.shape != (n_pv,)
+    ):
+        return None
+    out = [np.array(a, dtype=f64) for a in arrays]
+    for x in args[8:]:
+        if type(x) is float:
+            out.append(np.full(n_meas, x))
+        elif type(x) is np.ndarray and x.dtype == f64 and x.shape == (n_meas,):
+            out.append(x.copy())
+        else:
+            return None
+    # one test of the signs: NaN compares False, as in the constructor's np.any(x < 0)
+    if (np.concatenate([out[3].ravel(), out[4].ravel(), out[10], out[11]]) < 0).any():
+        return None
+    return out
+
+
+def _checked(
+    *,
+    vm_pu: ArrayLike,
+    kp_pu_per_kw: ArrayLike,
+    kq_pu_per_kvar: ArrayLike,
+    dkp_pu_per_kw: ArrayLike | None,
+    dkq_pu_per_kvar: ArrayLike | None,
+    p_meas_kw: ArrayLike,
+    q_meas_kvar: ArrayLike,
+    p_mpp_kw: ArrayLike,
+    v_min_pu: ArrayLike,
+    v_max_pu: ArrayLike,
+    margin_upper_pu: ArrayLike,
+    margin_lower_pu: ArrayLike,
+) -> list[FloatArray]:
+    """The fields of :class:`ControlInputs` checked one by one; raises
+    :class:`~voltsense.errors.InputDataError` listing every problem."""
+    problems: list[str] = []
+    vm = np.asarray(vm_pu, dtype=np.float64)
+    kp = np.asarray(kp_pu_per_kw, dtype=np.float64)
+    if vm.ndim != 1:
+        raise InputDataError(f"ControlInputs: vm_pu must be 1-D (n_meas,), got {vm.shape}")
+    if kp.ndim != 2:
+        raise InputDataError(
+            f"ControlInputs: kp_pu_per_kw must be 2-D (n_meas, n_pv), got {kp.shape}"
+        )
+    n_meas, n_pv = vm.shape[0], kp.shape[1]
+    shape = (n_meas, n_pv)
+    values = {
+        "vm_pu": vm.copy(),
+        "kp_pu_per_kw": _as_array("kp_pu_per_kw", kp, shape, problems),
+        "kq_pu_per_kvar": _as_array("kq_pu_per_kvar", kq_pu_per_kvar, shape, problems),
+        "dkp_pu_per_kw": (
+            np.zeros(shape)
+            if dkp_pu_per_kw is None
+            else _as_array("dkp_pu_per_kw", dkp_pu_per_kw, shape, problems)
+        ),
+        "dkq_pu_per_kvar": (
+            np.zeros(shape)
+            if dkq_pu_per_kvar is None
+            else _as_array("dkq_pu_per_kvar", dkq_pu_per_kvar, shape, problems)
+        ),
+        "p_meas_kw": _as_array("p_meas_kw", p_meas_kw, (n_pv,), problems),
+        "q_meas_kvar": _as_array("q_meas_kvar", q_meas_kvar, (n_pv,), problems),
+        "p_mpp_kw": _as_array("p_mpp_kw", p_mpp_kw, (n_pv,), problems),
+        "v_min_pu": _as_vector("v_min_pu", v_min_pu, n_meas, problems),
+        "v_max_pu": _as_vector("v_max_pu", v_max_pu, n_meas, problems),
+        "margin_upper_pu": _as_vector("margin_upper_pu", margin_upper_pu, n_meas, problems),
+        "margin_lower_pu": _as_vector("margin_lower_pu", margin_lower_pu, n_meas, problems),
+    }
+    for name in ("dkp_pu_per_kw", "dkq_pu_per_kvar", "margin_upper_pu", "margin_lower_pu"):
+        if np.any(values[name] < 0):
+            problems.append(f"{name}: must be >= 0 (got min {np.nanmin(values[name])!r})")
+    if problems:
+        raise InputDataError(
+            "ControlInputs: " + "; ".join(problems)
+            if len(problems) == 1
+            else "ControlInputs: " + str(len(problems)) + " problems: " + "; ".join(problems)
+        )
+    return [values[name] for name in _FIELDS]
 
 
 @dataclass(frozen=True, eq=False)

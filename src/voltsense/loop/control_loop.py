@@ -331,6 +331,9 @@ class ControlLoop:
             [layout.q_buses.index(p.bus) if p.bus in layout.q_buses else -1 for p in self.plants],
             dtype=np.int64,
         )
+        # The plants with a q feature and its column among the q features.
+        self._q_plants = np.flatnonzero(self._plant_q_col >= 0)
+        self._q_plant_cols = self._plant_q_col[self._q_plants]
         # Columns of the injection table: the q features (the plants' are _plant_col).
         self._q_feature_col = np.array(
             [self.injection_buses.index(b) for b in layout.q_buses], dtype=np.int64
@@ -349,6 +352,7 @@ class ControlLoop:
         self.setpoint_q_kvar = np.zeros(n_pv)
         self._last_valid_second: int | None = None
         self._margin_cache: tuple[FloatArray, FloatArray] | None = None
+        self._decoupled: tuple[Decoupling, NDArray[np.intp], NDArray[np.intp]] | None = None
         #: Buses whose Kp and Kq the seed could not tell apart (constant power factor).
         self.collinear: tuple[CollinearPair, ...] = collinear_injections(
             estimator.estimate_covariance, layout
@@ -484,6 +488,16 @@ class ControlLoop:
             rows, self._latest(rows.vm_pu), self._latest(rows.p_kw), self._latest(rows.q_kvar)
         )
 
+    def _decoupled_columns(self) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """The decoupled features and the output whose voltage divides each (kept per
+        :attr:`decoupling`, which may be replaced)."""
+        cached = self._decoupled
+        if cached is None or cached[0] is not self.decoupling:
+            fo = np.asarray(self.decoupling.feature_output, dtype=np.intp)
+            cols = np.flatnonzero(fo >= 0)
+            cached = self._decoupled = (self.decoupling, cols, fo[cols])
+        return cached[1], cached[2]
+
     def _readout(self, period: _Period) -> tuple[Any, Any]:
         """Coefficients and half-widths in the power basis at the latest operating point."""
         est = self.estimator
@@ -496,9 +510,8 @@ class ControlLoop:
             p = period.p_kw
             q = period.q_kvar[self._q_feature_col]
             level = np.concatenate([p, q, np.zeros(1 if self.layout.slack_bus else 0)])
-            for j, o in enumerate(self.decoupling.feature_output):
-                if o >= 0:
-                    level[j] = level[j] / vm[o]
+            cols, outs = self._decoupled_columns()
+            level[cols] = level[cols] / vm[outs]
             coef, hw, cov = self.decoupling.to_power(
                 est.coef,
                 est.estimate_covariance,
@@ -604,8 +617,12 @@ class ControlLoop:
             second, setpoints if not reason else None, period, regular=not triggered
         )
         n_out = self.layout.n_outputs
-        empty_p = np.full((n_out, len(self.layout.p_buses)), np.nan)
-        empty_q = np.full((n_out, len(self.layout.q_buses)), np.nan)
+        if blocks is not None and hw is not None:
+            kp, kq = blocks.kp_pu_per_kw, blocks.kq_pu_per_kvar
+            dkp, dkq = hw.kp_pu_per_kw, hw.kq_pu_per_kvar
+        else:  # the cycle failed before the readout
+            kp = dkp = np.full((n_out, len(self.layout.p_buses)), np.nan)
+            kq = dkq = np.full((n_out, len(self.layout.q_buses)), np.nan)
         return CycleRecord(
             second=int(second),
             p_kw=self.setpoint_p_kw.copy(),
@@ -615,10 +632,10 @@ class ControlLoop:
             reason=reason,
             cycle_ms=elapsed_s * 1000.0,
             solve_ms=float(setpoints.solve_ms) if setpoints is not None else math.nan,
-            kp_pu_per_kw=blocks.kp_pu_per_kw if blocks is not None else empty_p,
-            kq_pu_per_kvar=blocks.kq_pu_per_kvar if blocks is not None else empty_q,
-            dkp_pu_per_kw=hw.kp_pu_per_kw if hw is not None else empty_p,
-            dkq_pu_per_kvar=hw.kq_pu_per_kvar if hw is not None else empty_q,
+            kp_pu_per_kw=kp,
+            kq_pu_per_kvar=kq,
+            dkp_pu_per_kw=dkp,
+            dkq_pu_per_kvar=dkq,
             p_mpp_kw=p_mpp,
             margin_upper_pu=np.asarray(m_up, dtype=float),
             margin_lower_pu=np.asarray(m_lo, dtype=float),
@@ -682,6 +699,9 @@ class ControlLoop:
         """Latest finite value of each column of the window (NaN if none)."""
         if values.shape[0] == 0:
             return np.full(values.shape[1], np.nan)
+        newest = values[-1]
+        if np.isfinite(newest).all():  # the common case: the newest row is complete
+            return newest.copy()
         rev = np.isfinite(values)[::-1]
         last = values.shape[0] - 1 - rev.argmax(axis=0)
         picked = values[last, np.arange(values.shape[1])]
@@ -712,10 +732,9 @@ class ControlLoop:
             dkp = hw.kp_pu_per_kw[:, self._plant_col]
             kq = np.zeros_like(kp)
             dkq = np.zeros_like(kp)
-            for j, col in enumerate(self._plant_q_col):
-                if col >= 0:
-                    kq[:, j] = blocks.kq_pu_per_kvar[:, col]
-                    dkq[:, j] = hw.kq_pu_per_kvar[:, col]
+            if self._q_plants.size:
+                kq[:, self._q_plants] = blocks.kq_pu_per_kvar[:, self._q_plant_cols]
+                dkq[:, self._q_plants] = hw.kq_pu_per_kvar[:, self._q_plant_cols]
         if self.margin is not None:
             refresh = self.counters.cycles % max(self.settings.margin_every, 1) == 0
             if refresh or self._margin_cache is None:
@@ -787,7 +806,9 @@ def _nothing_to_control(inputs: ControlInputs) -> Setpoints:
     with np.errstate(invalid="ignore"):
         over = np.clip(v - (inputs.v_max_pu - inputs.margin_upper_pu), 0.0, None)
         under = np.clip((inputs.v_min_pu + inputs.margin_lower_pu) - v, 0.0, None)
-    slack = np.nan_to_num(np.maximum(over, under))
+    slack = np.maximum(over, under)
+    if not np.isfinite(slack).all():  # np.nan_to_num costs ~10 µs even with nothing to do
+        slack = np.nan_to_num(slack)
     return Setpoints(
         p_kw=np.zeros(n_pv),
         q_kvar=np.zeros(n_pv),
