@@ -315,9 +315,14 @@ class DisturbanceMargin:
             v, p, q = v[-self.capacity :], p[-self.capacity :], q[-self.capacity :]
             self._next += rows - self.capacity
             rows = self.capacity
-        idx = (self._next + np.arange(rows)) % self.capacity
-        self._v[idx] = v
-        self._u[idx] = np.concatenate([p, q], axis=1)
+        start = self._next % self.capacity
+        if start + rows <= self.capacity:  # one stretch of the ring (the usual block): slices
+            at: slice | NDArray[np.int64] = slice(start, start + rows)
+        else:
+            at = (self._next + np.arange(rows)) % self.capacity
+        self._v[at] = v
+        self._u[at, : self.n_pv] = p
+        self._u[at, self.n_pv :] = q
         self._next += rows
         self.n_samples = min(self.n_samples + rows, self.capacity)
 

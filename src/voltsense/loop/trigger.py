@@ -165,6 +165,11 @@ class EventTrigger:
             self._ref_hi = np.where(finite, exp + s.rise_pu, -np.inf)
             self._ref_lo = np.where(finite, exp - s.rise_pu, np.inf)
         self._jump_kw = s.output_jump * self.rating_kw
+        # and both rules of a side in one threshold per bus: ``vm > max(a, b)`` is
+        # ``vm > a and vm > b`` (NaN fails both), two comparisons a row instead of four
+        self._bounds_key = (self.v_max_pu, self.v_min_pu, s.band_pu)
+        self._hi = np.maximum(self.v_max_pu - s.band_pu, self._ref_hi)
+        self._lo = np.minimum(self.v_min_pu + s.band_pu, self._ref_lo)
 
     def record_triggered(self, reason: TriggerReason, second: int | None = None) -> None:
         """Count a triggered cycle that ran at ``second`` (the cap and the interval count it)."""
@@ -200,12 +205,16 @@ class EventTrigger:
         sec = np.atleast_1d(np.asarray(seconds, dtype=np.int64))
         vm = np.asarray(vm_pu, dtype=float).reshape(sec.size, -1)[:, 1:]
         p = np.asarray(plant_p_kw, dtype=float).reshape(sec.size, -1)
+        if self._bounds_key != (self.v_max_pu, self.v_min_pu, s.band_pu):
+            self._set_bounds()  # the limits were changed since the last reference
         with np.errstate(invalid="ignore"):
-            over = (vm > self.v_max_pu - s.band_pu) & (vm > self._ref_hi)
-            under = (vm < self.v_min_pu + s.band_pu) & (vm < self._ref_lo)
+            over = vm > self._hi
+            under = vm < self._lo
             hit = over.any(axis=1) | under.any(axis=1)
             if s.output_jump > 0 and self.rating_kw.size:
                 hit |= (np.abs(p - self._p_ref) > self._jump_kw).any(axis=1)
+        if not hit.any():
+            return None
         for k in np.flatnonzero(hit):
             at = int(sec[k]) + 1
             if at <= self._last_cycle or (

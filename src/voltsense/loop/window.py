@@ -74,8 +74,8 @@ class MeasurementWindow:
         vm = np.asarray(vm_pu, dtype=float).reshape(n, self.n_pmu)
         p = np.asarray(p_kw, dtype=float).reshape(n, self.n_inj)
         q = np.asarray(q_kvar, dtype=float).reshape(n, self.n_inj)
-        g = np.broadcast_to(np.asarray(ghi, dtype=float), (n,))
-        ta = np.broadcast_to(np.asarray(temp_air, dtype=float), (n,))
+        g = _along(ghi, n)
+        ta = _along(temp_air, n)
         if n > 1 and bool((sec[1:] <= sec[:-1]).any()):
             raise InputDataError(
                 "MeasurementWindow.append: a block must be strictly increasing in time"
@@ -142,3 +142,10 @@ class MeasurementWindow:
     def view(self) -> WindowView:
         """Every row held, in time order."""
         return self.since(0)
+
+
+def _along(values: ArrayLike, n: int) -> FloatArray:
+    """``values`` as ``(n,)`` floats: as they are when already so shaped (a block's), else
+    broadcast (a scalar for every row); np.broadcast_to alone costs ~5 µs a call."""
+    x = np.asarray(values, dtype=float)
+    return x if x.shape == (n,) else np.broadcast_to(x, (n,))
