@@ -14,6 +14,7 @@ no-load voltage. A snapshot neither method solves is flagged (``converged`` Fals
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from dataclasses import dataclass
 
@@ -149,6 +150,8 @@ def _validate(name: str, a: FloatArray, n_bus: int) -> FloatArray:
         raise InputDataError(
             f"{name} must be shaped (n_bus,) or (T, n_bus) with n_bus={n_bus}, got {a.shape}"
         )
+    if np.isfinite(a).all():  # the usual case: one test, no mask kept
+        return a
     bad = ~np.isfinite(a)
     if bad.any():
         where = np.argwhere(bad)[:10]
@@ -328,7 +331,10 @@ def solve_batch(
 
     s_scale = 1000.0 * s_base_mva
     n_l = n_bus - 1
-    v0: ComplexArray = np.asarray(vm0 * np.exp(1j * np.deg2rad(va_slack_degree)), complex)
+    if va_slack_degree == 0.0:  # vm0 · e^{j0}: the same numbers, a+0j, without the exp
+        v0: ComplexArray = vm0.astype(complex)
+    else:
+        v0 = np.asarray(vm0 * np.exp(1j * np.deg2rad(va_slack_degree)), complex)
     full_v = np.empty((n_t, n_bus), dtype=complex)
     full_v[:, 0] = v0
     iterations = np.zeros(n_t, dtype=np.int64)
@@ -339,7 +345,8 @@ def solve_batch(
     p_out = p2.copy()
     q_out = q2.copy()
     chunk = _chunk_rows(n_l)
-    with np.errstate(all="ignore"), single_threaded(n_t * n_l * n_l > SMALL_WORK):
+    pinned = single_threaded() if n_t * n_l * n_l > SMALL_WORK else contextlib.nullcontext()
+    with np.errstate(all="ignore"), pinned:
         for c0 in range(0, n_t, chunk):
             sl = slice(c0, min(c0 + chunk, n_t))
             if n_l:
@@ -360,8 +367,8 @@ def solve_batch(
                 factor, ybus, full_v[sl], p2[sl], q2[sl], s_scale
             )
 
-        hard = np.flatnonzero(~converged)
-        if hard.size:
+        hard = np.flatnonzero(~converged) if not converged.all() else ()
+        if len(hard):
             y_dense = ybus.toarray()
             for t in hard:
                 s_t = np.concatenate([[0.0], (p2[t, 1:] + 1j * q2[t, 1:]) / s_scale])
