@@ -202,8 +202,9 @@ def register(subparsers: Any) -> None:
         nargs=2,
         default=None,
         metavar=("REL", "KW"),
-        help="sf/f: noise deadband: set a 1-s change of P or Q below KW + REL*|P| to 0 before "
-        "regression (against the bias when P, Q and |v| share PMU voltage noise; see "
+        help="sf/f: noise deadband: set a 1-s change of P or Q below KW + REL*|P|, and of the "
+        "slack voltage below REL*|v|, to 0 before regression (against the bias when a "
+        "regressor's change is mostly sensor noise; see "
         f"docs/estimation.md; default {DEFAULTS.deadband_rel:g} {DEFAULTS.deadband_kw:g}, "
         "the scenarios' too; 0 0 = off). bc: off (it estimates the noise instead)",
     )

@@ -300,6 +300,9 @@ def build_regressors(
         clear sky), its ``Δp`` is that noise alone and regressing on it biases the
         coefficient by about ``|v|/|p|·σ_v²/(σ_v² + σ_i²)`` however small the noise. Zeroing
         such entries removes the bias and keeps the genuine steps (see docs/estimation.md).
+        ``deadband_rel`` applies to the slack-voltage change as well (relative to
+        ``|vm_slack_pu|``): a change below it is sensor noise, an upstream tap step is far
+        above it.
     bridge : array_like of bool, shape (T,), optional
         Rows to leave out of the difference chain: the pair runs from the row before to the
         row after (its time step may be one sample longer per bridged row). Used for the
@@ -422,6 +425,15 @@ def build_regressors(
             level = np.maximum(size[1:], size[:-1])
             small = np.abs(d_pq) < float(deadband_kw) + float(deadband_rel) * level
         np.copyto(d_pq, 0.0, where=small)
+    if vs is not None and deadband_rel:
+        # The slack regressor has the same errors-in-variables problem, only worse: its
+        # sensor noise (differenced, ~2e-4 pu) is larger than the upstream grid's own 1-s
+        # moves, so regressed on every sample its coefficient comes out near 0.2 instead of
+        # ~1, and a tap step's residual then lands on whatever power step shares its row.
+        d_v0 = dx[:, n_pq]
+        with np.errstate(invalid="ignore"):
+            level_v0 = np.maximum(np.abs(x[1:, n_pq]), np.abs(x[:-1, n_pq]))
+            np.copyto(d_v0, 0.0, where=np.abs(d_v0) < float(deadband_rel) * level_v0)
     low = np.zeros(n_pairs, dtype=bool)
     if excitation_threshold_kw is not None:
         thr = float(excitation_threshold_kw)
