@@ -605,6 +605,14 @@ def _day_loading(lines: LineModel, vm: FloatArray, va: FloatArray) -> NDArray[np
     return loading
 
 
+def _row_maxima(rows: Sequence[FloatArray]) -> list[float]:
+    """``nanmax`` of each row (0 for an empty one), in one call when the rows have one size."""
+    sizes = {row.size for row in rows}
+    if len(sizes) == 1 and 0 not in sizes:
+        return [float(x) for x in np.nanmax(np.array(rows).reshape(len(rows), -1), axis=1)]
+    return [float(np.nanmax(row)) if row.size else 0.0 for row in rows]
+
+
 def _batched_truth(network: Network, snaps: Sequence[tuple[int, Any]]) -> list[tuple[int, Any]]:
     """The truth coefficients of every cycle's snapshot, computed in one batch."""
     from voltsense.grid.powerflow import PowerFlowResult
@@ -645,6 +653,12 @@ def _coefficient_rows(
     def stack(values: list[Any], cols: int) -> FloatArray:
         return np.array(values).reshape(len(values), n_out, cols)
 
+    def truth_stack(field: str, cols: NDArray[np.int64]) -> FloatArray:
+        # every cycle's whole matrix in one array, then the entries judged: the same
+        # numbers as np.ix_ per cycle, at one fancy index for the day (issue 13)
+        whole = np.array([getattr(s, field) for _, s in truth]).reshape(len(truth), -1, net.n_bus)
+        return whole[:, out_idx][:, :, cols]
+
     return coefficient_frame(
         index[[min(second, len(index) - 1) for second, _ in truth]],
         output_buses=lay.output_buses,
@@ -652,10 +666,10 @@ def _coefficient_rows(
         q_buses=lay.q_buses,
         kp=stack([r.kp_pu_per_kw for r in records], len(p_idx)),
         dkp=stack([r.dkp_pu_per_kw for r in records], len(p_idx)),
-        kp_true=stack([s.kp_pu_per_kw[np.ix_(out_idx, p_idx)] for _, s in truth], len(p_idx)),
+        kp_true=truth_stack("kp_pu_per_kw", p_idx),
         kq=stack([r.kq_pu_per_kvar for r in records], len(q_idx)),
         dkq=stack([r.dkq_pu_per_kvar for r in records], len(q_idx)),
-        kq_true=stack([s.kq_pu_per_kvar[np.ix_(out_idx, q_idx)] for _, s in truth], len(q_idx)),
+        kq_true=truth_stack("kq_pu_per_kvar", q_idx),
     )
 
 
@@ -702,14 +716,14 @@ def combination_metrics(
     hw = np.array([r.combination_half_width for r in records])
     if est.ndim != 3 or est.shape[1] != len(loop.collinear):
         return out
+    # every cycle's truth at the outputs, stacked once: (cycles, n_out, n_bus)
+    n_bus = prep.network.n_bus
+    kp_all = np.array([s.kp_pu_per_kw for _, s in truth]).reshape(len(truth), -1, n_bus)[:, out_idx]
+    kq_all = np.array([s.kq_pu_per_kvar for _, s in truth]).reshape(len(truth), -1, n_bus)
+    kq_all = kq_all[:, out_idx]
     for k, pair in enumerate(loop.collinear):
         j = prep.network.index([pair.wrt_bus])[0]
-        true = np.array(
-            [
-                s.kp_pu_per_kw[out_idx, j] + pair.q_weight * s.kq_pu_per_kvar[out_idx, j]
-                for _, s in truth
-            ]
-        )
+        true = kp_all[:, :, j] + pair.q_weight * kq_all[:, :, j]
         for i, bus in enumerate(lay.output_buses):
             x_true, x_est, w = true[:, i], est[:, k, i], hw[:, k, i]
             p = float(est_metrics.picp(x_true, x_est - w, x_est + w))
@@ -745,7 +759,7 @@ def _result(
     coefficients = _coefficient_rows(prep, records, truth)
     cycles = pd.DataFrame(
         {
-            "timestamp": [day.index[min(r.second, day.n_steps - 1)] for r in records],
+            "timestamp": day.index[[min(r.second, day.n_steps - 1) for r in records]],
             "status": [r.status for r in records],
             "fallback": [r.fallback for r in records],
             "reason": [r.reason for r in records],
@@ -753,13 +767,8 @@ def _result(
             "cycle_ms": [r.cycle_ms for r in records],
             "solve_ms": [r.solve_ms for r in records],
             "rls_updates": [r.rls_updates for r in records],
-            "margin_upper_max_pu": [
-                float(np.nanmax(r.margin_upper_pu)) if r.margin_upper_pu.size else 0.0
-                for r in records
-            ],
-            "slack_max_pu": [
-                float(np.nanmax(r.slack_pu)) if r.slack_pu.size else 0.0 for r in records
-            ],
+            "margin_upper_max_pu": _row_maxima([r.margin_upper_pu for r in records]),
+            "slack_max_pu": _row_maxima([r.slack_pu for r in records]),
         }
     )
     inj = prep.inj_idx
