@@ -405,12 +405,15 @@ class RobustController:
             "q_meas_kvar": q_meas,
             "p_mpp_kw": inputs.p_mpp_kw,
         }
-        bad_plants = [
-            f"{key}[{self.plants[j].name}]"
-            for key, arr in plant_arrays.items()
-            if not np.isfinite(arr).all()
-            for j in np.flatnonzero(~np.isfinite(arr))
-        ]
+        bad_plants = (
+            []  # one test for the usual case, the names only when something is bad
+            if np.isfinite(np.concatenate([inputs.p_meas_kw, q_meas, inputs.p_mpp_kw])).all()
+            else [
+                f"{key}[{self.plants[j].name}]"
+                for key, arr in plant_arrays.items()
+                for j in np.flatnonzero(~np.isfinite(arr))
+            ]
+        )
         # coefficients of P (all plants) and Q (four-quadrant plants) side by side
         n_pv = len(self.plants)
         columns = self._columns

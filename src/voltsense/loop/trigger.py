@@ -161,15 +161,15 @@ class EventTrigger:
         s = self.settings
         exp = self._expected
         finite = np.isfinite(exp)
+        band_hi, band_lo = self.v_max_pu - s.band_pu, self.v_min_pu + s.band_pu
+        # both rules of a side in one threshold per bus: ``vm > max(a, b)`` is
+        # ``vm > a and vm > b`` (NaN fails both), two comparisons a row instead of four;
+        # a bus without an expectation has the band alone
         with np.errstate(invalid="ignore"):
-            self._ref_hi = np.where(finite, exp + s.rise_pu, -np.inf)
-            self._ref_lo = np.where(finite, exp - s.rise_pu, np.inf)
+            self._hi = np.where(finite, np.maximum(band_hi, exp + s.rise_pu), band_hi)
+            self._lo = np.where(finite, np.minimum(band_lo, exp - s.rise_pu), band_lo)
         self._jump_kw = s.output_jump * self.rating_kw
-        # and both rules of a side in one threshold per bus: ``vm > max(a, b)`` is
-        # ``vm > a and vm > b`` (NaN fails both), two comparisons a row instead of four
         self._bounds_key = (self.v_max_pu, self.v_min_pu, s.band_pu)
-        self._hi = np.maximum(self.v_max_pu - s.band_pu, self._ref_hi)
-        self._lo = np.minimum(self.v_min_pu + s.band_pu, self._ref_lo)
 
     def record_triggered(self, reason: TriggerReason, second: int | None = None) -> None:
         """Count a triggered cycle that ran at ``second`` (the cap and the interval count it)."""
