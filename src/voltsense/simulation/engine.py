@@ -563,8 +563,11 @@ def _closed_loop(
     if bar is not None:
         bar.close()
 
-    if name != "oracle" and truth:
-        truth = _batched_truth(network, truth)
+    judged = (
+        _TruthTable.of_sensitivities(truth, outputs=out_idx, inputs=prep.inj_idx)
+        if name == "oracle"
+        else _batched_truth(network, truth, outputs=out_idx, inputs=prep.inj_idx)
+    )
     details_extra = {
         "safety_net_seconds": net_seconds,
         "safety_net_unsettled_seconds": net_unsettled,
@@ -581,7 +584,7 @@ def _closed_loop(
         p_set,
         q_set,
         records,
-        truth,
+        judged,
         loop,
         wall_start,
         details_extra,
@@ -613,11 +616,61 @@ def _row_maxima(rows: Sequence[FloatArray]) -> list[float]:
     return [float(np.nanmax(row)) if row.size else 0.0 for row in rows]
 
 
-def _batched_truth(network: Network, snaps: Sequence[tuple[int, Any]]) -> list[tuple[int, Any]]:
-    """The truth coefficients of every cycle's snapshot, computed in one batch."""
-    from voltsense.grid.powerflow import PowerFlowResult
-    from voltsense.grid.sensitivity import Sensitivities
+@dataclass(frozen=True, eq=False)
+class _TruthTable:
+    """The twin's coefficients the estimates are judged by, one row per cycle.
 
+    ``kp``/``kq`` are ``(cycles, n_out, n_inj)`` [pu/kW], [pu/kvar]: the layout's outputs
+    (the PMU buses without the slack) against the injection buses; ``seconds`` the cycles'
+    times [s].
+    """
+
+    seconds: list[int]
+    kp: FloatArray
+    kq: FloatArray
+
+    @classmethod
+    def of_sensitivities(
+        cls,
+        truth: Sequence[tuple[int, Any]],
+        *,
+        outputs: NDArray[np.int64],
+        inputs: NDArray[np.int64],
+    ) -> _TruthTable:
+        """From whole per-cycle :class:`~voltsense.grid.sensitivity.Sensitivities` (the
+        oracle's, computed during the run): their entries at ``outputs`` × ``inputs``."""
+        n = len(truth)
+        if not n:
+            return cls(
+                [],
+                np.zeros((0, outputs.size, inputs.size)),
+                np.zeros((0, outputs.size, inputs.size)),
+            )
+        kp = np.array([s.kp_pu_per_kw for _, s in truth])
+        kq = np.array([s.kq_pu_per_kvar for _, s in truth])
+        return cls(
+            [sec for sec, _ in truth],
+            kp[:, outputs][:, :, inputs],
+            kq[:, outputs][:, :, inputs],
+        )
+
+
+def _batched_truth(
+    network: Network,
+    snaps: Sequence[tuple[int, Any]],
+    *,
+    outputs: NDArray[np.int64],
+    inputs: NDArray[np.int64],
+) -> _TruthTable:
+    """The truth coefficients of every cycle's snapshot, computed in one batch after the
+    run and only the entries judged (:func:`~voltsense.grid.sensitivity.coefficients_at`:
+    the Jacobian solved for the injection buses' unit right-hand sides, not the whole
+    inverse; the same entries, issue 13)."""
+    from voltsense.grid.powerflow import PowerFlowResult
+    from voltsense.grid.sensitivity import coefficients_at
+
+    if not snaps:
+        return _TruthTable.of_sensitivities([], outputs=outputs, inputs=inputs)
     stack = [s for _, s in snaps]
     batch = PowerFlowResult(
         vm_pu=np.array([s.vm_pu for s in stack]),
@@ -629,47 +682,38 @@ def _batched_truth(network: Network, snaps: Sequence[tuple[int, Any]]) -> list[t
         q_kvar=np.array([s.q_kvar for s in stack]),
         vm_slack_pu=np.array([s.vm_slack_pu for s in stack]),
     )
-    sens = network.sensitivities(batch)
-    return [
-        (sec, Sensitivities(sens.kp_pu_per_kw[k], sens.kq_pu_per_kvar[k], sens.kv0_pu_per_pu[k]))
-        for k, (sec, _) in enumerate(snaps)
-    ]
+    kp, kq = coefficients_at(
+        network.ybus, batch, s_base_mva=network.s_base_mva, outputs=outputs, inputs=inputs
+    )
+    return _TruthTable([sec for sec, _ in snaps], kp, kq)
 
 
 def _coefficient_rows(
-    prep: Prepared, records: Sequence[CycleRecord], truth: Sequence[tuple[int, Any]]
+    prep: Prepared, records: Sequence[CycleRecord], truth: _TruthTable
 ) -> pd.DataFrame:
     """Long-form estimates vs truth for every (output, injection) pair, per cycle."""
     from voltsense.simulation.result import coefficient_frame
 
     index = prep.inputs.day.index
     lay = prep.layout
-    net = prep.network
-    out_idx = net.index(list(lay.output_buses))
-    p_idx = net.index(list(lay.p_buses))
-    q_idx = net.index(list(lay.q_buses))
-    n_out = len(out_idx)
+    n_out = len(lay.output_buses)
+    # the truth's columns are the injection buses: the p features are all of them
+    q_cols = [prep.injection_buses.index(b) for b in lay.q_buses]
 
     def stack(values: list[Any], cols: int) -> FloatArray:
         return np.array(values).reshape(len(values), n_out, cols)
 
-    def truth_stack(field: str, cols: NDArray[np.int64]) -> FloatArray:
-        # every cycle's whole matrix in one array, then the entries judged: the same
-        # numbers as np.ix_ per cycle, at one fancy index for the day (issue 13)
-        whole = np.array([getattr(s, field) for _, s in truth]).reshape(len(truth), -1, net.n_bus)
-        return whole[:, out_idx][:, :, cols]
-
     return coefficient_frame(
-        index[[min(second, len(index) - 1) for second, _ in truth]],
+        index[[min(second, len(index) - 1) for second in truth.seconds]],
         output_buses=lay.output_buses,
         p_buses=lay.p_buses,
         q_buses=lay.q_buses,
-        kp=stack([r.kp_pu_per_kw for r in records], len(p_idx)),
-        dkp=stack([r.dkp_pu_per_kw for r in records], len(p_idx)),
-        kp_true=truth_stack("kp_pu_per_kw", p_idx),
-        kq=stack([r.kq_pu_per_kvar for r in records], len(q_idx)),
-        dkq=stack([r.dkq_pu_per_kvar for r in records], len(q_idx)),
-        kq_true=truth_stack("kq_pu_per_kvar", q_idx),
+        kp=stack([r.kp_pu_per_kw for r in records], len(lay.p_buses)),
+        dkp=stack([r.dkp_pu_per_kw for r in records], len(lay.p_buses)),
+        kp_true=truth.kp,
+        kq=stack([r.kq_pu_per_kvar for r in records], len(lay.q_buses)),
+        dkq=stack([r.dkq_pu_per_kvar for r in records], len(lay.q_buses)),
+        kq_true=truth.kq[:, :, q_cols],
     )
 
 
@@ -702,7 +746,7 @@ def combination_metrics(
     prep: Prepared,
     loop: ControlLoop,
     records: Sequence[CycleRecord],
-    truth: Sequence[tuple[int, Any]],
+    truth: _TruthTable,
     *,
     confidence: float,
 ) -> dict[str, Any]:
@@ -711,19 +755,13 @@ def combination_metrics(
     if not loop.collinear or not records:
         return out
     lay = prep.layout
-    out_idx = prep.network.index(list(lay.output_buses))
     est = np.array([r.combination_coef for r in records])
     hw = np.array([r.combination_half_width for r in records])
     if est.ndim != 3 or est.shape[1] != len(loop.collinear):
         return out
-    # every cycle's truth at the outputs, stacked once: (cycles, n_out, n_bus)
-    n_bus = prep.network.n_bus
-    kp_all = np.array([s.kp_pu_per_kw for _, s in truth]).reshape(len(truth), -1, n_bus)[:, out_idx]
-    kq_all = np.array([s.kq_pu_per_kvar for _, s in truth]).reshape(len(truth), -1, n_bus)
-    kq_all = kq_all[:, out_idx]
     for k, pair in enumerate(loop.collinear):
-        j = prep.network.index([pair.wrt_bus])[0]
-        true = kp_all[:, :, j] + pair.q_weight * kq_all[:, :, j]
+        j = prep.injection_buses.index(pair.wrt_bus)
+        true = truth.kp[:, :, j] + pair.q_weight * truth.kq[:, :, j]
         for i, bus in enumerate(lay.output_buses):
             x_true, x_est, w = true[:, i], est[:, k, i], hw[:, k, i]
             p = float(est_metrics.picp(x_true, x_est - w, x_est + w))
@@ -747,7 +785,7 @@ def _result(
     p_set: FloatArray,
     q_set: FloatArray,
     records: Sequence[CycleRecord],
-    truth: Sequence[tuple[int, Any]],
+    truth: _TruthTable,
     loop: ControlLoop,
     wall_start: float,
     details_extra: dict[str, Any] | None = None,
