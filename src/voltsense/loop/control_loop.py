@@ -20,6 +20,7 @@ the clock) stays outside this module.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import time
@@ -293,6 +294,7 @@ class ControlLoop:
         self.estimator = estimator
         if isinstance(estimator, RecursiveLeastSquares):
             load_kernel()  # now, not in the first cycle (its deadline)
+            _collect_once()
         self.layout = layout
         self.mpp_forecaster = mpp_forecaster
         self.settings = settings
@@ -785,6 +787,20 @@ class ControlLoop:
         self.setpoint_q_kvar = np.asarray(state["setpoint_q_kvar"], dtype=float)
         self.counters.cycles = int(state.get("cycles", 0))
         self.counters.fallbacks = int(state.get("fallbacks", 0))
+
+
+_collected = False
+
+
+def _collect_once() -> None:
+    """One full garbage collection per process, when the first loop is built: the one that
+    loading numba's objects makes due came in a cycle otherwise (the first daytime one:
+    ~90 ms, issue 13). Once is enough: later loops find those objects in the oldest
+    generation, and a collection per loop would cost each later day ~80 ms."""
+    global _collected
+    if not _collected:
+        _collected = True
+        gc.collect()
 
 
 def _among(seconds: NDArray[np.int64], wanted: Sequence[int]) -> NDArray[np.bool_]:
