@@ -62,24 +62,29 @@ def test_deadband_removes_the_shared_voltage_noise_bias():
     assert abs(fixed - k_true) < 0.12 * k_true  # the deadband fixes it (3 sigma of LS)
 
 
-def test_deadband_zeroes_slack_noise_and_keeps_a_tap_step():
-    vs = np.array([1.02, 1.0203, 1.0101, 1.0099])
-    p = np.zeros((4, 1))
-    v = np.ones((4, 1))
-    reg = build_regressors(v, p, p, vm_slack_pu=vs, deadband_rel=0.002)
-    # 3e-4 pu < 0.002·1.0203 pu is sensor noise; the -0.0102 pu tap step stays.
-    np.testing.assert_allclose(reg.H[:, -1], [0.0, -0.0102, 0.0], atol=1e-12)
-    off = build_regressors(v, p, p, vm_slack_pu=vs)
-    np.testing.assert_allclose(off.H[:, -1], [3e-4, -0.0102, -2e-4], atol=1e-12)
+def test_a_pair_with_an_upstream_step_is_dropped_and_the_noise_kept():
+    vs = np.array([1.02, 1.0203, 1.0101, 1.0099, 1.0100])
+    p = np.array([[0.0], [0.0], [2.0], [2.0], [2.0]])
+    v = np.ones((5, 1))
+    reg = build_regressors(v, p, np.zeros_like(p), vm_slack_pu=vs, deadband_rel=0.002)
+    # the -0.0102 pu tap (above 0.002 * 1.0203 pu) goes, with the power step in its row;
+    # the slack's 3e-4 and 2e-4 pu changes are sensor noise and stay
+    assert reg.n_dropped_slack_step == 1 and reg.n_samples == 3
+    np.testing.assert_allclose(reg.H[:, -1], [3e-4, -2e-4, 1e-4], atol=1e-12)
+    np.testing.assert_array_equal(reg.contiguous, [False, False, True])  # the chain breaks
+    off = build_regressors(v, p, np.zeros_like(p), vm_slack_pu=vs)
+    assert off.n_dropped_slack_step == 0 and off.n_samples == 4
+    no_slack = build_regressors(v, p, np.zeros_like(p), slack_regressor=False, deadband_rel=0.002)
+    assert no_slack.n_dropped_slack_step == 0 and no_slack.n_samples == 4
 
 
-def test_slack_deadband_keeps_a_tap_step_out_of_the_power_coefficient():
+def test_an_upstream_step_stays_out_of_the_power_coefficient():
     """Regressed on every noisy sample, the slack coefficient is attenuated to a fraction
     of its true ~1 (the upstream grid's 1-s moves are smaller than the PMU's noise). A tap
     step that shares its row with a power step then leaves its residual on the power
     coefficient. Seen on a closed-loop day (seed 101, clear, slack 1.02 pu): the plant's Kp
-    went from +0.46 to -1.6 pu/MW at one such row. Zeroing the slack change below the
-    noise deadband keeps only the taps, which identify the coefficient without bias."""
+    went from +0.33 to -0.51 pu/MW at one such row, and stayed negative all day. Dropping
+    the pairs with an upstream step keeps it out."""
     rng = np.random.default_rng(11)
     n, n_seed, shared = 30_000, 10_000, 25_000
     k_p, k_v0 = 0.5e-3, 1.0  # pu/kW, pu/pu
@@ -99,46 +104,16 @@ def test_slack_deadband_keeps_a_tap_step_out_of_the_power_coefficient():
         reg = build_regressors(
             v_meas[:, None], p[:, None], np.zeros((n, 0)), vm_slack_pu=vs_meas, **deadband
         )
-        seeded = seed_from_previous_period(reg.H[:n_seed], reg.Gamma[:n_seed]).estimator
+        cut = int(np.searchsorted(reg.index, n_seed))
+        seeded = seed_from_previous_period(reg.H[:cut], reg.Gamma[:cut]).estimator
         before = seeded.coef[:, 0].copy()
-        seeded.update(reg.H[n_seed:], reg.Gamma[n_seed:])
-        return before, seeded.coef[:, 0]
+        seeded.update(reg.H[cut:], reg.Gamma[cut:], contiguous=reg.contiguous[cut:])
+        return reg, before, seeded.coef[:, 0]
 
-    raw_before, raw_after = estimate()
-    before, after = estimate(deadband_rel=0.002)
-    assert raw_before[1] < 0.5 * k_v0  # attenuated: the problem is real
-    assert abs(raw_after[0] - k_p) > 2 * k_p  # the tap lands on the power coefficient
-    assert abs(before[1] - k_v0) < 0.05 and abs(after[1] - k_v0) < 0.05
-    assert abs(after[0] - k_p) < 0.25 * k_p  # one noisy row's worth of error, no more
-
-
-def test_a_seed_without_tap_starts_the_slack_coefficient_at_one():
-    """After the deadband a seed period without a tap step has an all-zero slack column:
-    LS's ridge would start the coefficient at 0, the physics says |v_i|/|v_0| ~ 1."""
-    from voltsense.errors import ConfigError
-    from voltsense.estimation.decoupling import decoupling_for
-    from voltsense.estimation.pipeline import seed_estimator
-
-    rng = np.random.default_rng(3)
-    n = 5_000
-    p = np.cumsum(rng.choice([0.0, 2.0, -2.0], size=n, p=[0.99, 0.005, 0.005]))
-    vs = 1.02 + rng.normal(0, 2e-4, n)  # sensor noise only: no tap
-    v = 1.0 + 0.5e-3 * p + rng.normal(0, 2e-4, n)
-    names = {"output_buses": ["B2"], "injection_buses": ["B2"], "slack_bus": "B1"}
-    reg = build_regressors(v[:, None], p[:, None], np.zeros((n, 0)), vm_slack_pu=vs,
-                           deadband_rel=0.002, **names)  # fmt: skip
-    assert not reg.H[:, -1].any()
-    seeded = seed_estimator(reg, decoupling_for(reg.layout, enabled=False)).two_stage
-    assert seeded is not None
-    assert seeded.estimator.coef[-1, 0] == 1.0
-    assert seeded.seed.coef[-1, 0] == 0.0  # the LS itself is left as it is
-    vs_tap = vs.copy()
-    vs_tap[n // 2 :] += 0.01
-    v_tap = v + np.where(np.arange(n) >= n // 2, 0.0098, 0.0)
-    reg = build_regressors(v_tap[:, None], p[:, None], np.zeros((n, 0)), vm_slack_pu=vs_tap,
-                           deadband_rel=0.002, **names)  # fmt: skip
-    seeded = seed_estimator(reg, decoupling_for(reg.layout, enabled=False)).two_stage
-    assert seeded is not None
-    assert abs(seeded.estimator.coef[-1, 0] - 0.98) < 0.05  # a tap: LS's own value
-    with pytest.raises(ConfigError, match="prior_coef"):
-        seed_from_previous_period(reg.H, reg.Gamma, prior_coef=np.ones(3))
+    reg, raw_before, raw_after = estimate()
+    assert raw_before[1] < 0.5 * k_v0  # attenuated by the noise: the problem is real
+    assert abs(raw_after[0] - k_p) > 2 * k_p  # and the tap lands on the power coefficient
+    reg, before, after = estimate(deadband_rel=0.002)
+    assert reg.n_dropped_slack_step == 4
+    assert abs(before[0] - k_p) < 0.2 * k_p  # the seed's 20 steps: ~6 % standard error
+    assert abs(after[0] - before[0]) < 0.05 * k_p  # the tap did not move it

@@ -6,8 +6,6 @@ them on purpose (another issue's) records new ones here and says so in its commi
 Re-recorded for the interval defaults of issue 9 (``estimation.drift`` 0.3 -> 0.1,
 ``estimation.model_error`` 0.02): robust's metrics and both PINAWs moved; non-robust's
 estimates and voltages did not (the defaults touch the intervals only).
-Re-recorded for the slack deadband (issue 9): the slack regressor's noise-only changes are
-zeroed, which moves every estimate and so both controllers (the oracle's estimates only).
 
 The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
 estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
@@ -25,31 +23,31 @@ MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
 RECORDED = {
     "robust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.993786069192238,
+        "voltage.min_pu": 0.9937885535793323,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04277001895877364,
-        "curtailment.delivered_kwh": 14.207948696070469,
-        "curtailment.curtailed_kwh": 3.3601515218765226,
-        "estimation.Kp[B09,B09].rmse": 0.05381685702430552,
-        "estimation.Kp[B09,B09].pinaw": 0.3937919869707636,
-        "estimation.Kp[B11,B03].rmse": 1.3364285070323596,
+        "voltage.violation_pu_s": 0.042771140928868245,
+        "curtailment.delivered_kwh": 14.21727307615695,
+        "curtailment.curtailed_kwh": 3.3508271417900417,
+        "estimation.Kp[B09,B09].rmse": 0.025411617759633034,
+        "estimation.Kp[B09,B09].pinaw": 0.36587220073513593,
+        "estimation.Kp[B11,B03].rmse": 0.808722479111427,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937976408955167,
+        "voltage.min_pu": 0.9937787087489383,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.0427809594013846,
-        "curtailment.delivered_kwh": 14.200233164872252,
-        "curtailment.curtailed_kwh": 3.3678670530747397,
-        "estimation.Kp[B09,B09].rmse": 0.0439177023651113,
-        "estimation.Kp[B09,B09].pinaw": 0.39227558085862146,
-        "estimation.Kp[B11,B03].rmse": 1.3367391305273404,
+        "voltage.violation_pu_s": 0.04276969048301682,
+        "curtailment.delivered_kwh": 14.216998027532505,
+        "curtailment.curtailed_kwh": 3.3511021904144833,
+        "estimation.Kp[B09,B09].rmse": 0.02671639224302343,
+        "estimation.Kp[B09,B09].pinaw": 0.3629706018447766,
+        "estimation.Kp[B11,B03].rmse": 0.8075497866655424,
     },
     "oracle": {
         "voltage.min_pu": 0.9937884126642073,
-        "voltage.violation_pu_s": 0.042776955733184074,
-        "curtailment.curtailed_kwh": 3.3882941408320217,
-        "estimation.Kp[B09,B09].rmse": 0.040341031260475065,
+        "voltage.violation_pu_s": 0.042776955733183186,
+        "curtailment.curtailed_kwh": 3.3882941408320253,
+        "estimation.Kp[B09,B09].rmse": 0.020816981290390224,
     },
 }
 #: Relative tolerance per metric family (see the module docstring).

@@ -202,9 +202,9 @@ def register(subparsers: Any) -> None:
         nargs=2,
         default=None,
         metavar=("REL", "KW"),
-        help="sf/f: noise deadband: set a 1-s change of P or Q below KW + REL*|P|, and of the "
-        "slack voltage below REL*|v|, to 0 before regression (against the bias when a "
-        "regressor's change is mostly sensor noise; see "
+        help="sf/f: noise deadband: set a 1-s change of P or Q below KW + REL*|P| to 0 before "
+        "regression (against the bias when P, Q and |v| share PMU voltage noise), and drop "
+        "a pair whose slack voltage steps by more than REL*|v| (an upstream tap; see "
         f"docs/estimation.md; default {DEFAULTS.deadband_rel:g} {DEFAULTS.deadband_kw:g}, "
         "the scenarios' too; 0 0 = off). bc: off (it estimates the noise instead)",
     )
@@ -339,7 +339,8 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         raise InputDataError(
             f"{rep.source}: no usable sample pair left ({rep.rows_usable} rows; "
             f"{reg.n_dropped_gap} pairs across gaps, {reg.n_dropped_nan} with NaN, "
-            f"{reg.n_dropped_no_excitation} without excitation)"
+            f"{reg.n_dropped_no_excitation} without excitation, "
+            f"{reg.n_dropped_slack_step} with an upstream voltage step)"
         )
     boundary = (times[0] + pd.Timedelta(hours=args.seed_hours)).ceil(every)
     n_seed = int(np.searchsorted(times.asi8, boundary.value, side="right"))
@@ -481,6 +482,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             "dropped_gap": reg.n_dropped_gap,
             "dropped_nan": reg.n_dropped_nan,
             "dropped_no_excitation": reg.n_dropped_no_excitation,
+            "dropped_slack_step": reg.n_dropped_slack_step,
         },
         "seed": {
             "samples": n_seed,

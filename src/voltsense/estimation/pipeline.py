@@ -226,21 +226,6 @@ def seed_from_settings(
     )
 
 
-def _slack_prior(layout: FeatureLayout) -> FloatArray | None:
-    """Where the slack coefficient starts when the seed period has no tap step.
-
-    The deadband leaves the slack regressor only the upstream steps; without one in the
-    seed, LS knows nothing about ``∂|v_i|/∂|v_0|`` and its ridge says 0. The physics says
-    ``≈ |v_i|/|v_0|``, within a few per cent of 1 on a distribution feeder, so that the
-    first tap's residual is small instead of the whole step (docs/estimation.md).
-    """
-    if layout.slack_bus is None:
-        return None
-    prior = np.full((layout.n_features, layout.n_outputs), np.nan)
-    prior[-1] = 1.0
-    return prior
-
-
 def seed_estimator(
     reg: Regressors,
     decoupling: Decoupling,
@@ -302,7 +287,6 @@ def seed_estimator(
         regularization=regularization,
         relative_regularization=relative_regularization,
         feature_names=names,
-        prior_coef=_slack_prior(reg.layout),
         **options,
     )
     return Seeded(two_stage=two, prewhitener=white, decoupling=decoupling, rho1=rho1)

@@ -182,6 +182,10 @@ class Regressors:
     n_dropped_gap, n_dropped_nan, n_dropped_no_excitation : int
         Pairs dropped for a time gap, a NaN in either endpoint, or too little excitation
         (each pair is counted once, in this order of precedence).
+    n_bridged : int
+        Rows left out of the difference chain (``bridge``).
+    n_dropped_slack_step : int
+        Pairs dropped for an upstream voltage step (see ``deadband_rel``).
     """
 
     H: NDArray[np.float64]
@@ -195,6 +199,7 @@ class Regressors:
     start_index: NDArray[np.int64]
     contiguous: NDArray[np.bool_]
     n_bridged: int = 0
+    n_dropped_slack_step: int = 0
 
     @property
     def feature_names(self) -> list[str]:
@@ -300,9 +305,10 @@ def build_regressors(
         clear sky), its ``Δp`` is that noise alone and regressing on it biases the
         coefficient by about ``|v|/|p|·σ_v²/(σ_v² + σ_i²)`` however small the noise. Zeroing
         such entries removes the bias and keeps the genuine steps (see docs/estimation.md).
-        ``deadband_rel`` applies to the slack-voltage change as well (relative to
-        ``|vm_slack_pu|``): a change below it is sensor noise, an upstream tap step is far
-        above it.
+        With the slack regressor, a pair whose slack-voltage change exceeds
+        ``deadband_rel·|vm_slack_pu|`` is dropped like a gap: an upstream step (a tap,
+        0.01 pu) and not sensor noise (2e-4 pu), which the slack coefficient, attenuated by
+        that noise, cannot explain (docs/estimation.md, "The slack regressor").
     bridge : array_like of bool, shape (T,), optional
         Rows to leave out of the difference chain: the pair runs from the row before to the
         row after (its time step may be one sample longer per bridged row). Used for the
@@ -425,21 +431,23 @@ def build_regressors(
             level = np.maximum(size[1:], size[:-1])
             small = np.abs(d_pq) < float(deadband_kw) + float(deadband_rel) * level
         np.copyto(d_pq, 0.0, where=small)
+    step = np.zeros(n_pairs, dtype=bool)
     if vs is not None and deadband_rel:
-        # The slack regressor has the same errors-in-variables problem, only worse: its
-        # sensor noise (differenced, ~2e-4 pu) is larger than the upstream grid's own 1-s
-        # moves, so regressed on every sample its coefficient comes out near 0.2 instead of
-        # ~1, and a tap step's residual then lands on whatever power step shares its row.
+        # An upstream step (a tap) is far larger than anything the slack coefficient learns
+        # from: regressed on every sample, that coefficient is attenuated by the slack PMU's
+        # own noise (to ~0.2 of its true ~1 on the default scenario), so the step would be
+        # mostly residual and land on the power steps sharing its row.
         d_v0 = dx[:, n_pq]
         with np.errstate(invalid="ignore"):
             level_v0 = np.maximum(np.abs(x[1:, n_pq]), np.abs(x[:-1, n_pq]))
-            np.copyto(d_v0, 0.0, where=np.abs(d_v0) < float(deadband_rel) * level_v0)
+            step = np.abs(d_v0) > float(deadband_rel) * level_v0
     low = np.zeros(n_pairs, dtype=bool)
     if excitation_threshold_kw is not None:
         thr = float(excitation_threshold_kw)
         with np.errstate(invalid="ignore"):
             low = (np.abs(dx[:, :n_pq]) < thr).all(axis=1) & ~gap & ~nan
-    keep = ~(gap | nan | low)
+    step &= ~(gap | nan | low)
+    keep = ~(gap | nan | low | step)
     pair = np.flatnonzero(keep)
     index = rows[pair + 1]
     start = rows[pair]
@@ -448,11 +456,11 @@ def build_regressors(
         contiguous[1:] = start[1:] == index[:-1]
     valid = np.zeros(t_len, dtype=bool)
     valid[index] = True
-    counts = (int(gap.sum()), int(nan.sum()), int(low.sum()))
+    counts = (int(gap.sum()), int(nan.sum()), int(low.sum()), int(step.sum()))
     if any(counts):
         logger.info(
             "build_regressors: %d of %d pairs used; dropped %d at gaps, %d with NaN, "
-            "%d without excitation",
+            "%d without excitation, %d with an upstream voltage step",
             index.size,
             n_pairs,
             *counts,
@@ -467,6 +475,7 @@ def build_regressors(
         n_dropped_gap=counts[0],
         n_dropped_nan=counts[1],
         n_dropped_no_excitation=counts[2],
+        n_dropped_slack_step=counts[3],
         start_index=start.astype(np.int64),
         contiguous=contiguous,
         n_bridged=int(n_bridged),

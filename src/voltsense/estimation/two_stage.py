@@ -91,7 +91,6 @@ def seed_from_previous_period(
     contiguous: ArrayLike | None = None,
     feature_scale: Literal["auto"] | ArrayLike = "auto",
     feature_names: Sequence[str] | None = None,
-    prior_coef: ArrayLike | None = None,
     **unknown: Any,
 ) -> TwoStageSeed:
     """Least squares on a previous period, then an RLS estimator started from it.
@@ -121,12 +120,6 @@ def seed_from_previous_period(
         ``"auto"``: :func:`feature_scale_from` on ``H``.
     feature_names : sequence of str, optional
         For error messages.
-    prior_coef : array_like, shape (n_features, n_outputs), optional
-        Where the online estimate starts in the features the seed period does not excite
-        (an all-zero column of ``H``, whose LS coefficient is the ridge's 0); NaN entries
-        and excited features keep the LS value. For the slack regressor after the noise
-        deadband, a seed without a tap step has no information about ``∂|v_i|/∂|v_0|``,
-        which is physically ``≈ |v_i|/|v_0| ≈ 1`` (docs/estimation.md).
 
     Returns
     -------
@@ -157,7 +150,6 @@ def seed_from_previous_period(
                 "contiguous",
                 "feature_scale",
                 "feature_names",
-                "prior_coef",
             ],
         )
     check_choice("seed_from_previous_period", "method", method, ["sf", "f"])
@@ -178,18 +170,6 @@ def seed_from_previous_period(
         # r·Σ_t h_tj² = r·M·d_j² for the RMS scale; an all-zero column gets the median scale.
         lam = lam + rel * h.shape[0] * d**2
     ls = least_squares(h, g, regularization=lam, feature_names=feature_names)
-    start = ls.coef
-    if prior_coef is not None:
-        prior = np.asarray(prior_coef, dtype=float)
-        if prior.shape != start.shape:
-            raise ConfigError(
-                f"seed_from_previous_period: prior_coef has shape {prior.shape}, "
-                f"the coefficients {start.shape} (n_features, n_outputs)"
-            )
-        unexcited = ~np.any(h != 0, axis=0)
-        use = unexcited[:, None] & np.isfinite(prior)
-        if use.any():
-            start = np.where(use, prior, start)
     p_scaled = ls.covariance * np.outer(d, d)
     options: dict[str, Any] = {}
     if method == "sf":
@@ -212,7 +192,7 @@ def seed_from_previous_period(
         ls.n_features,
         ls.n_outputs,
         method=method,
-        initial_coef=start,
+        initial_coef=ls.coef,
         initial_covariance=p_scaled / np.outer(d, d),
         initial_noise_variance=noise if np.all(np.isfinite(noise)) else None,
         noise_window=noise_window,
