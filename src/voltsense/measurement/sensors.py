@@ -326,12 +326,20 @@ class SensorModel:
         Measurements
             Shaped like the inputs' time axis; the inputs are not modified.
         """
-        vm, va, p, q = arrays = [
-            np.asarray(a, dtype=float) for a in (vm_pu, va_degree, p_kw, q_kvar)
-        ]
+        vm = np.asarray(vm_pu, dtype=float)
+        va = np.asarray(va_degree, dtype=float)
+        p = np.asarray(p_kw, dtype=float)
+        q = np.asarray(q_kvar, dtype=float)
+        arrays = (vm, va, p, q)
         shape = vm.shape
         n_bus = len(self.bus_names)
-        if len(shape) not in (1, 2) or shape[-1] != n_bus or any(a.shape != shape for a in arrays):
+        if (
+            len(shape) not in (1, 2)
+            or shape[-1] != n_bus
+            or va.shape != shape
+            or p.shape != shape
+            or q.shape != shape
+        ):
             for name, a in zip(("vm_pu", "va_degree", "p_kw", "q_kvar"), arrays, strict=True):
                 self._check(name, a)
             raise InputDataError(
