@@ -333,9 +333,6 @@ class ControlLoop:
             [layout.q_buses.index(p.bus) if p.bus in layout.q_buses else -1 for p in self.plants],
             dtype=np.int64,
         )
-        # The plants with a q feature and its column among the q features.
-        self._q_plants = np.flatnonzero(self._plant_q_col >= 0)
-        self._q_plant_cols = self._plant_q_col[self._q_plants]
         # Columns of the injection table: the q features (the plants' are _plant_col).
         self._q_feature_col = np.array(
             [self.injection_buses.index(b) for b in layout.q_buses], dtype=np.int64
@@ -734,9 +731,10 @@ class ControlLoop:
             dkp = hw.kp_pu_per_kw[:, self._plant_col]
             kq = np.zeros_like(kp)
             dkq = np.zeros_like(kp)
-            if self._q_plants.size:
-                kq[:, self._q_plants] = blocks.kq_pu_per_kvar[:, self._q_plant_cols]
-                dkq[:, self._q_plants] = hw.kq_pu_per_kvar[:, self._q_plant_cols]
+            for j, col in enumerate(self._plant_q_col):
+                if col >= 0:
+                    kq[:, j] = blocks.kq_pu_per_kvar[:, col]
+                    dkq[:, j] = hw.kq_pu_per_kvar[:, col]
         if self.margin is not None:
             refresh = self.counters.cycles % max(self.settings.margin_every, 1) == 0
             if refresh or self._margin_cache is None:
