@@ -11,7 +11,7 @@ fourth round). No ``fastmath``: no reassociation, no fused multiply-adds.
 
 Compiled on first use and cached on disk (``cache=True``, numba's ``__pycache__`` next to
 this file or ``NUMBA_CACHE_DIR``); where no cache directory is writable the functions are
-compiled in memory in every process instead (:func:`_jit`).
+compiled in memory in every process instead (:func:`voltsense._numba.njit_cached`).
 
 Not handled here (the caller uses the numpy kernel or Python): RLS-SF while an eigenvalue
 of ``P`` exceeds ``τ_max`` (the eigendecomposition), the repair of a non-positive innovation
@@ -21,25 +21,12 @@ factor (the kernel stops at that row and says so), the periodic positive-definit
 from __future__ import annotations
 
 import math
-import warnings
-from collections.abc import Callable
-from typing import Any
 
-import numba
 import numpy as np
 
+from voltsense._numba import njit_cached as _jit
+
 __all__ = ["push_noise", "run_rows"]
-
-
-def _jit(fn: Callable[..., Any]) -> Any:
-    """``numba.njit(cache=True)``, or without the disk cache when numba finds no writable
-    cache directory for this file (a read-only install without a user cache)."""
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", numba.NumbaWarning)
-            return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError:  # "cannot cache function ...: no locator available for file ..."
-        return numba.njit(cache=False, nogil=True)(fn)
 
 
 def _run_rows(

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import lfilter
 
+from voltsense._ar1 import ar1_filter
 from voltsense.errors import ConfigError, InputDataError
 
 __all__ = ["THETA_LIMIT", "Prewhitener", "lag1_autocorrelation", "ma1_theta"]
@@ -126,15 +126,9 @@ class Prewhitener:
         out = np.empty_like(x)
         starts = np.flatnonzero(~c)
         bounds = np.r_[0, starts[starts > 0], x.shape[0]]
-        a = [1.0, self.theta]
         for s, e in itertools.pairwise(bounds.tolist()):
-            seg = x[s:e]
             prev = self._last if (c[s] and self._last is not None) else None
-            if prev is None:
-                out[s:e] = lfilter([1.0], a, seg, axis=0)
-            else:
-                zi = (-self.theta * prev)[None, :]
-                out[s:e], _ = lfilter([1.0], a, seg, axis=0, zi=zi)
+            out[s:e] = ar1_filter(x[s:e], -self.theta, prev)
             self._last = out[e - 1].copy()
         n = self.n_features
         return out[:, :n], out[:, n:]

@@ -36,9 +36,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-import scipy.signal
 from numpy.typing import NDArray
 
+from voltsense._ar1 import ar1_filter
 from voltsense.scenario.config import LoadSettings, ProsumerSettings, SlackSettings
 
 __all__ = [
@@ -102,9 +102,7 @@ def ou_process(
     e = rng.standard_normal(n)
     e[0] *= sigma
     e[1:] *= sigma * np.sqrt(1.0 - a * a)
-    zi = np.zeros(1)
-    out, _ = scipy.signal.lfilter([1.0], [1.0, -a], e, zi=zi)
-    return np.asarray(out, dtype=float)
+    return ar1_filter(e, a)
 
 
 def _bump(h: FloatArray, centre: float, width: float) -> FloatArray:
