@@ -223,6 +223,8 @@ class LoopCounters:
     rows_ingested: int = 0
     triggered_cycles: int = 0
     probes: int = 0
+    #: regression pairs left out for an upstream voltage step (a tap; docs/estimation.md)
+    slack_step_pairs_dropped: int = 0
 
 
 @dataclass(frozen=True)
@@ -463,6 +465,7 @@ class ControlLoop:
             deadband_rel=self.settings.deadband_rel,
             deadband_kw=self.settings.deadband_kw,
         )
+        self.counters.slack_step_pairs_dropped += reg.n_dropped_slack_step
         if reg.n_samples:
             h, g = reg.H, reg.Gamma
             contiguous = reg.contiguous.copy()

@@ -846,6 +846,7 @@ def _result(
         "rls_updates": loop.counters.rls_updates,
         "probes": loop.counters.probes,
         "rows_ingested": loop.counters.rows_ingested,
+        "slack_step_pairs_dropped": loop.counters.slack_step_pairs_dropped,
         "triggered_cycles": dict(loop.trigger.counters.by_reason),
         "triggers_suppressed": {
             "min_interval": loop.trigger.counters.suppressed_interval,
