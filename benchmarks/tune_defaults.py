@@ -4,7 +4,8 @@
     python benchmarks/tune_defaults.py evaluation [--out out/evaluation] [--workers 2]
 
 ``tuning`` runs every candidate of :data:`CANDIDATES` (scenario overrides on top of the
-defaults) with the robust controller, and the non-robust baseline once, on the tuning days
+defaults) with the robust controller, and the non-robust baseline (once per probing setting
+a candidate sets, :data:`BASELINE_KEYS`: both controllers probe), on the tuning days
 (:data:`TUNING`: seeds 101-104 x {clear, cloudy} x slack {1.02, 1.03} pu), and prints one
 line per candidate. The rule that picks a candidate (:func:`choose`) is written down before
 the numbers are seen: fewest days where robust spends more time above the limit than
@@ -46,9 +47,16 @@ EVALUATION: dict[str, Any] = {
 #: interval defaults"); the earlier rounds compared ``estimation.drift = 1`` and
 #: ``control.margin_quantile = 0.995`` against the defaults of their time.
 CANDIDATES: dict[str, dict[str, Any]] = {
-    "drift=0.3 (the previous default)": {"estimation.drift": 0.3, "estimation.model_error": 0.0},
-    "drift=0.1, model_error=0.02": {"estimation.drift": 0.1, "estimation.model_error": 0.02},
+    "no probing, drift=0.1 (the previous defaults)": {"control.probe_share": 0.0},
+    "probe_share=0.05": {"control.probe_share": 0.05},
+    "probe_share=0.1": {"control.probe_share": 0.1},
+    "probe_share=0.2": {"control.probe_share": 0.2},
+    "probe_share=0.05, drift=0.05": {"control.probe_share": 0.05, "estimation.drift": 0.05},
+    "probe_share=0.1, drift=0.05": {"control.probe_share": 0.1, "estimation.drift": 0.05},
+    "probe_share=0.2, drift=0.05": {"control.probe_share": 0.2, "estimation.drift": 0.05},
 }
+#: Scenario keys a candidate shares with its non-robust baseline (both controllers probe).
+BASELINE_KEYS = ("control.probe_",)
 PAPER = ["Kp[B09,B03]", "Kp[B09,B09]", "Kp[B11,B03]", "Kp[B11,B11]"]
 PLANTS = ["Kp[B09,B09]", "Kp[B11,B11]", "Kq[B09,B09]"]
 ABOVE = "voltage.seconds_above_max"
@@ -141,12 +149,22 @@ def choose(results: dict[str, dict[str, float]]) -> str:
     )
 
 
+def _baseline_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
+    """The candidate's keys that change the non-robust controller too (probing): robust is
+    judged against a non-robust run that probes the same way."""
+    return {k: v for k, v in overrides.items() if k.startswith(BASELINE_KEYS)}
+
+
 def tuning(out: Path, workers: int | None) -> int:
-    baseline = sweep(TUNING, ["nonrobust"], {}, out / "nonrobust", workers)
+    baselines: dict[str, pd.DataFrame] = {}
     results: dict[str, dict[str, float]] = {}
     for k, (name, overrides) in enumerate(CANDIDATES.items()):
+        shared = _baseline_overrides(overrides)
+        tag = "".join(f"_{key.split('.')[-1]}={v}" for key, v in sorted(shared.items()))
+        if tag not in baselines:
+            baselines[tag] = sweep(TUNING, ["nonrobust"], shared, out / f"nonrobust{tag}", workers)
         runs = sweep(TUNING, ["robust"], overrides, out / f"candidate{k}", workers)
-        results[name] = summarise(runs, baseline)
+        results[name] = summarise(runs, baselines[tag])
     table = pd.DataFrame(results).T
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         print(table.to_string(float_format=lambda x: f"{x:.3g}"))
