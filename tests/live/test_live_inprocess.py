@@ -226,6 +226,9 @@ def test_runner_recovers_the_twin_state_and_the_twin_applies_the_setpoints(
     assert counters["setpoints_sent"] >= 2 * (counters["cycles"] - counters["fallbacks"])
     assert emu["setpoints_accepted"] == counters["setpoints_acked"] > 0
     assert emu["setpoints_rejected"] == 0
+    # the loop's own totals reach the summary: probes drawn, pairs left out for a tap
+    assert 0 <= counters["probes"] <= len(site.inverters) * counters["cycles_total"]
+    assert 0 <= counters["slack_step_pairs_dropped"] <= counters["rows"]
 
     with RunLog(site.log_path, readonly=True) as lg:
         assert lg.integrity_check() == "ok"

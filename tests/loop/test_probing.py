@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,9 @@ WINDOW = ["time.start_s=43200", "time.duration_s=1800"]
 
 @pytest.fixture(scope="module")
 def runs():
-    plain = simulate(prepare("desl-2022-07-18", overrides=WINDOW), "robust")
+    plain = simulate(
+        prepare("desl-2022-07-18", overrides=[*WINDOW, "control.probe_share=0"]), "robust"
+    )
     probed = simulate(
         prepare("desl-2022-07-18", overrides=[*WINDOW, "control.probe_share=0.2"]), "robust"
     )
@@ -43,6 +47,20 @@ def test_the_same_seed_probes_the_same_cycles() -> None:
     b = simulate(prepare("desl-2022-07-18", overrides=overrides), "robust")
     np.testing.assert_array_equal(a.p_set_kw, b.p_set_kw)
     assert a.details["probes"] == b.details["probes"] > 0
+
+
+def test_probing_is_on_by_default_everywhere_from_one_place() -> None:
+    """simulate, the live run and the Python API read the same default (docs/control.md)."""
+    from voltsense.estimation.defaults import DEFAULTS
+    from voltsense.loop.setup import LoopSetup
+    from voltsense.scenario.config import ControlSettings
+
+    assert DEFAULTS.probe_share > 0
+    expected = (DEFAULTS.probe_share, DEFAULTS.probe_depth)
+    assert (LoopSettings().probe_share, LoopSettings().probe_depth) == expected
+    for cls in (LoopSetup, ControlSettings):  # the live setup and the scenario's [control]
+        fields = {f.name: f.default for f in dataclasses.fields(cls)}
+        assert (fields["probe_share"], fields["probe_depth"]) == expected
 
 
 def test_bad_probe_settings_are_named() -> None:

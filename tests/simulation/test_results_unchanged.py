@@ -6,6 +6,9 @@ them on purpose (another issue's) records new ones here and says so in its commi
 Re-recorded for the interval defaults of issue 9 (``estimation.drift`` 0.3 -> 0.1,
 ``estimation.model_error`` 0.02): robust's metrics and both PINAWs moved; non-robust's
 estimates and voltages did not (the defaults touch the intervals only).
+Re-recorded for probing on by default (``control.probe_share`` 0 -> 0.05) with
+``estimation.drift`` 0.1 -> 0.05: robust's and non-robust's setpoints, voltages and
+estimates moved; the oracle's did not (it is never probed).
 
 The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
 estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
@@ -23,25 +26,25 @@ MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
 RECORDED = {
     "robust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937885535793323,
+        "voltage.min_pu": 0.993789202419597,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.042771140928868245,
-        "curtailment.delivered_kwh": 14.21727307615695,
-        "curtailment.curtailed_kwh": 3.3508271417900417,
-        "estimation.Kp[B09,B09].rmse": 0.025411617759633034,
-        "estimation.Kp[B09,B09].pinaw": 0.36587220073513593,
-        "estimation.Kp[B11,B03].rmse": 0.808722479111427,
+        "voltage.violation_pu_s": 0.04277096456163121,
+        "curtailment.delivered_kwh": 14.147597342083476,
+        "curtailment.curtailed_kwh": 3.420502875863516,
+        "estimation.Kp[B09,B09].rmse": 0.02961051481586483,
+        "estimation.Kp[B09,B09].pinaw": 0.33100588891137106,
+        "estimation.Kp[B11,B03].rmse": 0.8158820608456575,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937787087489383,
+        "voltage.min_pu": 0.9937761179096409,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04276969048301682,
-        "curtailment.delivered_kwh": 14.216998027532505,
-        "curtailment.curtailed_kwh": 3.3511021904144833,
-        "estimation.Kp[B09,B09].rmse": 0.02671639224302343,
-        "estimation.Kp[B09,B09].pinaw": 0.3629706018447766,
-        "estimation.Kp[B11,B03].rmse": 0.8075497866655424,
+        "voltage.violation_pu_s": 0.04277018875723737,
+        "curtailment.delivered_kwh": 14.153732292872734,
+        "curtailment.curtailed_kwh": 3.4143679250742576,
+        "estimation.Kp[B09,B09].rmse": 0.03387510893800849,
+        "estimation.Kp[B09,B09].pinaw": 0.3291570088315148,
+        "estimation.Kp[B11,B03].rmse": 0.811778322436412,
     },
     "oracle": {
         "voltage.min_pu": 0.9937884126642073,

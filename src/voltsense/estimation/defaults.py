@@ -70,6 +70,13 @@ class EstimatorDefaults:
         Relative error of the linear model added to its intervals in quadrature [1].
     bias_compensation_jackknife_blocks : int
         Blocks of its delete-one-group jackknife interval floor (0: off).
+    probe_share : float
+        Identification excitation, set under ``[control]``: the share of the cycles in
+        which robust and non-robust lower each plant's P setpoint by ``probe_depth`` of its
+        forecast MPP for one period, drawn for each plant independently, so that plants the
+        controller moves together can still be told apart.
+    probe_depth : float
+        Depth of a probe, as a share of the plant's forecast MPP [1].
     """
 
     method: Literal["sf", "f"] = "sf"
@@ -82,7 +89,7 @@ class EstimatorDefaults:
     bridge_control_samples: bool = True
     prewhiten: bool = True
     ma1_intervals: bool = True
-    drift: float = 0.1
+    drift: float = 0.05
     model_error: float = 0.02
     regularization: float = 1e-6
     relative_regularization: float = 1e-6
@@ -93,6 +100,8 @@ class EstimatorDefaults:
     bias_compensation_drift: float = 1.0
     bias_compensation_model_error: float = 0.0075
     bias_compensation_jackknife_blocks: int = 0
+    probe_share: float = 0.05
+    probe_depth: float = 0.05
 
 
 DEFAULTS = EstimatorDefaults()

@@ -1218,6 +1218,8 @@ class Runner:
             "triggered_cycles": lc.triggered_cycles,
             "cycles_total": lc.cycles,
             "rls_updates": lc.rls_updates,
+            "probes": lc.probes,
+            "slack_step_pairs_dropped": lc.slack_step_pairs_dropped,
             "setpoints_sent": int(act.get("setpoints_sent", 0)),
             "setpoints_acked": int(act.get("setpoints_acked", 0)),
             "setpoints_failed": int(act.get("setpoints_failed", 0)),

@@ -122,8 +122,8 @@ class LoopSettings:
     bridge_control_samples: bool = DEFAULTS.bridge_control_samples
     trigger: TriggerSettings = field(default_factory=TriggerSettings)
     sensor_margin_pu: float = 0.0
-    probe_share: float = 0.0
-    probe_depth: float = 0.05
+    probe_share: float = DEFAULTS.probe_share
+    probe_depth: float = DEFAULTS.probe_depth
     probe_seed: int | None = None
 
     def __post_init__(self) -> None:

@@ -25,6 +25,7 @@ from voltsense.control import DisturbanceMargin, PlantSpec, make_controller
 from voltsense.control.safety_net import SafetyNet, SafetyNetCurves
 from voltsense.estimation import FeatureLayout
 from voltsense.estimation.decoupling import Decoupling
+from voltsense.estimation.defaults import DEFAULTS
 from voltsense.estimation.online import estimator_from_state
 from voltsense.estimation.pipeline import regressor_options
 from voltsense.estimation.prewhiten import Prewhitener
@@ -168,8 +169,8 @@ class LoopSetup:
     sensor_margin_pu: float
     margin: MarginSettings
     controller: ControllerSettings
-    probe_share: float = 0.0
-    probe_depth: float = 0.05
+    probe_share: float = DEFAULTS.probe_share
+    probe_depth: float = DEFAULTS.probe_depth
     probe_seed: int | None = None
 
     @property

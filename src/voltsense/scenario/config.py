@@ -517,7 +517,7 @@ class ControlSettings:
         unit="pu",
     )
     probe_share: float = _key(
-        0.0,
+        DEFAULTS.probe_share,
         "share of the cycles in which each controllable plant is probed: its P setpoint "
         "lowered by probe_depth of its forecast MPP for one period, so that a plant the "
         "controller holds still keeps being identified (0 = off)",
@@ -525,7 +525,7 @@ class ControlSettings:
         hi=0.5,
     )
     probe_depth: float = _key(
-        0.05,
+        DEFAULTS.probe_depth,
         "how far a probe lowers the plant's P setpoint, as a share of its forecast MPP",
         lo=0,
         hi=0.5,
