@@ -121,6 +121,7 @@ def test_outputs_and_report_are_written(midday, tmp_path):
     html = (tmp_path / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 5
     assert "Table II" in html
+    assert f"Identification: {result.details['probes']} probes" in html  # the oracle: 0
 
 
 def test_comparison_table_columns(midday):

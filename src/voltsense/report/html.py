@@ -155,6 +155,7 @@ def write_report(
         _table(pd.DataFrame([m["curtailment"]], index=["PV energy"])),
         _table(pd.DataFrame([m["timing"]], index=["cycles"])),
         _between_cycles(result),
+        _identification(result),
     ]
     if comparison is not None:
         parts += [
@@ -233,6 +234,20 @@ def _between_cycles(result: SimulationResult) -> str:
         f"by the cap per period {int(supp.get('cap_per_period', 0))}. "
         f"The local safety net lowered a plant's output in "
         f"{int(d.get('safety_net_seconds', 0))} s.</p>"
+    )
+
+
+def _identification(result: SimulationResult) -> str:
+    """One sentence on what the loop did for the estimator: probes and dropped pairs."""
+    d = result.details
+    if "probes" not in d:
+        return ""
+    return (
+        f"<p class='note'>Identification: {int(d['probes'])} probes (a plant's P setpoint "
+        "lowered for one period so that the estimator can tell the plants apart; "
+        "docs/control.md, \"Probing\"); "
+        f"{int(d.get('slack_step_pairs_dropped', 0))} regression pairs left out for an "
+        "upstream voltage step (docs/estimation.md).</p>"
     )
 
 

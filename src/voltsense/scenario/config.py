@@ -518,9 +518,9 @@ class ControlSettings:
     )
     probe_share: float = _key(
         DEFAULTS.probe_share,
-        "share of the cycles in which each controllable plant is probed: its P setpoint "
-        "lowered by probe_depth of its forecast MPP for one period, so that a plant the "
-        "controller holds still keeps being identified (0 = off)",
+        "share of the cycles in which each controllable plant is probed, drawn per plant: "
+        "its P setpoint lowered by probe_depth of its forecast MPP for one period, so that "
+        "plants the controller holds still or moves together stay identifiable (0 = off)",
         lo=0,
         hi=0.5,
     )
