@@ -245,7 +245,7 @@ def _identification(result: SimulationResult) -> str:
     return (
         f"<p class='note'>Identification: {int(d['probes'])} probes (a plant's P setpoint "
         "lowered for one period so that the estimator can tell the plants apart; "
-        "docs/control.md, \"Probing\"); "
+        'docs/control.md, "Probing"); '
         f"{int(d.get('slack_step_pairs_dropped', 0))} regression pairs left out for an "
         "upstream voltage step (docs/estimation.md).</p>"
     )
