@@ -24,6 +24,8 @@ def test_equal_sizes_in_one_call_and_mixed_sizes_row_by_row() -> None:
     assert _row_maxima(mixed) == _one_by_one(mixed)
     assert _row_maxima([]) == []
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("error")  # an all-NaN row (a fallback cycle) is NaN, silently
         got = _row_maxima([np.full(3, np.nan), np.ones(3)])
+        mixed_nan = _row_maxima([np.full(2, np.nan), np.ones(3)])
     assert np.isnan(got[0]) and got[1] == 1.0
+    assert np.isnan(mixed_nan[0]) and mixed_nan[1] == 1.0

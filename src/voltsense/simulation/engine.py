@@ -609,11 +609,14 @@ def _day_loading(lines: LineModel, vm: FloatArray, va: FloatArray) -> NDArray[np
 
 
 def _row_maxima(rows: Sequence[FloatArray]) -> list[float]:
-    """``nanmax`` of each row (0 for an empty one), in one call when the rows have one size."""
+    """``nanmax`` of each row (0 for an empty one, NaN for an all-NaN one, without
+    ``nanmax``'s warning: a fallback cycle has no margin), in one call when the rows have
+    one size."""
     sizes = {row.size for row in rows}
     if len(sizes) == 1 and 0 not in sizes:
-        return [float(x) for x in np.nanmax(np.array(rows).reshape(len(rows), -1), axis=1)]
-    return [float(np.nanmax(row)) if row.size else 0.0 for row in rows]
+        table = np.array(rows).reshape(len(rows), -1)
+        return [float(x) for x in np.fmax.reduce(table, axis=1)]
+    return [float(np.fmax.reduce(row)) if row.size else 0.0 for row in rows]
 
 
 @dataclass(frozen=True, eq=False)
