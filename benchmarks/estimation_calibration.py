@@ -10,7 +10,9 @@ never used for tuning) with ``--outputs light``, so that every run keeps its
 the paper's four coefficients and the plants' own, the median and worst PICP, PINAW and RMSE
 (from ``metrics.json``) and the RMS standardised error per day
 (:func:`voltsense.estimation.calibration.standardized_errors`: near 1 = calibrated, below 1
-too wide, above 1 too narrow or biased), and the median over all reported coefficients.
+too wide, above 1 too narrow or biased), and the median over the identifiable coefficients
+(a bus whose Kp and Kq are not identifiable separately is reported as the segment its
+combination and the physical signs allow: no standardised error).
 The table of docs/estimation.md ("Calibration over the evaluation days") is this output.
 
 ``--days tuning`` runs the tuning days instead (seeds 101-104, the same grid), and every
@@ -62,6 +64,14 @@ def finished_runs(out: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _not_identifiable(details: Path) -> set[str]:
+    """The injection buses whose Kp and Kq the run reported as not identifiable separately."""
+    if not details.is_file():
+        return set()
+    entries = json.loads(details.read_text()).get("not_identifiable_separately") or []
+    return {str(e["wrt_bus"]) for e in entries}
+
+
 def per_day(out: Path, runs: pd.DataFrame) -> pd.DataFrame:
     """One row per (run, coefficient): PICP, PINAW, RMSE and the standardised errors."""
     rows = []
@@ -70,7 +80,13 @@ def per_day(out: Path, runs: pd.DataFrame) -> pd.DataFrame:
         if not path.is_file():
             continue
         z = standardized_errors(pd.read_parquet(path), CONFIDENCE)
+        flagged = _not_identifiable(out / "runs" / str(run["run_id"]) / "details.json")
         for name, stats in z.iterrows():
+            # a bus whose Kp, Kq are not identifiable separately is reported as a bounded
+            # segment, not as estimate ± z·σ: its standardised error means nothing
+            identifiable = str(name).rsplit(",", 1)[-1].rstrip("]") not in flagged or str(
+                name
+            ).startswith("Kv")
             rows.append(
                 {
                     "run_id": run["run_id"],
@@ -80,8 +96,9 @@ def per_day(out: Path, runs: pd.DataFrame) -> pd.DataFrame:
                         m: run.get(f"estimation.{name}.{m}", np.nan)
                         for m in ("picp", "pinaw", "rmse")
                     },
-                    "rms_z": stats["rms"],
-                    "mean_z": stats["mean"],
+                    "rms_z": stats["rms"] if identifiable else np.nan,
+                    "mean_z": stats["mean"] if identifiable else np.nan,
+                    "identifiable": identifiable,
                 }
             )
     return pd.DataFrame(rows)
@@ -103,9 +120,9 @@ def table(days: pd.DataFrame) -> pd.DataFrame:
             "PINAW worst": np.max(d["pinaw"]),
             "RMSE median": np.median(d["rmse"]),
             "RMSE worst": np.max(d["rmse"]),
-            "RMS z median": np.median(z),
-            "RMS z min": np.min(z),
-            "RMS z max": np.max(z),
+            "RMS z median": np.nanmedian(z) if np.isfinite(z).any() else np.nan,
+            "RMS z min": np.nanmin(z) if np.isfinite(z).any() else np.nan,
+            "RMS z max": np.nanmax(z) if np.isfinite(z).any() else np.nan,
         }
     return pd.DataFrame(out).T
 
@@ -149,11 +166,14 @@ def main(argv: list[str]) -> int:
     print(f"{days['run_id'].nunique()} days with coefficients ({len(runs)} runs in {out})")
     with pd.option_context("display.width", 220, "display.max_columns", 20):
         print(table(days).to_string(float_format=lambda x: f"{x:.3g}"))
-    day_median = days.groupby("run_id")["rms_z"].median()
+    ident = days[days["identifiable"]]
+    day_median = ident.groupby("run_id")["rms_z"].median()
+    n_flagged = days.loc[~days["identifiable"], "coefficient"].nunique()
     print(
-        f"\nmedian over the {days['coefficient'].nunique()} reported coefficients of the RMS "
-        f"standardised error, per day: median {np.median(day_median):.2f}, "
-        f"range {day_median.min():.2f}-{day_median.max():.2f}"
+        f"\nmedian over the {ident['coefficient'].nunique()} identifiable coefficients of the "
+        f"RMS standardised error, per day: median {np.median(day_median):.2f}, "
+        f"range {day_median.min():.2f}-{day_median.max():.2f} ({n_flagged} coefficients of "
+        "buses not identifiable separately are bounded segments, RMS z not applicable)"
     )
     return 0
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from voltsense.errors import ConfigError
+from voltsense.errors import ConfigError, InputDataError
 from voltsense.estimation import FeatureLayout, least_squares
 from voltsense.estimation.identifiability import collinear_injections, combination_estimates
 
@@ -69,3 +69,32 @@ def test_combination_model_error_out_of_range_is_a_config_error(bad: float) -> N
         combination_estimates(
             np.ones((2, 1)), np.eye(2), np.ones(1), pairs, confidence=0.99, model_error=bad
         )
+
+
+def test_sign_bounded_reports_the_segment_the_combination_and_the_signs_allow():
+    """Kp + t·Kq ≤ c⁺ with Kp, Kq ≥ 0: Kp in [0, c⁺], Kq in [0, c⁺/t], as midpoint ± half."""
+    from voltsense.estimation.identifiability import CollinearPair, sign_bounded
+
+    t = 0.331
+    pairs = (CollinearPair("L", 0, 2, -0.99, t), CollinearPair("C", 1, 3, -0.99, -0.5))
+    # features: p_L, p_C, q_L, q_C; outputs: two buses. The estimator's own separate values
+    # for L are off in the unexcited direction (Kq of the wrong sign), as on the default day.
+    coef = np.array([[0.215, 0.3], [0.1, 0.1], [-0.198, 0.05], [0.2, 0.2]])
+    hw = np.full_like(coef, 0.15)
+    combo = np.array([[0.150, -0.05], [0.0, 0.0]])
+    combo_hw = np.array([[0.02, 0.01], [0.01, 0.01]])
+    x, w, conflicts = sign_bounded(coef, hw, combo, combo_hw, pairs)
+    upper = 0.170
+    assert x[0, 0] == pytest.approx(upper / 2) and w[0, 0] == pytest.approx(upper / 2)
+    assert x[2, 0] == pytest.approx(upper / (2 * t)) and w[2, 0] == pytest.approx(upper / (2 * t))
+    # the interval holds every (Kp, Kq) >= 0 on the combination's band, e.g. the truth
+    kp_true, kq_true = 0.117, 0.051
+    assert abs(x[0, 0] - kp_true) <= w[0, 0] and abs(x[2, 0] - kq_true) <= w[2, 0]
+    # the second output: the combination's interval lies below zero, against the signs
+    assert conflicts == 1
+    assert x[0, 1] == coef[0, 1] and w[2, 1] == hw[2, 1]
+    # a pair with t <= 0 (a capacitive load) is not bounded: its segment would be unbounded
+    assert np.array_equal(x[[1, 3]], coef[[1, 3]]) and np.array_equal(w[[1, 3]], hw[[1, 3]])
+    assert np.array_equal(coef[0], [0.215, 0.3])  # the inputs are not modified
+    with pytest.raises(InputDataError, match="sign_bounded"):
+        sign_bounded(coef, hw[:2], combo, combo_hw, pairs)

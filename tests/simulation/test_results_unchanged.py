@@ -8,7 +8,10 @@ Re-recorded for the interval defaults of issue 9 (``estimation.drift`` 0.3 -> 0.
 estimates and voltages did not (the defaults touch the intervals only).
 Re-recorded for probing on by default (``control.probe_share`` 0 -> 0.05) with
 ``estimation.drift`` 0.1 -> 0.05: robust's and non-robust's setpoints, voltages and
-estimates moved; the oracle's did not (it is never probed).
+estimates moved; the oracle's did not (it is never probed). Re-recorded for the separate
+Kp, Kq of the loads reported as the segment their combination and the physical signs allow
+(``sign_bounded``): only ``Kp[B11,B03]``'s RMSE moved (the loads' buses are not a plant's,
+so the setpoints, voltages and the plants' estimates are the same to the bit).
 
 The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
 estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
@@ -33,7 +36,7 @@ RECORDED = {
         "curtailment.curtailed_kwh": 3.420502875863516,
         "estimation.Kp[B09,B09].rmse": 0.02961051481586483,
         "estimation.Kp[B09,B09].pinaw": 0.33100588891137106,
-        "estimation.Kp[B11,B03].rmse": 0.8158820608456575,
+        "estimation.Kp[B11,B03].rmse": 0.17471213645474465,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
@@ -44,7 +47,7 @@ RECORDED = {
         "curtailment.curtailed_kwh": 3.4143679250742576,
         "estimation.Kp[B09,B09].rmse": 0.03387510893800849,
         "estimation.Kp[B09,B09].pinaw": 0.3291570088315148,
-        "estimation.Kp[B11,B03].rmse": 0.811778322436412,
+        "estimation.Kp[B11,B03].rmse": 0.187534912705914,
     },
     "oracle": {
         "voltage.min_pu": 0.9937884126642073,

@@ -236,7 +236,22 @@ def test_measurements_round_trip_through_voltsense_estimate(tmp_path):
     assert len(joined) == 6 * 5
     # Every Kp is inside its 99 % interval ...
     assert np.all(np.abs(joined["coef"] - joined["true"]) <= joined["half_width"])
-    # ... and the well-excited ones are pinned down (the curtailed PV1, the load L2).
-    for bus, wrt in (("B11", "B11"), ("B13", "B11"), ("B07", "B14")):
+    # ... and the well-excited ones are pinned down (the curtailed PV1) ...
+    for bus, wrt in (("B11", "B11"), ("B13", "B11")):
         row = joined.loc[(bus, wrt)]
         assert row["half_width"] < 0.3 * abs(row["true"]), (bus, wrt)
+    # ... as is the load L2's combination Kp + t·Kq; its separate Kp is only bounded, by the
+    # combination and the signs: [0, c+] (docs/estimation.md)
+    combos = pd.read_parquet(tmp_path / "est" / "combinations.parquet")
+    combo = combos[(combos["timestamp"] == combos["timestamp"].max())]
+    combo = combo.set_index(["bus", "wrt_bus"]).loc[("B07", "B14")]
+    kq_true = result.coefficients
+    kq_true = kq_true[
+        (kq_true["timestamp"] == kq_true["timestamp"].max()) & (kq_true["kind"] == "q")
+    ]
+    kq_true = kq_true.set_index(["bus", "wrt_bus"])["true"].loc[("B07", "B14")]
+    combo_true = truth.loc[("B07", "B14")] + combo["q_weight"] * kq_true
+    assert abs(combo["coef"] - combo_true) <= combo["half_width"] < 0.3 * combo_true
+    sep = joined.loc[("B07", "B14")]
+    upper = combo["coef"] + combo["half_width"]
+    assert sep["coef"] == pytest.approx(upper / 2) and sep["half_width"] == pytest.approx(upper / 2)

@@ -13,6 +13,7 @@ runs RLS-SF (or RLS-F) over the rest and writes, in ``--out``:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -31,6 +32,7 @@ from voltsense.estimation.identifiability import (
     CollinearPair,
     collinear_injections,
     combination_estimates,
+    sign_bounded,
 )
 from voltsense.estimation.pipeline import (
     Seeded,
@@ -252,6 +254,36 @@ class EstimateOutcome:
     collinear: tuple[CollinearPair, ...] = ()
     #: the estimator's relative model error, which widens the combinations too
     model_error: float = 0.0
+    #: the estimator's own series, before the collinear buses' separate coefficients were
+    #: bounded by their signs (the combinations are computed from it); None: the same
+    estimated: CoefficientSeries | None = None
+
+
+def sign_bounded_series(
+    series: CoefficientSeries, collinear: tuple[CollinearPair, ...], *, model_error: float
+) -> tuple[CoefficientSeries, int]:
+    """``series`` with the separate Kp, Kq of the collinear buses replaced, at every
+    snapshot, by the segment their combination and the physical signs allow
+    (:func:`~voltsense.estimation.identifiability.sign_bounded`, as the control loop reports
+    them); and the number of entries left unbounded (combination below zero)."""
+    if not collinear or series.covariance is None:
+        return series, 0
+    coef, half_width = series.coef.copy(), series.half_width.copy()
+    conflicts = 0
+    for k in range(len(series.timestamp)):
+        values, widths = combination_estimates(
+            series.coef[k],
+            series.covariance[k],
+            series.noise_variance[k],
+            collinear,
+            confidence=series.confidence,
+            model_error=model_error,
+        )
+        coef[k], half_width[k], n = sign_bounded(
+            series.coef[k], series.half_width[k], values, widths, collinear
+        )
+        conflicts += n
+    return dataclasses.replace(series, coef=coef, half_width=half_width), conflicts
 
 
 def _not_identifiable(frame: pd.DataFrame) -> list[str]:
@@ -454,6 +486,9 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             else np.concatenate([seed_snapshot[3][None], tracked.covariance])
         ),
     )
+    estimated = series
+    model_error = float(getattr(est, "model_error", 0.0))
+    series, sign_conflicts = sign_bounded_series(series, collinear, model_error=model_error)
     summary: dict[str, Any] = {
         "input": rep.as_dict(),
         "slack_bus": slack,
@@ -503,15 +538,23 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
                 "correlation": c.correlation,
                 "combination": f"Kp + {c.q_weight:.4g}·Kq",
                 "q_weight": c.q_weight,
+                "separate": (
+                    "Kp in [0, c+], Kq in [0, c+/t]: the combination's upper end and the "
+                    "physical signs (coefficients.parquet: midpoint and half-width)"
+                    if c.q_weight > 0
+                    else "the estimator's own (t <= 0: no bounded segment)"
+                ),
             }
             for c in collinear
         ],
+        "sign_bound_conflicts": sign_conflicts,
     }
     return EstimateOutcome(
         series=series,
         summary=summary,
         collinear=collinear,
-        model_error=float(getattr(est, "model_error", 0.0)),
+        model_error=model_error,
+        estimated=estimated,
     )
 
 
@@ -757,7 +800,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if outcome.collinear:
         combos = combinations_frame(
-            outcome.series, outcome.collinear, model_error=outcome.model_error
+            outcome.estimated or outcome.series, outcome.collinear, model_error=outcome.model_error
         )
         files["combinations"] = _write_table(combos, out, "combinations", args.format).name
     if not args.no_plots:

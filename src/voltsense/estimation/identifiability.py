@@ -9,7 +9,9 @@ several of its own standard errors away from the truth while the combination is 
 :func:`collinear_injections` finds those buses from the estimate's covariance (shared by all
 outputs), and :func:`combination_estimates` gives the well-determined combination with its
 interval: the eigenvector of the smallest variance of the bus's 2×2 (Kp, Kq) covariance block,
-scaled to weight 1 on Kp.
+scaled to weight 1 on Kp. :func:`sign_bounded` reports the separate ``Kp`` and ``Kq`` of such a
+bus as what the combination and the physical signs allow, not as the estimator's guess in the
+direction no data excite.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ __all__ = [
     "CollinearPair",
     "collinear_injections",
     "combination_estimates",
+    "sign_bounded",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -146,3 +149,63 @@ def combination_estimates(
             variance = variance + eps**2 * np.sum((w[:, None] * x) ** 2, axis=0)
         widths[k] = z * np.sqrt(variance)
     return values, widths
+
+
+def sign_bounded(
+    coef: ArrayLike,
+    half_width: ArrayLike,
+    combination_coef: ArrayLike,
+    combination_half_width: ArrayLike,
+    pairs: tuple[CollinearPair, ...],
+) -> tuple[FloatArray, FloatArray, int]:
+    """The separate ``Kp`` and ``Kq`` of each collinear pair, bounded by the identified
+    combination and the physical signs.
+
+    In a radial feeder an injection raises the voltage, so ``Kp ≥ 0`` and ``Kq ≥ 0`` (the
+    prior the robust controller applies to its intervals too). With the combination
+    ``Kp + t·Kq ≤ c⁺`` (``c⁺`` the upper end of its interval, ``t > 0``) that bounds the pair
+    to ``Kp ∈ [0, c⁺]`` and ``Kq ∈ [0, c⁺/t]``, returned as midpoint and half-width. The
+    estimator's own separate values carry no information in the direction the data do not
+    excite but the sensors' noise, and their intervals there are too narrow
+    (docs/estimation.md, "Coefficients that cannot be identified separately").
+
+    Parameters
+    ----------
+    coef, half_width : array_like, shape (n_features, n_outputs)
+        The estimates and half-widths in the power basis (the loop's readout).
+    combination_coef, combination_half_width : array_like, shape (n_pairs, n_outputs)
+        :func:`combination_estimates` of ``pairs``.
+    pairs : tuple of CollinearPair
+
+    Returns
+    -------
+    coef, half_width : ndarray, shape (n_features, n_outputs)
+        Copies, with the pairs' entries replaced where ``t > 0`` and ``c⁺ > 0``.
+    n_conflicts : int
+        Entries left as the estimator had them because the combination's whole interval
+        lies below zero (the data contradict the signs).
+    """
+    x = np.array(coef, dtype=float)
+    w = np.array(half_width, dtype=float)
+    c = np.asarray(combination_coef, dtype=float)
+    cw = np.asarray(combination_half_width, dtype=float)
+    n_out = x.shape[1] if x.ndim == 2 else -1
+    if x.shape != w.shape or n_out < 0 or not (c.shape == cw.shape == (len(pairs), n_out)):
+        raise InputDataError(
+            f"sign_bounded: coef {x.shape} and half_width {w.shape} must be one 2-d shape, "
+            f"the combinations {c.shape} and {cw.shape} ({len(pairs)}, {n_out})"
+        )
+    conflicts = 0
+    for k, pair in enumerate(pairs):
+        t = pair.q_weight
+        if not (math.isfinite(t) and t > 0.0):
+            continue
+        upper = c[k] + cw[k]
+        ok = np.isfinite(upper) & (upper > 0.0)
+        conflicts += int(np.count_nonzero(np.isfinite(upper) & ~ok))
+        half = np.where(ok, 0.5 * upper, np.nan)
+        x[pair.p_feature] = np.where(ok, half, x[pair.p_feature])
+        w[pair.p_feature] = np.where(ok, half, w[pair.p_feature])
+        x[pair.q_feature] = np.where(ok, half / t, x[pair.q_feature])
+        w[pair.q_feature] = np.where(ok, half / t, w[pair.q_feature])
+    return x, w, conflicts

@@ -47,6 +47,7 @@ from voltsense.estimation.identifiability import (
     CollinearPair,
     collinear_injections,
     combination_estimates,
+    sign_bounded,
 )
 from voltsense.estimation.online import OnlineEstimator, estimator_from_state
 from voltsense.estimation.pipeline import measurement_regressors
@@ -225,6 +226,8 @@ class LoopCounters:
     probes: int = 0
     #: regression pairs left out for an upstream voltage step (a tap; docs/estimation.md)
     slack_step_pairs_dropped: int = 0
+    #: readouts of a collinear pair left unbounded: its combination's interval lay below 0
+    sign_bound_conflicts: int = 0
 
 
 @dataclass(frozen=True)
@@ -531,6 +534,13 @@ class ControlLoop:
                 confidence=conf,
                 model_error=float(getattr(est, "model_error", 0.0)),
             )
+            # what the data and the signs allow for the separate Kp, Kq of those buses
+            coef, hw, conflicts = sign_bounded(coef, hw, *self._combos, self.collinear)
+            if conflicts:
+                self.counters.sign_bound_conflicts += conflicts
+                log.debug(
+                    "readout: %d combination interval(s) below zero, left unbounded", conflicts
+                )
         return self.layout.split(coef), self.layout.split(hw)
 
     def cycle(

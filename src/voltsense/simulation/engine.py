@@ -850,6 +850,7 @@ def _result(
         "probes": loop.counters.probes,
         "rows_ingested": loop.counters.rows_ingested,
         "slack_step_pairs_dropped": loop.counters.slack_step_pairs_dropped,
+        "sign_bound_conflicts": loop.counters.sign_bound_conflicts,
         "triggered_cycles": dict(loop.trigger.counters.by_reason),
         "triggers_suppressed": {
             "min_interval": loop.trigger.counters.suppressed_interval,
