@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from voltsense.errors import ConfigError, InputDataError
 from voltsense.estimation.bias_compensation import BiasCompensatedLS
@@ -270,8 +271,24 @@ def sign_bounded_series(
         return series, 0
     coef, half_width = series.coef.copy(), series.half_width.copy()
     conflicts = 0
+    values, widths = snapshot_combinations(series, collinear, model_error=model_error)
     for k in range(len(series.timestamp)):
-        values, widths = combination_estimates(
+        coef[k], half_width[k], n = sign_bounded(
+            series.coef[k], series.half_width[k], values[k], widths[k], collinear
+        )
+        conflicts += n
+    return dataclasses.replace(series, coef=coef, half_width=half_width), conflicts
+
+
+def snapshot_combinations(
+    series: CoefficientSeries, collinear: tuple[CollinearPair, ...], *, model_error: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`combination_estimates` at every snapshot of ``series`` (which must carry its
+    covariance): values and half-widths, shape ``(K, n_pairs, n_outputs)``."""
+    if series.covariance is None:
+        raise InputDataError("snapshot_combinations: the series has no covariance")
+    both = [
+        combination_estimates(
             series.coef[k],
             series.covariance[k],
             series.noise_variance[k],
@@ -279,11 +296,9 @@ def sign_bounded_series(
             confidence=series.confidence,
             model_error=model_error,
         )
-        coef[k], half_width[k], n = sign_bounded(
-            series.coef[k], series.half_width[k], values, widths, collinear
-        )
-        conflicts += n
-    return dataclasses.replace(series, coef=coef, half_width=half_width), conflicts
+        for k in range(len(series.timestamp))
+    ]
+    return np.array([v for v, _ in both]), np.array([w for _, w in both])
 
 
 def _not_identifiable(frame: pd.DataFrame) -> list[str]:
@@ -675,15 +690,9 @@ def combinations_frame(
             columns=["timestamp", "bus", "wrt_bus", "combination", "q_weight", "coef", "half_width"]
         )
     lay = series.layout
+    all_values, all_widths = snapshot_combinations(series, collinear, model_error=model_error)
     for k, ts in enumerate(series.timestamp):
-        values, widths = combination_estimates(
-            series.coef[k],
-            series.covariance[k],
-            series.noise_variance[k],
-            collinear,
-            confidence=series.confidence,
-            model_error=model_error,
-        )
+        values, widths = all_values[k], all_widths[k]
         for c_idx, pair in enumerate(collinear):
             for i, bus in enumerate(lay.output_buses):
                 rows.append(
