@@ -84,9 +84,8 @@ def per_day(out: Path, runs: pd.DataFrame) -> pd.DataFrame:
         for name, stats in z.iterrows():
             # a bus whose Kp, Kq are not identifiable separately is reported as a bounded
             # segment, not as estimate ± z·σ: its standardised error means nothing
-            identifiable = str(name).rsplit(",", 1)[-1].rstrip("]") not in flagged or str(
-                name
-            ).startswith("Kv")
+            kind, wrt_bus = str(name)[:2], str(name).rsplit(",", 1)[-1].rstrip("]")
+            identifiable = kind not in ("Kp", "Kq") or wrt_bus not in flagged
             rows.append(
                 {
                     "run_id": run["run_id"],

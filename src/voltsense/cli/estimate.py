@@ -253,25 +253,24 @@ class EstimateOutcome:
     series: CoefficientSeries
     summary: dict[str, Any]
     collinear: tuple[CollinearPair, ...] = ()
-    #: the estimator's relative model error, which widens the combinations too
-    model_error: float = 0.0
-    #: the estimator's own series, before the collinear buses' separate coefficients were
-    #: bounded by their signs (the combinations are computed from it); None: the same
-    estimated: CoefficientSeries | None = None
+    #: ``Kp + t·Kq`` of each collinear pair at every snapshot, from the estimator's own
+    #: coefficients (:func:`snapshot_combinations`): values, half-widths; None without pairs
+    combinations: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
 
 def sign_bounded_series(
-    series: CoefficientSeries, collinear: tuple[CollinearPair, ...], *, model_error: float
+    series: CoefficientSeries,
+    collinear: tuple[CollinearPair, ...],
+    combinations: tuple[NDArray[np.float64], NDArray[np.float64]],
 ) -> tuple[CoefficientSeries, int]:
     """``series`` with the separate Kp, Kq of the collinear buses replaced, at every
-    snapshot, by the segment their combination and the physical signs allow
-    (:func:`~voltsense.estimation.identifiability.sign_bounded`, as the control loop reports
-    them); and the number of entries left unbounded (combination below zero)."""
-    if not collinear or series.covariance is None:
-        return series, 0
+    snapshot, by the segment their combination (:func:`snapshot_combinations` of ``series``)
+    and the physical signs allow (:func:`~voltsense.estimation.identifiability.sign_bounded`,
+    as the control loop reports them); and the number of entries left unbounded
+    (combination below zero)."""
     coef, half_width = series.coef.copy(), series.half_width.copy()
     conflicts = 0
-    values, widths = snapshot_combinations(series, collinear, model_error=model_error)
+    values, widths = combinations
     for k in range(len(series.timestamp)):
         coef[k], half_width[k], n = sign_bounded(
             series.coef[k], series.half_width[k], values[k], widths[k], collinear
@@ -501,9 +500,13 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             else np.concatenate([seed_snapshot[3][None], tracked.covariance])
         ),
     )
-    estimated = series
-    model_error = float(getattr(est, "model_error", 0.0))
-    series, sign_conflicts = sign_bounded_series(series, collinear, model_error=model_error)
+    combinations = None
+    sign_conflicts = 0
+    if collinear and series.covariance is not None:
+        combinations = snapshot_combinations(
+            series, collinear, model_error=float(getattr(est, "model_error", 0.0))
+        )
+        series, sign_conflicts = sign_bounded_series(series, collinear, combinations)
     summary: dict[str, Any] = {
         "input": rep.as_dict(),
         "slack_bus": slack,
@@ -568,8 +571,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         series=series,
         summary=summary,
         collinear=collinear,
-        model_error=model_error,
-        estimated=estimated,
+        combinations=combinations,
     )
 
 
@@ -678,19 +680,18 @@ def plot_main(series: CoefficientSeries, path: Path) -> None:
 def combinations_frame(
     series: CoefficientSeries,
     collinear: tuple[CollinearPair, ...],
-    *,
-    model_error: float = 0.0,
+    combinations: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
 ) -> pd.DataFrame:
-    """Long form of the identifiable combinations ``Kp + t·Kq`` of the collinear buses:
-    ``timestamp, bus, wrt_bus, combination, q_weight, coef, half_width`` (``model_error``:
-    the estimator's, see :func:`combination_estimates`)."""
+    """Long form of the identifiable combinations ``Kp + t·Kq`` of the collinear buses
+    (``combinations``: :func:`snapshot_combinations`, at ``series``' timestamps):
+    ``timestamp, bus, wrt_bus, combination, q_weight, coef, half_width``."""
     rows: list[dict[str, Any]] = []
-    if not collinear or series.covariance is None:
+    if not collinear or combinations is None:
         return pd.DataFrame(
             columns=["timestamp", "bus", "wrt_bus", "combination", "q_weight", "coef", "half_width"]
         )
     lay = series.layout
-    all_values, all_widths = snapshot_combinations(series, collinear, model_error=model_error)
+    all_values, all_widths = combinations
     for k, ts in enumerate(series.timestamp):
         values, widths = all_values[k], all_widths[k]
         for c_idx, pair in enumerate(collinear):
@@ -808,9 +809,7 @@ def run(args: argparse.Namespace) -> int:
         "coefficients": write_coefficients(outcome.series, out, args.format, outcome.collinear).name
     }
     if outcome.collinear:
-        combos = combinations_frame(
-            outcome.estimated or outcome.series, outcome.collinear, model_error=outcome.model_error
-        )
+        combos = combinations_frame(outcome.series, outcome.collinear, outcome.combinations)
         files["combinations"] = _write_table(combos, out, "combinations", args.format).name
     if not args.no_plots:
         plot_main(outcome.series, out / "coefficients.png")
