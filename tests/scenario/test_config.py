@@ -53,6 +53,27 @@ def test_builtins_load_and_round_trip(name: str) -> None:
     assert tomllib.loads(s.to_toml(comments=False)) == tomllib.loads(text)
 
 
+def test_follow_tuned_comments_out_only_the_tuned_defaults() -> None:
+    from voltsense.estimation.defaults import DEFAULTS
+
+    s = load_scenario("desl-2022-07-18", overrides=["estimation.drift=0.3"])
+    text = s.to_toml(follow_tuned=True)
+    lines = {line.split("=")[0].strip() for line in text.splitlines() if "=" in line}
+    # a tuned key left at its default is a comment; one pinned to another value is a key
+    assert "# model_error" in lines and "model_error" not in lines
+    assert "# probe_share" in lines and "# tau_max" in lines
+    assert "drift" in lines and "# drift" not in lines
+    # untuned keys are written as before
+    assert "v_max_pu" in lines and "method" in lines
+    again = parse_scenario(tomllib.loads(text))
+    assert again == s
+    assert again.estimation.drift == 0.3
+    assert again.estimation.model_error == DEFAULTS.model_error
+    assert again.control.probe_share == DEFAULTS.probe_share
+    # without the flag every key is written, as for a run's record
+    assert "# model_error" not in s.to_toml()
+
+
 def test_default_scenario_matches_design(desl: Scenario) -> None:
     s = desl
     assert s.grid.network == "desl-microgrid"

@@ -58,6 +58,12 @@ def test_new_scenario_is_complete_and_uses_the_nets_elements(grid) -> None:
     assert len(sgens) == 4  # the net's PV sgens, uncontrollable
     pmu = scenario.measurement.pmu_buses
     assert pmu[0] == scenario.slack_bus and all(p.bus in pmu for p in plants)
+    # the estimator's tuned defaults are left to the software (not pinned in the file)
+    assert "\n# drift = " in text and "\ndrift = " not in text
+    assert "\n# probe_share = " in text
+    from voltsense.estimation.defaults import DEFAULTS
+
+    assert scenario.estimation.drift == DEFAULTS.drift
 
 
 def test_simulate_all_matches_pandapower_at_night_and_reports_the_plants(grid, tmp_path) -> None:

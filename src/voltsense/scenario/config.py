@@ -63,9 +63,23 @@ def _key(
     lo_open: bool = False,
     hi_open: bool = False,
     unit: str = "",
+    tuned: bool = False,
 ) -> Any:
-    """A dataclass field carrying the schema of one scenario key."""
-    meta = {"doc": doc, "lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open, "unit": unit}
+    """A dataclass field carrying the schema of one scenario key.
+
+    ``tuned`` marks a default chosen on the tuning days and kept in
+    :data:`voltsense.estimation.defaults.DEFAULTS`: ``scenario new`` writes such a key
+    commented out, so that a site's file follows the software's tuned value until it pins one.
+    """
+    meta = {
+        "doc": doc,
+        "lo": lo,
+        "hi": hi,
+        "lo_open": lo_open,
+        "hi_open": hi_open,
+        "unit": unit,
+        "tuned": tuned,
+    }
     if default is dataclasses.MISSING:
         return field(metadata=meta)
     if isinstance(default, list | dict) or dataclasses.is_dataclass(default):
@@ -523,6 +537,7 @@ class ControlSettings:
         "plants the controller holds still or moves together stay identifiable (0 = off)",
         lo=0,
         hi=0.5,
+        tuned=True,
     )
     probe_depth: float = _key(
         DEFAULTS.probe_depth,
@@ -530,6 +545,7 @@ class ControlSettings:
         lo=0,
         hi=0.5,
         lo_open=True,
+        tuned=True,
     )
     mpp_forecast: Literal["persistence", "clearsky"] = _key(
         "persistence",
@@ -556,46 +572,56 @@ class EstimationSettings:
         "bias_compensation_* keys do)"
     )
     forgetting: float = _key(
-        DEFAULTS.forgetting, "forgetting factor mu of RLS-F", lo=0, hi=1, lo_open=True
+        DEFAULTS.forgetting, "forgetting factor mu of RLS-F", lo=0, hi=1, lo_open=True, tuned=True
     )
-    tau_min: float = _key(DEFAULTS.tau_min, "lower eigenvalue bound of RLS-SF", lo=0, lo_open=True)
+    tau_min: float = _key(
+        DEFAULTS.tau_min, "lower eigenvalue bound of RLS-SF", lo=0, lo_open=True, tuned=True
+    )
     tau_max: float = _key(
         DEFAULTS.tau_max,
         "upper eigenvalue bound of RLS-SF (scaled features; bounds the interval growth "
         "without excitation)",
         lo=0,
         lo_open=True,
+        tuned=True,
     )
     slack_regressor: bool = _key(True, "use the slack voltage change as one more regressor")
-    regularization: float = _key(DEFAULTS.regularization, "ridge term lambda of the LS seed", lo=0)
+    regularization: float = _key(
+        DEFAULTS.regularization, "ridge term lambda of the LS seed", lo=0, tuned=True
+    )
     deadband_rel: float = _key(
         DEFAULTS.deadband_rel,
         "noise deadband: a 1-s change of P or Q below deadband_kw + deadband_rel*|P| is set "
         "to 0 before regression (about 3 sigma of the class 0.2/0.5 PMU power noise; 0 = off)",
         lo=0,
         hi=0.1,
+        tuned=True,
     )
     deadband_kw: float = _key(
-        DEFAULTS.deadband_kw, "absolute part of the noise deadband", lo=0, unit="kW"
+        DEFAULTS.deadband_kw, "absolute part of the noise deadband", lo=0, unit="kW", tuned=True
     )
     decouple: bool = _key(
         DEFAULTS.decouple,
         "regress on P, Q divided by their bus's measured voltage: removes the voltage "
         "transducer noise they share with the output (errors in variables)",
+        tuned=True,
     )
     bridge_control_samples: bool = _key(
         DEFAULTS.bridge_control_samples,
         "leave the sample each control decision used out of the difference chain "
         "(closed-loop identification)",
+        tuned=True,
     )
     prewhiten: bool = _key(
         DEFAULTS.prewhiten,
         "whiten the MA(1) residuals of first differences before the estimator",
+        tuned=True,
     )
     ma1_intervals: bool = _key(
         DEFAULTS.ma1_intervals,
         "without prewhiten: intervals exact under the MA(1) residuals of first differences "
         "(lag-1 correlation from the seed)",
+        tuned=True,
     )
     drift: float = _key(
         DEFAULTS.drift,
@@ -603,6 +629,7 @@ class EstimationSettings:
         "forgetting (0: sensor noise only; 1: the forgetting's own covariance P)",
         lo=0,
         hi=1,
+        tuned=True,
     )
     model_error: float = _key(
         DEFAULTS.model_error,
@@ -611,6 +638,7 @@ class EstimationSettings:
         lo=0,
         hi=1,
         hi_open=True,
+        tuned=True,
     )
     bias_compensation_forgetting: float = _key(
         DEFAULTS.bias_compensation_forgetting,
@@ -618,12 +646,14 @@ class EstimationSettings:
         lo=0,
         hi=1,
         lo_open=True,
+        tuned=True,
     )
     bias_compensation_theta: float = _key(
         DEFAULTS.bias_compensation_theta,
         "method 'bc': MA(1) coefficient of its prewhitening filter",
         lo=-0.99,
         hi=0.99,
+        tuned=True,
     )
     bias_compensation_max_noise_share: float = _key(
         DEFAULTS.bias_compensation_max_noise_share,
@@ -631,12 +661,14 @@ class EstimationSettings:
         lo=0,
         hi=1,
         hi_open=True,
+        tuned=True,
     )
     bias_compensation_drift: float = _key(
         DEFAULTS.bias_compensation_drift,
         "method 'bc': share of the forgetting's covariance in the intervals",
         lo=0,
         hi=1,
+        tuned=True,
     )
     bias_compensation_model_error: float = _key(
         DEFAULTS.bias_compensation_model_error,
@@ -645,6 +677,7 @@ class EstimationSettings:
         lo=0,
         hi=1,
         hi_open=True,
+        tuned=True,
     )
     bias_compensation_jackknife_blocks: int = _key(
         DEFAULTS.bias_compensation_jackknife_blocks,
@@ -652,6 +685,7 @@ class EstimationSettings:
         "many 20-min blocks and the older rows (0 = off)",
         lo=0,
         hi=64,
+        tuned=True,
     )
     seed_probe_share: float = _key(
         0.05,
@@ -734,17 +768,21 @@ class Scenario:
 
         return to_plain(self)
 
-    def to_toml(self, *, comments: bool = True) -> str:
+    def to_toml(self, *, comments: bool = True, follow_tuned: bool = False) -> str:
         """The complete scenario as TOML (every key, defaults filled in).
 
         Parameters
         ----------
         comments : bool
             Write each key's unit and meaning as a comment.
+        follow_tuned : bool
+            Write a key whose value is its tuned default (the estimator's and the probing
+            defaults, :data:`voltsense.estimation.defaults.DEFAULTS`) commented out, so that
+            the file follows the software's default (``scenario new``).
         """
         from voltsense.scenario.toml_writer import write_toml
 
-        return write_toml(self, comments=comments)
+        return write_toml(self, comments=comments, follow_tuned=follow_tuned)
 
     def with_overrides(self, overrides: Sequence[str]) -> Scenario:
         """A copy with ``KEY=VALUE`` overrides applied and validated again."""

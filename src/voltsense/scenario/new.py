@@ -179,6 +179,9 @@ HEADER = """\
 # A scenario for {network} written by `voltsense scenario new`: every key with its value,
 # units and meanings as comments. Settings that do not depend on the network (site, weather,
 # slack, sensors, control, estimation) are the default scenario's; change what you need.
+# Keys written commented out ("# drift = ...") are tuned defaults of voltsense (the estimator
+# and the probing): the file follows them, also when a release re-tunes them; uncomment a
+# key to pin its value.
 # The net's own loads and generators are part of the day ([grid] loads, sgens, storage,
 # profiles); its PV sgens appear below as [[pv]] plants named after them (controllable = false:
 # set true to let the controller steer one). Check with `voltsense scenario show FILE`.
@@ -207,7 +210,9 @@ def write_new_scenario(
         base_dir=out_path.parent,
         name=name or out_path.stem,
     )
-    text = HEADER.format(network=Path(network_file).name) + scenario.to_toml(comments=True)
+    text = HEADER.format(network=Path(network_file).name) + scenario.to_toml(
+        comments=True, follow_tuned=True
+    )
     out_path.write_text(text, encoding="utf-8")
     return out_path
 

@@ -53,7 +53,18 @@ def _comment(f: dataclasses.Field[Any], tp: Any) -> str:
     return " ".join(bits)
 
 
-def _write_table(obj: Any, header: str, lines: list[str], *, comments: bool, aot: bool) -> None:
+def _follows_tuned_default(f: dataclasses.Field[Any], value: Any) -> bool:
+    """A key marked ``tuned`` whose value is still the software's tuned default."""
+    return (
+        bool(f.metadata.get("tuned"))
+        and f.default is not dataclasses.MISSING
+        and (plain_value(value) == plain_value(f.default))
+    )
+
+
+def _write_table(
+    obj: Any, header: str, lines: list[str], *, comments: bool, aot: bool, follow_tuned: bool
+) -> None:
     scalars: list[tuple[str, str, str]] = []
     tables: list[tuple[str, Any, bool]] = []
     for f, tp in fields_of(type(obj)):
@@ -63,13 +74,13 @@ def _write_table(obj: Any, header: str, lines: list[str], *, comments: bool, aot
         elif aot_item(tp) is not None:
             tables.append((f.name, value, True))
         else:
-            scalars.append(
-                (
-                    _bare_key(f.name),
-                    _toml_value(plain_value(value)),
-                    _comment(f, tp) if comments else "",
-                )
-            )
+            key = _bare_key(f.name)
+            comment = _comment(f, tp) if comments else ""
+            if follow_tuned and _follows_tuned_default(f, value):
+                # left to the software's tuned default (voltsense.estimation.defaults)
+                key = f"# {key}"
+                comment = f"{comment} [tuned default: uncomment to pin]".lstrip()
+            scalars.append((key, _toml_value(plain_value(value)), comment))
     if header:
         doc = (type(obj).__doc__ or "").strip().splitlines()[0] if comments else ""
         doc = doc.replace("``", "")
@@ -88,15 +99,25 @@ def _write_table(obj: Any, header: str, lines: list[str], *, comments: bool, aot
                 lines.append("")
                 lines.append(f"# [[{sub_header}]]: none")
             for item in value:
-                _write_table(item, sub_header, lines, comments=comments, aot=True)
+                _write_table(
+                    item, sub_header, lines, comments=comments, aot=True, follow_tuned=follow_tuned
+                )
         else:
-            _write_table(value, sub_header, lines, comments=comments, aot=False)
+            _write_table(
+                value, sub_header, lines, comments=comments, aot=False, follow_tuned=follow_tuned
+            )
 
 
-def write_toml(s: Any, *, comments: bool = True) -> str:
-    """The scenario ``s`` as TOML text (every key; units and meanings as comments)."""
+def write_toml(s: Any, *, comments: bool = True, follow_tuned: bool = False) -> str:
+    """The scenario ``s`` as TOML text (every key; units and meanings as comments).
+
+    With ``follow_tuned``, a key whose default was tuned (``_key(..., tuned=True)``: the
+    estimator's and the probing defaults) and whose value is that default is written
+    commented out: the file then follows the software's default, and a release that
+    re-tunes it reaches the file (docs/your-grid.md).
+    """
     lines: list[str] = []
     if comments:
         lines.append(f"# voltsense scenario {s.name!r}: every key with its value")
-    _write_table(s, "", lines, comments=comments, aot=False)
+    _write_table(s, "", lines, comments=comments, aot=False, follow_tuned=follow_tuned)
     return "\n".join(lines).lstrip("\n") + "\n"
