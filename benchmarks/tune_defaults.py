@@ -43,17 +43,17 @@ EVALUATION: dict[str, Any] = {
     "grid": {"weather.sky": ["clear", "cloudy"], "slack.vm_pu": [1.02, 1.03]},
 }
 #: Candidate defaults: name -> overrides on top of the built-in scenario.
-#: The interval defaults' comparison (docs/estimation.md, "Calibration: choosing the
-#: interval defaults"); the earlier rounds compared ``estimation.drift = 1`` and
-#: ``control.margin_quantile = 0.995`` against the defaults of their time.
+#: This round's comparison (docs/estimation.md, "Calibration after the sign bound"): the
+#: interval allowance with the loads' separate coefficients bounded by their signs. The
+#: earlier rounds compared probing shares and drift (docs/estimation.md, "Probing: plants the
+#: controller moves together"), ``estimation.drift = 1`` and ``control.margin_quantile =
+#: 0.995`` against the defaults of their time.
 CANDIDATES: dict[str, dict[str, Any]] = {
-    "no probing, drift=0.1 (the previous defaults)": {"control.probe_share": 0.0},
-    "probe_share=0.05": {"control.probe_share": 0.05},
-    "probe_share=0.1": {"control.probe_share": 0.1},
-    "probe_share=0.2": {"control.probe_share": 0.2},
-    "probe_share=0.05, drift=0.05": {"control.probe_share": 0.05, "estimation.drift": 0.05},
-    "probe_share=0.1, drift=0.05": {"control.probe_share": 0.1, "estimation.drift": 0.05},
-    "probe_share=0.2, drift=0.05": {"control.probe_share": 0.2, "estimation.drift": 0.05},
+    "drift=0.05, model_error=0.02 (the previous defaults)": {
+        "estimation.drift": 0.05,
+        "estimation.model_error": 0.02,
+    },
+    "drift=0.005, model_error=0.03": {"estimation.drift": 0.005, "estimation.model_error": 0.03},
 }
 #: Scenario keys a candidate shares with its non-robust baseline (both controllers probe).
 BASELINE_KEYS = ("control.probe_",)

@@ -12,6 +12,10 @@ estimates moved; the oracle's did not (it is never probed). Re-recorded for the 
 Kp, Kq of the loads reported as the segment their combination and the physical signs allow
 (``sign_bounded``): only ``Kp[B11,B03]``'s RMSE moved (the loads' buses are not a plant's,
 so the setpoints, voltages and the plants' estimates are the same to the bit).
+Re-recorded for the interval defaults chosen after the sign bound (``estimation.drift``
+0.05 -> 0.005, ``estimation.model_error`` 0.02 -> 0.03): robust's setpoints moved (its
+intervals did); non-robust's voltages and estimates did not, only its PINAW and the loads'
+segment (which the combination's interval sets).
 
 The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
 estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
@@ -29,14 +33,14 @@ MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
 RECORDED = {
     "robust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.993789202419597,
+        "voltage.min_pu": 0.9937912332775788,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04277096456163121,
-        "curtailment.delivered_kwh": 14.147597342083476,
-        "curtailment.curtailed_kwh": 3.420502875863516,
-        "estimation.Kp[B09,B09].rmse": 0.02961051481586483,
-        "estimation.Kp[B09,B09].pinaw": 0.33100588891137106,
-        "estimation.Kp[B11,B03].rmse": 0.17471213645474465,
+        "voltage.violation_pu_s": 0.04276929999672929,
+        "curtailment.delivered_kwh": 14.14461802312513,
+        "curtailment.curtailed_kwh": 3.4234821948218617,
+        "estimation.Kp[B09,B09].rmse": 0.030684920658162133,
+        "estimation.Kp[B09,B09].pinaw": 0.34346004581040157,
+        "estimation.Kp[B11,B03].rmse": 0.18239107455957704,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
@@ -46,8 +50,8 @@ RECORDED = {
         "curtailment.delivered_kwh": 14.153732292872734,
         "curtailment.curtailed_kwh": 3.4143679250742576,
         "estimation.Kp[B09,B09].rmse": 0.03387510893800849,
-        "estimation.Kp[B09,B09].pinaw": 0.3291570088315148,
-        "estimation.Kp[B11,B03].rmse": 0.187534912705914,
+        "estimation.Kp[B09,B09].pinaw": 0.3424477184520731,
+        "estimation.Kp[B11,B03].rmse": 0.1947966909294306,
     },
     "oracle": {
         "voltage.min_pu": 0.9937884126642073,

@@ -89,8 +89,8 @@ class EstimatorDefaults:
     bridge_control_samples: bool = True
     prewhiten: bool = True
     ma1_intervals: bool = True
-    drift: float = 0.05
-    model_error: float = 0.02
+    drift: float = 0.005
+    model_error: float = 0.03
     regularization: float = 1e-6
     relative_regularization: float = 1e-6
     estimate_bias_compensation: bool = True
