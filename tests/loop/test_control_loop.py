@@ -229,3 +229,59 @@ def test_building_a_loop_loads_the_rls_kernel(monkeypatch) -> None:
     monkeypatch.setattr(control_loop, "load_kernel", lambda: calls.append(1) or True)
     _seeded_loop()
     assert calls == [1]  # when it is built, not in its first cycle
+
+
+def _loop_with_constant_pf_at_b(plant_at_b: bool):
+    """A seed in which B's P and Q move in a fixed ratio (a load at constant power factor):
+    the seed cannot tell B's Kp from its Kq."""
+    rng = np.random.default_rng(4)
+    n = 3000
+    p = np.cumsum(rng.normal(0, 0.5, (n, 2)), axis=0)
+    q = np.cumsum(rng.normal(0, 0.3, (n, 2)), axis=0)
+    q[:, 1] = 0.33 * p[:, 1] + rng.normal(0, 0.01, n)
+    vm = _grid(p, q, np.full(n, 1.0)) + rng.normal(0, 1e-5, (n, 3))
+    reg = build_regressors(
+        vm[:, 1:],
+        p,
+        q,
+        vm_slack_pu=vm[:, 0],
+        output_buses=PMU[1:],
+        injection_buses=INJ,
+        slack_bus="S",
+    )
+    seed = seed_from_previous_period(reg.H, reg.Gamma, method="sf")
+    plants = [PlantSpec("PV_A", "A", s_kva=30.0, pf_min=0.9, q_control=True)]
+    if plant_at_b:
+        plants.append(PlantSpec("PV_B", "B", s_kva=30.0, q_control=False))
+    return ControlLoop(
+        plants=plants,
+        pmu_buses=PMU,
+        injection_buses=INJ,
+        controller=make_controller("robust", plants, len(plants), xi=float(len(plants))),
+        estimator=seed.estimator,
+        layout=reg.layout,
+        mpp_forecaster=lambda ghi, temp, second: np.full(len(plants), 25.0),
+        settings=LoopSettings(period_s=30, window_s=300, v_max_pu=1.04),
+    )
+
+
+@pytest.mark.parametrize("plant_at_b", [False, True])
+def test_sign_bound_leaves_a_controllable_plants_bus_to_the_estimator(plant_at_b: bool) -> None:
+    loop = _loop_with_constant_pf_at_b(plant_at_b)
+    assert [pair.wrt_bus for pair in loop.collinear] == ["B"]
+    rng = np.random.default_rng(5)
+    p = np.column_stack([np.full(30, 20.0), 10.0 + rng.normal(0, 0.5, 30)])
+    q = np.column_stack([np.zeros(30), 0.33 * p[:, 1]])
+    _feed(loop, np.arange(30), p, q)
+    record = loop.cycle(30)
+    b = loop.layout.p_buses.index("B")
+    kp, kp_hw = record.kp_pu_per_kw[:, b], record.dkp_pu_per_kw[:, b]
+    if plant_at_b:
+        # the loop moves its own plant: the controller gets the estimator's separate Kp
+        assert loop.collinear_bounded == ()
+        assert not np.allclose(kp, kp_hw)
+    else:
+        # a load's bus: the segment [0, c+] of its combination, midpoint ± half
+        assert [pair.wrt_bus for pair in loop.collinear_bounded] == ["B"]
+        np.testing.assert_allclose(kp, kp_hw)
+        assert np.all(kp > 0)

@@ -361,6 +361,7 @@ class ControlLoop:
         self.collinear: tuple[CollinearPair, ...] = collinear_injections(
             estimator.estimate_covariance, layout
         )
+        self._sign_bound_cache: tuple[tuple[CollinearPair, ...], list[int]] | None = None
         self._combos: tuple[FloatArray, FloatArray] = (
             np.zeros((0, layout.n_outputs)),
             np.zeros((0, layout.n_outputs)),
@@ -503,6 +504,24 @@ class ControlLoop:
             cached = self._decoupled = (self.decoupling, cols, fo[cols])
         return cached[1], cached[2]
 
+    @property
+    def collinear_bounded(self) -> tuple[CollinearPair, ...]:
+        """The collinear pairs whose separate Kp, Kq the readout bounds by their signs: all
+        but a controllable plant's bus. The loop itself moves a plant (its setpoints, its
+        probes), so the estimator learns that Kp during the day even where the seed could not
+        tell it from the load beside it; the segment ``Kp ∈ [0, c⁺]`` would throw that away and
+        leave the robust controller unable to count on the plant (docs/estimation.md, "The
+        separate coefficients, bounded by their signs")."""
+        return tuple(self.collinear[k] for k in self._sign_bound_rows())
+
+    def _sign_bound_rows(self) -> list[int]:
+        cached = self._sign_bound_cache
+        if cached is None or cached[0] is not self.collinear:
+            plant_buses = {p.bus for p in self.plants}
+            rows = [k for k, pair in enumerate(self.collinear) if pair.wrt_bus not in plant_buses]
+            cached = self._sign_bound_cache = (self.collinear, rows)
+        return cached[1]
+
     def _readout(self, period: _Period) -> tuple[Any, Any]:
         """Coefficients and half-widths in the power basis at the latest operating point."""
         est = self.estimator
@@ -535,7 +554,10 @@ class ControlLoop:
                 model_error=float(getattr(est, "model_error", 0.0)),
             )
             # what the data and the signs allow for the separate Kp, Kq of those buses
-            coef, hw, conflicts = sign_bounded(coef, hw, *self._combos, self.collinear)
+            keep = self._sign_bound_rows()
+            coef, hw, conflicts = sign_bounded(
+                coef, hw, self._combos[0][keep], self._combos[1][keep], self.collinear_bounded
+            )
             if conflicts:
                 self.counters.sign_bound_conflicts += conflicts
                 log.debug(
