@@ -25,13 +25,9 @@ def _grid(p: np.ndarray, q: np.ndarray, v0: np.ndarray) -> np.ndarray:
     return np.column_stack([v0, v])
 
 
-def _seeded_loop(controller="robust", *, settings=None, clock=None):
-    rng = np.random.default_rng(0)
-    n = 3000
-    p = np.cumsum(rng.normal(0, 0.5, (n, 2)), axis=0)
-    q = np.cumsum(rng.normal(0, 0.3, (n, 2)), axis=0)
-    v0 = 1.0 + np.cumsum(rng.normal(0, 1e-5, n))
-    vm = _grid(p, q, v0) + rng.normal(0, 1e-5, (n, 3))
+def _seed(p: np.ndarray, q: np.ndarray, v0: np.ndarray, rng: np.random.Generator):
+    """The LS seed of a previous period on the linear twin, and its regressor layout."""
+    vm = _grid(p, q, v0) + rng.normal(0, 1e-5, (len(v0), 3))
     reg = build_regressors(
         vm[:, 1:],
         p,
@@ -41,7 +37,16 @@ def _seeded_loop(controller="robust", *, settings=None, clock=None):
         injection_buses=INJ,
         slack_bus="S",
     )
-    seed = seed_from_previous_period(reg.H, reg.Gamma, method="sf")
+    return seed_from_previous_period(reg.H, reg.Gamma, method="sf"), reg.layout
+
+
+def _seeded_loop(controller="robust", *, settings=None, clock=None):
+    rng = np.random.default_rng(0)
+    n = 3000
+    p = np.cumsum(rng.normal(0, 0.5, (n, 2)), axis=0)
+    q = np.cumsum(rng.normal(0, 0.3, (n, 2)), axis=0)
+    v0 = 1.0 + np.cumsum(rng.normal(0, 1e-5, n))
+    seed, layout = _seed(p, q, v0, rng)
     plants = [
         PlantSpec("PV_A", "A", s_kva=30.0, pf_min=0.9, q_control=True),
         PlantSpec("PV_B", "B", s_kva=30.0, q_control=False),
@@ -53,7 +58,7 @@ def _seeded_loop(controller="robust", *, settings=None, clock=None):
         injection_buses=INJ,
         controller=make_controller(controller, plants, 2, **kwargs),
         estimator=seed.estimator,
-        layout=reg.layout,
+        layout=layout,
         mpp_forecaster=lambda ghi, temp, second: np.array([25.0, 25.0]),
         settings=settings or LoopSettings(period_s=30, window_s=300, v_max_pu=1.04),
         **({"clock": clock} if clock else {}),
@@ -239,17 +244,7 @@ def _loop_with_constant_pf_at_b(plant_at_b: bool):
     p = np.cumsum(rng.normal(0, 0.5, (n, 2)), axis=0)
     q = np.cumsum(rng.normal(0, 0.3, (n, 2)), axis=0)
     q[:, 1] = 0.33 * p[:, 1] + rng.normal(0, 0.01, n)
-    vm = _grid(p, q, np.full(n, 1.0)) + rng.normal(0, 1e-5, (n, 3))
-    reg = build_regressors(
-        vm[:, 1:],
-        p,
-        q,
-        vm_slack_pu=vm[:, 0],
-        output_buses=PMU[1:],
-        injection_buses=INJ,
-        slack_bus="S",
-    )
-    seed = seed_from_previous_period(reg.H, reg.Gamma, method="sf")
+    seed, layout = _seed(p, q, np.full(n, 1.0), rng)
     plants = [PlantSpec("PV_A", "A", s_kva=30.0, pf_min=0.9, q_control=True)]
     if plant_at_b:
         plants.append(PlantSpec("PV_B", "B", s_kva=30.0, q_control=False))
@@ -259,7 +254,7 @@ def _loop_with_constant_pf_at_b(plant_at_b: bool):
         injection_buses=INJ,
         controller=make_controller("robust", plants, len(plants), xi=float(len(plants))),
         estimator=seed.estimator,
-        layout=reg.layout,
+        layout=layout,
         mpp_forecaster=lambda ghi, temp, second: np.full(len(plants), 25.0),
         settings=LoopSettings(period_s=30, window_s=300, v_max_pu=1.04),
     )
