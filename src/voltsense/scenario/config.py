@@ -67,9 +67,10 @@ def _key(
 ) -> Any:
     """A dataclass field carrying the schema of one scenario key.
 
-    ``tuned`` marks a default chosen on the tuning days and kept in
-    :data:`voltsense.estimation.defaults.DEFAULTS`: ``scenario new`` writes such a key
-    commented out, so that a site's file follows the software's tuned value until it pins one.
+    ``tuned`` marks a default kept in :data:`voltsense.estimation.defaults.DEFAULTS` (the
+    estimator's and the probing defaults, the ones a release re-chooses on its tuning days):
+    ``scenario new`` writes such a key commented out, so that a site's file follows the
+    software's value until it pins one.
     """
     meta = {
         "doc": doc,
