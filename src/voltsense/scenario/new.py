@@ -226,7 +226,8 @@ writes a complete, commented scenario for a pandapower network saved with
 pandapower.to_json: the default scenario's site, weather, slack, sensors, control and
 estimation settings; the net's own loads and generators ([grid] loads, sgens, storage,
 profiles); the --pv plants (controllable); PMUs (--pmu auto: the slack, its LV side, the
-plants' buses and the feeder ends).
+plants' buses and the feeder ends). The estimator's tuned defaults and the probing are
+written commented out, so the file follows voltsense's defaults until you uncomment a key.
 
 examples:
   voltsense scenario new --network rural1.json --pv "LV1.101 Bus 13=30:pq" \\
