@@ -361,7 +361,9 @@ class ControlLoop:
         self.collinear: tuple[CollinearPair, ...] = collinear_injections(
             estimator.estimate_covariance, layout
         )
-        self._sign_bound_cache: tuple[tuple[CollinearPair, ...], list[int]] | None = None
+        self._sign_bound_cache: (
+            tuple[tuple[CollinearPair, ...], list[int], tuple[CollinearPair, ...]] | None
+        ) = None
         self._combos: tuple[FloatArray, FloatArray] = (
             np.zeros((0, layout.n_outputs)),
             np.zeros((0, layout.n_outputs)),
@@ -512,15 +514,18 @@ class ControlLoop:
         tell it from the load beside it; the segment ``Kp ∈ [0, c⁺]`` would throw that away and
         leave the robust controller unable to count on the plant (docs/estimation.md, "The
         separate coefficients, bounded by their signs")."""
-        return tuple(self.collinear[k] for k in self._sign_bound_rows())
+        return self._sign_bound_pairs()[1]
 
-    def _sign_bound_rows(self) -> list[int]:
+    def _sign_bound_pairs(self) -> tuple[list[int], tuple[CollinearPair, ...]]:
+        """Rows of :attr:`collinear` to bound and those pairs, kept until ``collinear`` is
+        replaced (the live runner sets it from its seed)."""
         cached = self._sign_bound_cache
         if cached is None or cached[0] is not self.collinear:
             plant_buses = {p.bus for p in self.plants}
             rows = [k for k, pair in enumerate(self.collinear) if pair.wrt_bus not in plant_buses]
-            cached = self._sign_bound_cache = (self.collinear, rows)
-        return cached[1]
+            pairs = tuple(self.collinear[k] for k in rows)
+            cached = self._sign_bound_cache = (self.collinear, rows, pairs)
+        return cached[1], cached[2]
 
     def _readout(self, period: _Period) -> tuple[Any, Any]:
         """Coefficients and half-widths in the power basis at the latest operating point."""
@@ -554,9 +559,9 @@ class ControlLoop:
                 model_error=float(getattr(est, "model_error", 0.0)),
             )
             # what the data and the signs allow for the separate Kp, Kq of those buses
-            keep = self._sign_bound_rows()
+            keep, pairs = self._sign_bound_pairs()
             coef, hw, conflicts = sign_bounded(
-                coef, hw, self._combos[0][keep], self._combos[1][keep], self.collinear_bounded
+                coef, hw, self._combos[0][keep], self._combos[1][keep], pairs
             )
             if conflicts:
                 self.counters.sign_bound_conflicts += conflicts
