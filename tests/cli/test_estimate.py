@@ -15,15 +15,19 @@ CASE = Path(__file__).resolve().parents[1] / "data" / "estimate"
 
 
 def _model_frame(
-    rows: int = 1500, seed: int = 0, buses: tuple[str, ...] = ("B03", "B05")
+    rows: int = 1500,
+    seed: int = 0,
+    buses: tuple[str, ...] = ("B03", "B05"),
+    step_kw: float = 1.0,
 ) -> tuple[pd.DataFrame, np.ndarray]:
-    """A clean 1-s table following the linear model; returns it and Kp (out × inj)."""
+    """A clean 1-s table following the linear model (P, Q random walks of ``step_kw``-sized
+    steps); returns it and Kp (out × inj)."""
     rng = np.random.default_rng(seed)
     n = len(buses)
     kp = 1e-3 * (np.eye(n) * 2.0 + 0.5)
     kq = 0.3 * kp
-    p = np.cumsum(rng.normal(size=(rows, n)), axis=0)
-    q = np.cumsum(rng.normal(0, 0.5, size=(rows, n)), axis=0)
+    p = np.cumsum(rng.normal(0, step_kw, size=(rows, n)), axis=0)
+    q = np.cumsum(rng.normal(0, 0.5 * step_kw, size=(rows, n)), axis=0)
     v0 = 1.02 + np.cumsum(rng.normal(0, 2e-5, rows))
     v = 1.0 + p @ kp.T + q @ kq.T + (v0 - 1.02)[:, None] + rng.normal(0, 3e-5, (rows, n))
     frame = pd.DataFrame(
@@ -261,3 +265,42 @@ def test_a_bus_in_kw_and_in_mw_is_refused(tmp_path: Path, capsys: pytest.Capture
     code, _, err = _run([str(tmp_path / "both.csv"), "--out", str(tmp_path / "o")], capsys)
     assert code != 0
     assert "'B03' has both p_kw.<bus> and a MW/Mvar column" in err
+
+
+def test_sf_decouples_by_default_and_reports_powers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """RLS-SF regresses on P/|v| as simulate does, and maps the coefficients back to powers
+    at each snapshot: on data linear in the powers both bases recover Kp."""
+    # steps of 0.1 kW: the voltages move about 1 % in the estimator's memory, as on a feeder
+    # (the decoupled fit is mapped back to first order at each snapshot's operating point;
+    # with 1-kW steps they move 9 % and the mapped Kp is 11 % low)
+    frame, kp = _model_frame(rows=1200, seed=3, step_kw=0.1)
+    path = tmp_path / "m.parquet"
+    frame.to_parquet(path)
+    diag = {}
+    for flag in ("--decouple", "--no-decouple"):
+        out = tmp_path / flag
+        code, _, _ = _run(
+            [str(path), "--out", str(out), "--method", "sf", flag, "--no-plots"], capsys
+        )
+        assert code == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["options"]["decouple"] is (flag == "--decouple")
+        coefs = pd.read_parquet(out / "coefficients.parquet")
+        last = coefs[(coefs.timestamp == coefs.timestamp.max()) & (coefs.kind == "p")]
+        diag[flag] = last[last.bus == last.wrt_bus].sort_values("bus")
+    np.testing.assert_allclose(diag["--decouple"]["coef"].to_numpy(), np.diag(kp), rtol=0.03)
+    np.testing.assert_allclose(
+        diag["--decouple"]["coef"].to_numpy(), diag["--no-decouple"]["coef"].to_numpy(), rtol=0.03
+    )
+    default = tmp_path / "default"
+    code, _, _ = _run([str(path), "--out", str(default), "--method", "sf", "--no-plots"], capsys)
+    assert json.loads((default / "summary.json").read_text())["options"]["decouple"] is True
+    # bc corrects the shared noise itself: decoupling it is refused, and off by default
+    code, _, err = _run([str(path), "--out", str(tmp_path / "bc"), "--decouple"], capsys)
+    assert code == 1 and "--decouple applies to --method sf|f" in err
+    code, _, _ = _run([str(path), "--out", str(tmp_path / "bc2"), "--no-plots"], capsys)
+    assert (
+        json.loads((tmp_path / "bc2" / "summary.json").read_text())["options"]["decouple"] is False
+    )

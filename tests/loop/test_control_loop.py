@@ -25,7 +25,7 @@ def _grid(p: np.ndarray, q: np.ndarray, v0: np.ndarray) -> np.ndarray:
     return np.column_stack([v0, v])
 
 
-def _seed(p: np.ndarray, q: np.ndarray, v0: np.ndarray, rng: np.random.Generator):
+def _seed(p: np.ndarray, q: np.ndarray, v0: np.ndarray, rng: np.random.Generator, model_error=0.0):
     """The LS seed of a previous period on the linear twin, and its regressor layout."""
     vm = _grid(p, q, v0) + rng.normal(0, 1e-5, (len(v0), 3))
     reg = build_regressors(
@@ -37,16 +37,17 @@ def _seed(p: np.ndarray, q: np.ndarray, v0: np.ndarray, rng: np.random.Generator
         injection_buses=INJ,
         slack_bus="S",
     )
-    return seed_from_previous_period(reg.H, reg.Gamma, method="sf"), reg.layout
+    seed = seed_from_previous_period(reg.H, reg.Gamma, method="sf", model_error=model_error)
+    return seed, reg.layout
 
 
-def _seeded_loop(controller="robust", *, settings=None, clock=None):
+def _seeded_loop(controller="robust", *, settings=None, clock=None, model_error=0.0):
     rng = np.random.default_rng(0)
     n = 3000
     p = np.cumsum(rng.normal(0, 0.5, (n, 2)), axis=0)
     q = np.cumsum(rng.normal(0, 0.3, (n, 2)), axis=0)
     v0 = 1.0 + np.cumsum(rng.normal(0, 1e-5, n))
-    seed, layout = _seed(p, q, v0, rng)
+    seed, layout = _seed(p, q, v0, rng, model_error)
     plants = [
         PlantSpec("PV_A", "A", s_kva=30.0, pf_min=0.9, q_control=True),
         PlantSpec("PV_B", "B", s_kva=30.0, q_control=False),
@@ -280,3 +281,22 @@ def test_sign_bound_leaves_a_controllable_plants_bus_to_the_estimator(plant_at_b
         assert [pair.wrt_bus for pair in loop.collinear_bounded] == ["B"]
         np.testing.assert_allclose(kp, kp_hw)
         assert np.all(kp > 0)
+
+
+def test_decoupled_readout_carries_the_model_error() -> None:
+    """The loop reads a decoupled estimator out in the power basis; its half-widths carry the
+    estimator's model error there, as the estimator's own ``half_width`` does."""
+    records = {}
+    for eps in (0.0, 0.05):
+        loop = _seeded_loop(model_error=eps)
+        assert loop.decoupling.active
+        rng = np.random.default_rng(4)
+        p = 20.0 + rng.normal(0, 0.5, (30, 2))
+        q = rng.normal(0, 0.3, (30, 2))
+        _feed(loop, np.arange(30), p, q)
+        records[eps] = loop.cycle(30)
+    z = 2.5758293035489004
+    base, wide = records[0.0], records[0.05]
+    np.testing.assert_allclose(wide.kp_pu_per_kw, base.kp_pu_per_kw)
+    expected = np.hypot(base.dkp_pu_per_kw, z * 0.05 * base.kp_pu_per_kw)
+    np.testing.assert_allclose(wide.dkp_pu_per_kw, expected, rtol=1e-9)

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from voltsense.errors import ConfigError, InputDataError
 from voltsense.estimation.bias_compensation import BiasCompensatedLS
+from voltsense.estimation.decoupling import Decoupling
 from voltsense.estimation.defaults import DEFAULTS
 from voltsense.estimation.identifiability import (
     CollinearPair,
@@ -212,6 +213,16 @@ def register(subparsers: Any) -> None:
         "the scenarios' too; 0 0 = off). bc: off (it estimates the noise instead)",
     )
     parser.add_argument(
+        "--decouple",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="sf/f: regress on P, Q divided by their own bus's measured voltage, which "
+        "cancels the voltage-transducer noise they share with the output, and report the "
+        "coefficients mapped back to powers at each snapshot's operating point "
+        f"(default {'on' if DEFAULTS.decouple else 'off'}, the scenarios' too; "
+        "docs/estimation.md). bc: off (it corrects the shared noise itself)",
+    )
+    parser.add_argument(
         "--regularization",
         type=float,
         default=DEFAULTS.relative_regularization,
@@ -300,6 +311,40 @@ def snapshot_combinations(
     return np.array([v for v, _ in both]), np.array([w for _, w in both])
 
 
+def _snapshot_rows(
+    sample_rows: NDArray[np.intp], times: pd.DatetimeIndex, n_seed: int, every: pd.Timedelta
+) -> NDArray[np.intp]:
+    """Input row of each snapshot's operating point: the last sample of the seed, then the
+    last sample of every reporting period (:func:`track_coefficients`' grouping)."""
+    codes = times[n_seed:].ceil(every).asi8
+    last = np.flatnonzero(np.r_[codes[1:] != codes[:-1], True]) if codes.size else codes[:0]
+    return np.asarray(sample_rows, dtype=np.intp)[np.r_[n_seed - 1, n_seed + last]]
+
+
+def _in_power_basis(
+    series: CoefficientSeries,
+    decoupling: Decoupling,
+    levels_iota: NDArray[np.float64],
+    vm_out_pu: NDArray[np.float64],
+    rows: NDArray[np.intp],
+    *,
+    model_error: float,
+) -> CoefficientSeries:
+    """A series estimated on decoupled injections, mapped back to powers at each snapshot's
+    operating point (as the control loop reads its estimator out)."""
+    assert series.covariance is not None  # an RLS series carries it
+    coef, hw, cov = decoupling.to_power_snapshots(
+        series.coef,
+        series.covariance,
+        series.noise_variance,
+        level_iota=levels_iota[rows],
+        vm_level_pu=vm_out_pu[rows],
+        confidence=series.confidence,
+        model_error=model_error,
+    )
+    return dataclasses.replace(series, coef=coef, half_width=hw, covariance=cov)
+
+
 def _not_identifiable(frame: pd.DataFrame) -> list[str]:
     """Columns whose value never changes between consecutive rows (no excitation)."""
     out = []
@@ -353,14 +398,23 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             "--deadband applies to --method sf|f: the bias-compensated estimator needs the "
             "noise it estimates (use --deadband 0 0 or choose --method sf)"
         )
+    decouple = args.decouple
+    if decouple is None:
+        decouple = DEFAULTS.decouple and not compensate
+    elif decouple and compensate:
+        raise ConfigError(
+            "--decouple applies to --method sf|f: the bias-compensated estimator corrects "
+            "the noise P, Q share with the voltage itself (use --method sf)"
+        )
     drift = args.drift
     if drift is None:
         drift = DEFAULTS.bias_compensation_drift if compensate else DEFAULTS.drift
     model_error = args.model_error
     if model_error is None:
         model_error = DEFAULTS.bias_compensation_model_error if compensate else DEFAULTS.model_error
-    reg, decoupling, _ = measurement_regressors(
-        table.vm_pu[outputs].to_numpy(),
+    vm_out = table.vm_pu[outputs].to_numpy()
+    reg, decoupling, levels = measurement_regressors(
+        vm_out,
         table.p_kw[p_buses].to_numpy().reshape(len(table.timestamp), len(p_buses)),
         table.q_kvar[q_buses].to_numpy().reshape(len(table.timestamp), len(q_buses)),
         output_buses=outputs,
@@ -371,9 +425,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
         timestamps=table.timestamp,
         max_step_s=1.5 * rep.sampling_period_s,
         control_sample=table.control_sample,
-        # The decoupled basis needs the operating point at every snapshot to map back to
-        # powers; the control loop does that, this command reports in the power basis.
-        decouple=False,
+        decouple=decouple,
         excitation_threshold_kw=args.excitation_threshold,
         deadband_rel=deadband[0],
         deadband_kw=deadband[1],
@@ -500,6 +552,15 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             else np.concatenate([seed_snapshot[3][None], tracked.covariance])
         ),
     )
+    if decoupling.active:
+        series = _in_power_basis(
+            series,
+            decoupling,
+            levels,
+            vm_out,
+            _snapshot_rows(reg.index, times, n_seed, every),
+            model_error=float(getattr(est, "model_error", 0.0)),
+        )
     combinations = None
     sign_conflicts = 0
     if collinear and series.covariance is not None:
@@ -526,6 +587,7 @@ def estimate_table(table: MeasurementTable, args: argparse.Namespace) -> Estimat
             "relative_regularization": args.regularization,
             "excitation_threshold_kw": args.excitation_threshold,
             "deadband": list(deadband),
+            "decouple": decoupling.active,
             "drift": drift,
             "model_error": model_error,
             "control_samples_bridged": reg.n_bridged,

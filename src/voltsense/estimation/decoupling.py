@@ -87,15 +87,20 @@ class Decoupling:
         level_iota: ArrayLike,
         vm_level_pu: ArrayLike,
         confidence: float,
+        model_error: float = 0.0,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Power-basis coefficients, half-widths and covariance factor.
+
+        ``model_error`` is the estimator's relative error of the linear model (``ε``), added
+        to every half-width in quadrature on the power-basis coefficient, as
+        :meth:`RecursiveLeastSquares.half_width` does in the basis it estimates in.
 
         Returns
         -------
         coef : (n_features, n_outputs)
             ``B⁻ᵀ X_ι`` [pu/kW, pu/kvar, pu/pu].
         half_width : (n_features, n_outputs)
-            ``z·sqrt(σ²_i (B⁻ᵀ P B⁻¹)_jj)``.
+            ``z·sqrt(σ²_i (B⁻ᵀ P B⁻¹)_jj + (ε X_ij)²)``.
         covariance : (n_features, n_features)
             ``B⁻ᵀ P B⁻¹`` (shared by the outputs, scaled by ``σ²_i``).
         """
@@ -118,6 +123,45 @@ class Decoupling:
             cov = 0.5 * (cov + cov.T)
         z = z_score(confidence)
         hw = z * np.sqrt(np.multiply.outer(np.maximum(np.diag(cov), 0.0), s2))
+        if model_error > 0.0:
+            hw = np.hypot(hw, z * model_error * coef)
+        return coef, hw, cov
+
+    def to_power_snapshots(
+        self,
+        coef_iota: ArrayLike,
+        covariance_iota: ArrayLike,
+        noise_variance: ArrayLike,
+        *,
+        level_iota: ArrayLike,
+        vm_level_pu: ArrayLike,
+        confidence: float,
+        model_error: float = 0.0,
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`to_power` of ``K`` snapshots, each at its own operating point.
+
+        ``coef_iota`` (K, n_features, n_outputs), ``covariance_iota`` (K, n_features,
+        n_features), ``noise_variance`` (K, n_outputs), ``level_iota`` (K, n_features)
+        and ``vm_level_pu`` (K, n_outputs); returns the three stacked the same way.
+        """
+        x_i = np.asarray(coef_iota, dtype=float)
+        p = np.asarray(covariance_iota, dtype=float)
+        s2 = np.asarray(noise_variance, dtype=float)
+        lev = np.asarray(level_iota, dtype=float)
+        v = np.asarray(vm_level_pu, dtype=float)
+        coef = np.empty_like(x_i)
+        hw = np.empty_like(x_i)
+        cov = np.empty_like(p)
+        for k in range(x_i.shape[0]):
+            coef[k], hw[k], cov[k] = self.to_power(
+                x_i[k],
+                p[k],
+                s2[k],
+                level_iota=lev[k],
+                vm_level_pu=v[k],
+                confidence=confidence,
+                model_error=model_error,
+            )
         return coef, hw, cov
 
 

@@ -548,6 +548,7 @@ class ControlLoop:
                 level_iota=level,
                 vm_level_pu=vm,
                 confidence=conf,
+                model_error=float(getattr(est, "model_error", 0.0)),
             )
         if self.collinear:
             self._combos = combination_estimates(
