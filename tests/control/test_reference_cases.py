@@ -24,6 +24,13 @@ BACKENDS = [
     {"formulation": "cvxpy", "solver": "clarabel", "capability": "soc"},
     {"formulation": "cvxpy", "solver": "osqp", "capability": "polygon"},
 ]
+#: Setpoint tolerance [kW, kvar]: Clarabel's interior point is within ~1e-6 kW here; OSQP
+#: (eps 1e-5, then polishing) is exact where the polish succeeds and at its eps where a
+#: degenerate vertex defeats it (slack_voltage_too_high_full_curtailment: the nominal row
+#: and p >= 0 both active at p = 0).
+ATOL_KW = {"clarabel": 1e-5, "osqp": 5e-5}
+#: Slack tolerance [pu]: the setpoint tolerance times the cases' coefficients (~2e-3 pu/kW).
+ATOL_PU = {"clarabel": 1e-8, "osqp": 1e-7}
 
 
 def _build(case: dict) -> tuple[list[PlantSpec], ControlInputs]:
@@ -53,12 +60,14 @@ def test_hand_case(case: dict, backend: dict) -> None:
     result = ctrl.solve(inputs)
     exp = case["expected"]
     assert result.status == exp["status"], result.message
-    np.testing.assert_allclose(result.p_kw, [exp["p_kw"]], atol=1e-5)
-    np.testing.assert_allclose(result.q_kvar, [exp["q_kvar"]], atol=1e-5)
-    np.testing.assert_allclose(result.slack_pu, [exp["slack_pu"]], atol=1e-8)
+    atol = ATOL_KW[backend["solver"]]
+    np.testing.assert_allclose(result.p_kw, [exp["p_kw"]], atol=atol)
+    np.testing.assert_allclose(result.q_kvar, [exp["q_kvar"]], atol=atol)
+    atol_pu = ATOL_PU[backend["solver"]]
+    np.testing.assert_allclose(result.slack_pu, [exp["slack_pu"]], atol=atol_pu)
     if "nominal_slack_pu" in exp:
         assert result.nominal_slack_pu is not None
-        np.testing.assert_allclose(result.nominal_slack_pu, [exp["nominal_slack_pu"]], atol=1e-8)
+        np.testing.assert_allclose(result.nominal_slack_pu, [exp["nominal_slack_pu"]], atol=atol_pu)
 
 
 def test_solving_twice_gives_the_same_answer() -> None:

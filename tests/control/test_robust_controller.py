@@ -403,3 +403,46 @@ def test_issue9_options_validated() -> None:
     for word in ("sign_prior", "nominal_floor", "nominal_weight"):
         assert word in joined
     assert not RobustController([PV1], 1, xi=0.0).nominal_floor  # nothing to floor at ξ = 0
+
+
+def _trade_case() -> tuple[PlantSpec, ControlInputs]:
+    """No setpoint meets the limit; the nominal estimates say that raising P to absorb more Q
+    helps a little (K̂q·ζ = 0.434 > K̂p = 0.42 pu/MW), the intervals say it may well hurt
+    (Kq in [0, 1.87] after the sign cut). Evaluation day 20/cloudy/1.03 at 08:45:30, on one
+    node (docs/control.md, "The floor's weight")."""
+    plant = PlantSpec("PV2", "B09", 25.0, 0.85, q_control=True)
+    inputs = ControlInputs(
+        vm_pu=[1.045],
+        kp_pu_per_kw=[[0.42e-3]],
+        kq_pu_per_kvar=[[0.70e-3]],
+        dkp_pu_per_kw=[[0.05e-3]],
+        dkq_pu_per_kvar=[[1.17e-3]],
+        p_meas_kw=[5.0],
+        q_meas_kvar=[0.0],
+        p_mpp_kw=[15.0],
+        v_min_pu=0.96,
+        v_max_pu=1.04,
+    )
+    return plant, inputs
+
+
+def test_no_injection_raised_on_the_nominal_estimate_alone() -> None:
+    """With the default weight (the worst-case plus the nominal violation) the controller
+    curtails; minimising the nominal violation first (weight 1e3, the earlier default) it
+    raised P to the MPP to absorb Q, which the worst case says raises the voltage."""
+    plant, inputs = _trade_case()
+    default = RobustController([plant], 1).solve(inputs)
+    nominal_first = RobustController([plant], 1, nominal_weight=1e3).solve(inputs)
+    assert default.status == nominal_first.status == "optimal_with_slack"
+    assert default.p_kw[0] == pytest.approx(0.0, abs=1e-4)
+    assert nominal_first.p_kw[0] == pytest.approx(15.0, abs=1e-3)
+    assert nominal_first.q_kvar[0] < -9.0
+    # the worst case of each: the robust slack
+    assert default.slack_pu[0] == pytest.approx(1.045 - 0.37e-3 * 5.0 - 1.04, abs=1e-7)
+    assert nominal_first.slack_pu[0] > default.slack_pu[0] + 6e-3
+    # and the nominal prediction: the trade gains 0.2 mpu on the nominal model
+    assert (
+        nominal_first.nominal_slack_pu[0]
+        < default.nominal_slack_pu[0]
+        < (nominal_first.nominal_slack_pu[0] + 3e-4)
+    )

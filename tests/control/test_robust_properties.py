@@ -3,7 +3,7 @@
 References: the cvxpy formulation vs the hand-built standard form (Clarabel, OSQP), the
 vertex-enumerated robust QP (no dual variables), brute-force worst cases over the
 uncertainty set, a phase-1 feasibility problem for the slack, and the non-robust
-controller's nominal violation (issue 9: robust must never do worse on it).
+controller's violation, worst case plus nominal (issue 9: robust must never do worse on it).
 
 Widths: ``NARROW`` intervals (``ΔK ≤ 0.4 K̂``) and ``WIDE`` ones (``ΔK`` up to 2.5 K̂, so
 that many contain 0, where the sign prior and the nominal floor matter).
@@ -229,17 +229,16 @@ def test_plant_constraints_hold(seed: int, shape: tuple, xi: float, capability: 
 def test_slack_only_when_the_limits_cannot_be_met(
     seed: int, shape: tuple, xi: float, width
 ) -> None:
-    """A lexicographic phase 1 (vertex form: least total nominal violation first, then the
-    least total robust slack given that) tells whether the hard problem is feasible: slack
-    appears exactly when it is not; the nominal violation is then near its least possible
-    value and the robust slack near the least possible given it (the nominal floor's
-    order, issue 9)."""
+    """A phase 1 (vertex form) tells whether the hard problem is feasible: slack appears
+    exactly when the robust constraints cannot all be met. The violation the controller
+    minimises, the robust one plus ``nominal_weight`` times the nominal one (issue 9; 1 by
+    default), is then near the least any admissible setpoint achieves."""
     plant_seed, n_pv, m = shape
     xi = min(xi, 2 * n_pv)
     # voltages spread wider so that infeasible cases occur
     plants, inputs = _instance(seed, plant_seed, n_pv, m, width, v_range=(0.95, 1.1))
     res = _controller(plant_seed, n_pv, m, xi, "direct", "clarabel", "soc").solve(inputs)
-    min_nominal, min_slack = _phase1(plants, inputs, xi)
+    min_slack, min_total = _phase1(plants, inputs, xi)
     if min_slack > 1e-6:
         assert res.status == "optimal_with_slack"
     if min_slack < 1e-9:
@@ -247,16 +246,16 @@ def test_slack_only_when_the_limits_cannot_be_met(
     p_hat = np.maximum(inputs.p_mpp_kw, 0)
     s = np.array([p.s_kva for p in plants])
     f_max = float(np.sum(p_hat**2) + np.sum(s**2))
+    total = res.slack_pu.sum()
     if xi > 0:
-        w_pen = DEFAULT_NOMINAL_WEIGHT * DEFAULT_PENALTY
-        assert res.nominal_slack_pu.sum() <= min_nominal + (f_max + DEFAULT_PENALTY) / w_pen
-    assert res.slack_pu.sum() <= min_slack + f_max / DEFAULT_PENALTY + 1e-7
+        total += DEFAULT_NOMINAL_WEIGHT * res.nominal_slack_pu.sum()
+    assert total <= min_total + f_max / DEFAULT_PENALTY + 1e-7
 
 
 def _phase1(plants: list[PlantSpec], inputs, xi: float) -> tuple[float, float]:
-    """Least total nominal violation at the protected nodes, then least total slack of the
-    robust voltage constraints (sign-cut intervals, the controllers' default) given it,
-    over all admissible setpoints."""
+    """Over all admissible setpoints: the least total slack of the robust voltage
+    constraints (sign-cut intervals, the controllers' default) alone, and the least of it
+    plus ``DEFAULT_NOMINAL_WEIGHT`` times the nominal violation at the protected nodes."""
     n, m = len(plants), inputs.n_meas
     qc = np.array([p.q_control for p in plants])
     zeta = np.array([p.zeta for p in plants])
@@ -285,17 +284,15 @@ def _phase1(plants: list[PlantSpec], inputs, xi: float) -> tuple[float, float]:
             )
             v = inputs.vm_pu[i] + kp @ dp + kq @ dq
             cons += [v <= inputs.v_max_pu[i] + s[i], v >= inputs.v_min_pu[i] - s[i]]
-    min_nominal = 0.0
-    if xi > 0:
-        first = cp.Problem(cp.Minimize(cp.sum(s_nom)), cons)
-        first.solve(solver=cp.CLARABEL)
-        assert first.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
-        min_nominal = float(first.value)
-        cons = [*cons, cp.sum(s_nom) <= min_nominal + 1e-9]
-    prob = cp.Problem(cp.Minimize(cp.sum(s)), cons)
-    prob.solve(solver=cp.CLARABEL)
-    assert prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
-    return min_nominal, float(prob.value)
+    alone = cp.Problem(cp.Minimize(cp.sum(s)), cons)
+    alone.solve(solver=cp.CLARABEL)
+    assert alone.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+    if xi == 0:
+        return float(alone.value), float(alone.value)
+    both = cp.Problem(cp.Minimize(cp.sum(s) + DEFAULT_NOMINAL_WEIGHT * cp.sum(s_nom)), cons)
+    both.solve(solver=cp.CLARABEL)
+    assert both.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+    return float(alone.value), float(both.value)
 
 
 @pytest.mark.parametrize("xi", [0.5, 1.0, 1.5, 2.0])
@@ -325,14 +322,15 @@ def test_four_quadrant_plant_vs_vertex_enumeration(xi: float) -> None:
     xi_frac=st.sampled_from([0.25, 0.5, 1.0]),
     sign_prior=st.booleans(),
 )
-def test_nominal_violation_never_worse_than_nonrobust(
+def test_violation_never_worse_than_nonrobust(
     seed: int, shape: tuple, xi_frac: float, sign_prior: bool
 ) -> None:
-    """Issue 9: robust's nominal prediction ``v + K̂ Δu`` violates the limits by no more
-    (summed over nodes) than the non-robust controller's, on random inputs with wide
-    intervals (most contain 0) and voltages often beyond the limits. Estimates are
-    physical (K̂ >= 0), so both controllers predict with the same nominal model; the
-    violations are recomputed here from the inputs."""
+    """Issue 9: over robust's own uncertainty set, the worst-case violation of its setpoints
+    plus ``nominal_weight`` times their nominal violation (summed over nodes) is no larger
+    than the same measure of the non-robust controller's setpoints, on random inputs with
+    wide intervals (most contain 0) and voltages often beyond the limits. Estimates are
+    physical (K̂ >= 0), so both controllers predict with the same nominal model. Brute force
+    over the vertices; the nominal violations are recomputed from the inputs."""
     plant_seed, n_pv, m = shape
     xi = xi_frac * 2 * n_pv
     plants, inputs = _instance(
@@ -343,6 +341,15 @@ def test_nominal_violation_never_worse_than_nonrobust(
     a, b = rob.solve(inputs), non.solve(inputs)
     assert a.ok and b.ok
     v_rob = nominal_violation(plants, inputs, a.p_kw, a.q_kvar)
-    v_non = nominal_violation(plants, inputs, b.p_kw, b.q_kvar)
     np.testing.assert_allclose(v_rob, a.nominal_slack_pu, atol=1e-12)
-    assert v_rob.sum() <= v_non.sum() + 1e-7
+
+    def measure(p: np.ndarray, q: np.ndarray) -> float:
+        hi, lo = worst_case_voltages(plants, inputs, p, q, xi, sign_prior=sign_prior)
+        worst = np.maximum(np.maximum(hi - inputs.v_max_pu, inputs.v_min_pu - lo), 0.0)
+        nominal = nominal_violation(plants, inputs, p, q)
+        return float(worst.sum() + DEFAULT_NOMINAL_WEIGHT * nominal.sum())
+
+    p_hat = np.maximum(inputs.p_mpp_kw, 0)
+    s = np.array([p.s_kva for p in plants])
+    f_max = float(np.sum(p_hat**2) + np.sum(s**2))
+    assert measure(a.p_kw, a.q_kvar) <= measure(b.p_kw, b.q_kvar) + f_max / DEFAULT_PENALTY + 1e-7

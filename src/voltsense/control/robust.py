@@ -11,9 +11,10 @@ intervals are wide (issue 9; measured in ``docs/control.md``), both on by defaul
 - ``sign_prior``: the coefficient intervals are cut at 0 (an injection never lowers a
   voltage, :mod:`voltsense.control.uncertainty`), so a curtailment is never assumed to
   raise the voltage;
-- ``nominal_floor``: the nominal (non-robust) prediction must meet the limits first, with a
-  penalty ``nominal_weight`` times the robust slack's; the robust constraints then hold as
-  far as any setpoint can make them.
+- ``nominal_floor``: the nominal (non-robust) prediction must meet the limits too, its
+  slack costing ``nominal_weight`` times the robust slack's (1 by default: the controller
+  minimises the worst-case plus the nominal violation, so it acts where no action provably
+  helps, and a move that only the nominal estimate supports must pay for its worst case).
 """
 
 from __future__ import annotations
@@ -58,14 +59,16 @@ feasible provided the penalty exceeds the largest voltage-constraint multiplier,
 by more than ``2·(p̂ − p)/penalty`` pu/kW is curtailed (fully, for realistic ``K``)."""
 
 
-DEFAULT_NOMINAL_WEIGHT = 1.0e3
-"""Cost of the nominal floor's slack relative to ``penalty`` [-].
+DEFAULT_NOMINAL_WEIGHT = 1.0
+"""Cost of the nominal floor's slack relative to ``penalty`` [-] (>= 1).
 
-Large enough that the nominal violation is minimised first: the robust slack's pull
-against a curtailment is at most ``(ΔK − K̂)/K̂`` times the nominal's push per node (the
-plain box with an interval across 0; with the sign prior it is 0), and the tests check the
-order on random inputs; small enough (1e10 kW²/pu with the default penalty) for the
-interior-point solver's accuracy."""
+1: the robust and the nominal violation cost the same, and the controller minimises their
+sum. With the sign prior a curtailment never raises the worst case, so the nominal term
+alone decides where the robust one is flat (an interval across 0: no freeze), and a move
+that trades one plant's P up for another's or for absorbed Q is taken only if its nominal
+gain exceeds its worst-case cost. 1e3 (the earlier default) minimised the nominal violation
+first; that took such trades on the nominal estimate alone (docs/control.md, "The floor's
+weight"). Larger weights make the nominal prediction count more, up to lexicographic."""
 
 
 SNAP_KW = 1e-2
@@ -182,10 +185,12 @@ class RobustController:
         given.
     nominal_floor : bool
         At the protected nodes, also constrain the nominal prediction, with a slack that
-        costs ``nominal_weight · penalty``: the nominal violation is then never worse than
-        the non-robust controller's. No effect if every ``ξ`` is 0.
+        costs ``nominal_weight · penalty``: the worst-case violation plus ``nominal_weight``
+        times the nominal one is then never larger than the non-robust controller's
+        setpoints give (with a large weight: the nominal violation alone is never larger).
+        No effect if every ``ξ`` is 0.
     nominal_weight : float
-        See :data:`DEFAULT_NOMINAL_WEIGHT` (> 1).
+        See :data:`DEFAULT_NOMINAL_WEIGHT` (>= 1).
     name : str
         Name reported by the controller (``"robust"``, ``"nonrobust"``, ``"oracle"``).
     shortcut : bool
@@ -263,9 +268,9 @@ class RobustController:
         if not (
             isinstance(nominal_weight, int | float)
             and math.isfinite(nominal_weight)
-            and nominal_weight > 1
+            and nominal_weight >= 1
         ):
-            problems.append(f"nominal_weight={nominal_weight!r} must be a finite number > 1")
+            problems.append(f"nominal_weight={nominal_weight!r} must be a finite number >= 1")
         if problems:
             raise ConfigError(problems, source=where)
 

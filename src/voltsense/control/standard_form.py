@@ -56,10 +56,10 @@ along directions of zero cost, e.g. ``y`` when the half-widths are 0); its effec
 
 **Nominal floor** (issue 9). When the robust rows cannot be met (an interval contains 0: no
 action provably lowers the voltage), the slack penalty alone may prefer doing nothing. The
-nominal rows, with a penalty ``nominal_penalty ≫ penalty``, make the controller meet the
-non-robust prediction first and the robust one as well as it can after that: the
-nominal violation is (up to the penalties' ratio) the least any admissible setpoint
-achieves, i.e. never worse than the non-robust controller's. Where the robust rows hold the
+nominal rows make the controller meet the non-robust prediction as well; with
+``nominal_penalty = penalty`` (the default) it minimises the sum of the two violations, with
+``nominal_penalty ≫ penalty`` the nominal one first (never worse than the non-robust
+controller's). Where the robust rows hold the
 nominal ones hold too (the nominal is inside the interval), so nothing else changes.
 """
 

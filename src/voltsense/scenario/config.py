@@ -502,8 +502,10 @@ class ControlSettings:
     )
     nominal_floor: bool = _key(
         True,
-        "robust: the nominal (non-robust) prediction must meet the limits first, so robust "
-        "never predicts a larger violation than nonrobust (docs/control.md)",
+        "robust: the nominal (non-robust) prediction must meet the limits too; the "
+        "controller minimises its violation plus the worst case's, so it acts where no "
+        "action provably helps, and a move only the nominal estimate supports must pay for "
+        "its worst case (docs/control.md)",
     )
     margin: Literal["learned", "none"] = _key(
         "learned", "tighten the limits by a margin learned from recent voltage changes"
