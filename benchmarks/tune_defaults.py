@@ -4,12 +4,13 @@
     python benchmarks/tune_defaults.py evaluation [--out out/evaluation] [--workers 2]
 
 ``tuning`` runs every candidate of :data:`CANDIDATES` (scenario overrides on top of the
-defaults) with the robust controller, and the non-robust baseline (once per probing setting
-a candidate sets, :data:`BASELINE_KEYS`: both controllers probe), on the tuning days
-(:data:`TUNING`: seeds 101-104 x {clear, cloudy} x slack {1.02, 1.03} pu), and prints one
-line per candidate. The rule that picks a candidate (:func:`choose`) is written down before
-the numbers are seen: fewest days where robust spends more time above the limit than
-non-robust, then fewest days above 60 s, then the least curtailment.
+defaults) with the robust controller, and the non-robust baseline (once per probing and
+estimation setting a candidate sets, :data:`BASELINE_KEYS`: both controllers probe and read
+the same estimator), on the tuning days (:data:`TUNING`: seeds 101-104 x {clear, cloudy} x
+slack {1.02, 1.03} pu), and prints one line per candidate. The rule that picks a candidate
+(:func:`choose`) is written down before the numbers are seen: fewest days where robust
+spends more time above the limit than non-robust, then fewest days above 60 s, then the
+least curtailment.
 
 ``evaluation`` runs the defaults with the robust and non-robust controllers on the evaluation
 days (:data:`EVALUATION`: seeds 1-20, never used for tuning), and with ``--oracle-seeds N``
@@ -43,20 +44,27 @@ EVALUATION: dict[str, Any] = {
     "grid": {"weather.sky": ["clear", "cloudy"], "slack.vm_pu": [1.02, 1.03]},
 }
 #: Candidate defaults: name -> overrides on top of the built-in scenario.
-#: This round's comparison (docs/estimation.md, "Calibration after the sign bound"): the
-#: interval allowance with the loads' separate coefficients bounded by their signs. The
-#: earlier rounds compared probing shares and drift (docs/estimation.md, "Probing: plants the
-#: controller moves together"), ``estimation.drift = 1`` and ``control.margin_quantile =
-#: 0.995`` against the defaults of their time.
+#: This round's comparison (docs/estimation.md, "Decoupled injections by default"): the
+#: regressors divided by their bus voltage, with the interval allowance re-chosen for them,
+#: against the previous defaults. The earlier rounds compared the interval allowance after
+#: the sign bound, probing shares and drift (docs/estimation.md, "Calibration after the sign
+#: bound", "Probing: plants the controller moves together"), ``estimation.drift = 1`` and
+#: ``control.margin_quantile = 0.995`` against the defaults of their time.
 CANDIDATES: dict[str, dict[str, Any]] = {
-    "drift=0.05, model_error=0.02 (the previous defaults)": {
-        "estimation.drift": 0.05,
-        "estimation.model_error": 0.02,
+    "power basis, drift=0.005, model_error=0.03 (the previous defaults)": {
+        "estimation.decouple": False,
+        "estimation.drift": 0.005,
+        "estimation.model_error": 0.03,
     },
-    "drift=0.005, model_error=0.03": {"estimation.drift": 0.005, "estimation.model_error": 0.03},
+    "decoupled, drift=0.0025, model_error=0.01": {
+        "estimation.decouple": True,
+        "estimation.drift": 0.0025,
+        "estimation.model_error": 0.01,
+    },
 }
-#: Scenario keys a candidate shares with its non-robust baseline (both controllers probe).
-BASELINE_KEYS = ("control.probe_",)
+#: Scenario keys a candidate shares with its non-robust baseline: both controllers probe and
+#: both read the same estimator.
+BASELINE_KEYS = ("control.probe_", "estimation.")
 PAPER = ["Kp[B09,B03]", "Kp[B09,B09]", "Kp[B11,B03]", "Kp[B11,B11]"]
 PLANTS = ["Kp[B09,B09]", "Kp[B11,B11]", "Kq[B09,B09]"]
 ABOVE = "voltage.seconds_above_max"

@@ -16,6 +16,10 @@ Re-recorded for the interval defaults chosen after the sign bound (``estimation.
 0.05 -> 0.005, ``estimation.model_error`` 0.02 -> 0.03): robust's setpoints moved (its
 intervals did); non-robust's voltages and estimates did not, only its PINAW and the loads'
 segment (which the combination's interval sets).
+Re-recorded for the decoupled regressors (``estimation.decouple`` true, ``drift`` 0.0025,
+``model_error`` 0.01) and the nominal floor's weight 1e3 -> 1: every controller's estimates
+moved, robust's and non-robust's setpoints with them; the oracle's voltages and curtailment
+did not (true coefficients, never probed, no floor).
 
 The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
 estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
@@ -33,31 +37,31 @@ MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
 RECORDED = {
     "robust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937912332775788,
+        "voltage.min_pu": 0.993790345808284,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04276929999672929,
-        "curtailment.delivered_kwh": 14.14461802312513,
-        "curtailment.curtailed_kwh": 3.4234821948218617,
-        "estimation.Kp[B09,B09].rmse": 0.030684920658162133,
-        "estimation.Kp[B09,B09].pinaw": 0.34346004581040157,
-        "estimation.Kp[B11,B03].rmse": 0.18239107455957704,
+        "voltage.violation_pu_s": 0.042771931492758375,
+        "curtailment.delivered_kwh": 14.160870668511121,
+        "curtailment.curtailed_kwh": 3.40722954943587,
+        "estimation.Kp[B09,B09].rmse": 0.03172518365976099,
+        "estimation.Kp[B09,B09].pinaw": 0.3112167585067501,
+        "estimation.Kp[B11,B03].rmse": 0.18404062882460603,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937761179096409,
+        "voltage.min_pu": 0.9937788826082599,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04277018875723737,
-        "curtailment.delivered_kwh": 14.153732292872734,
-        "curtailment.curtailed_kwh": 3.4143679250742576,
-        "estimation.Kp[B09,B09].rmse": 0.03387510893800849,
-        "estimation.Kp[B09,B09].pinaw": 0.3424477184520731,
-        "estimation.Kp[B11,B03].rmse": 0.1947966909294306,
+        "voltage.violation_pu_s": 0.04277005537813783,
+        "curtailment.delivered_kwh": 14.163495484990799,
+        "curtailment.curtailed_kwh": 3.4046047329561926,
+        "estimation.Kp[B09,B09].rmse": 0.03120295828301793,
+        "estimation.Kp[B09,B09].pinaw": 0.3086855801772314,
+        "estimation.Kp[B11,B03].rmse": 0.19676580394636076,
     },
     "oracle": {
         "voltage.min_pu": 0.9937884126642073,
         "voltage.violation_pu_s": 0.042776955733183186,
         "curtailment.curtailed_kwh": 3.3882941408320253,
-        "estimation.Kp[B09,B09].rmse": 0.020816981290390224,
+        "estimation.Kp[B09,B09].rmse": 0.023522058054703535,
     },
 }
 #: Relative tolerance per metric family (see the module docstring).

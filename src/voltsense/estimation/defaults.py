@@ -85,12 +85,12 @@ class EstimatorDefaults:
     tau_max: float = 0.01
     deadband_rel: float = 0.002
     deadband_kw: float = 0.002
-    decouple: bool = False
+    decouple: bool = True
     bridge_control_samples: bool = True
     prewhiten: bool = True
     ma1_intervals: bool = True
-    drift: float = 0.005
-    model_error: float = 0.03
+    drift: float = 0.0025
+    model_error: float = 0.01
     regularization: float = 1e-6
     relative_regularization: float = 1e-6
     estimate_bias_compensation: bool = True
