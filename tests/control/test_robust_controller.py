@@ -359,7 +359,9 @@ def test_robust_acts_first_with_the_plant_whose_effect_is_known() -> None:
 
 
 def test_sign_conflicts_are_counted_and_logged_once(caplog: pytest.LogCaptureFixture) -> None:
-    """An interval entirely below 0 contradicts the prior: its plain interval is used."""
+    """An interval entirely below 0 contradicts the prior: it is read as [0, |K̂| + ΔK], no
+    lever (rural1, docs/control.md: a negative Kq made both controllers inject Q above the
+    limit)."""
     ctrl = RobustController([PV1, PV2], 2)
     bad = _inputs(kq_pu_per_kvar=[[4.0e-4, -5.0e-4], [3.0e-4, 5.0e-4]])
     with caplog.at_level(logging.WARNING):
@@ -369,10 +371,17 @@ def test_sign_conflicts_are_counted_and_logged_once(caplog: pytest.LogCaptureFix
     assert ctrl.sign_conflict_cycles == 2
     assert caplog.text.count("entirely negative") == 1
     assert ctrl.solve(_inputs()).sign_conflicts == 0
-    # with the plain interval for that coefficient, the result is the prior-free one there
+    # PV2's Kq at node 0 is no lever: the same as an estimate of 0 with that upper bound
+    zero = _inputs(
+        kq_pu_per_kvar=[[4.0e-4, 0.0], [3.0e-4, 5.0e-4]],
+        dkq_pu_per_kvar=[[1.0e-4, 6.0e-4], [1.0e-4, 1.0e-4]],  # [0, 5e-4 + 1e-4]
+    )
+    same = RobustController([PV1, PV2], 2).solve(zero)
+    np.testing.assert_allclose(first.p_kw, same.p_kw, atol=1e-4)
+    np.testing.assert_allclose(first.q_kvar, same.q_kvar, atol=1e-4)
+    # and no Q is injected on the strength of the negative estimate, unlike the plain one
     plain = RobustController([PV1, PV2], 2, sign_prior=False).solve(bad)
-    np.testing.assert_allclose(first.p_kw, plain.p_kw, atol=1e-4)
-    np.testing.assert_allclose(first.q_kvar, plain.q_kvar, atol=1e-4)
+    assert first.q_kvar[1] <= plain.q_kvar[1] + 1e-6
 
 
 def test_sign_prior_only_where_there_is_an_uncertainty_set() -> None:

@@ -16,7 +16,8 @@ from voltsense.control.uncertainty import deviations, intervals
         (2e-3, 5e-4, 2e-3, 1.5e-3, 2.5e-3, False),  # away from 0: unchanged
         (5.6e-4, 5.7e-4, 5.6e-4, 0.0, 1.13e-3, False),  # issue 9: across 0, cut at 0
         (-1e-4, 3e-4, 0.0, 0.0, 2e-4, False),  # negative estimate, interval reaches 0
-        (-5e-4, 2e-4, -5e-4, -7e-4, -3e-4, True),  # entirely negative: plain, conflict
+        # entirely negative: the data contradict the physics; no lever, bounded harm
+        (-5e-4, 2e-4, 0.0, 0.0, 7e-4, True),
         (0.0, 0.0, 0.0, 0.0, 0.0, False),  # a P-only plant's Kq
     ],
 )
@@ -53,8 +54,7 @@ def test_deviation_is_the_extreme_over_the_interval(
     iv = intervals([coef], [half_width], sign_prior=True)
     lo, hi = iv.nominal - iv.down, iv.nominal + iv.up
     assert iv.up[0] >= 0 and iv.down[0] >= 0
-    if not iv.conflicts[0]:
-        assert lo[0] >= 0
+    assert lo[0] >= 0  # a contradicted interval too: [0, |K̂| + ΔK]
     up, down = deviations(iv.up, iv.down, [du])
     ends = np.array([lo[0] * du, hi[0] * du]) - iv.nominal[0] * du
     assert up[0] == pytest.approx(max(ends.max(), 0.0), abs=1e-15)

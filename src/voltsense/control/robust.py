@@ -463,8 +463,8 @@ class RobustController:
             log = logger.warning if self.sign_conflict_cycles == 1 else logger.debug
             log(
                 "controller %s: %d coefficient interval(s) entirely negative, against the "
-                "physical sign (an injection raises the voltage): their plain intervals are "
-                "used (cycles with conflicts so far: %d; later ones are logged at DEBUG)",
+                "physical sign (an injection raises the voltage): read as [0, |K| + dK], no "
+                "lever (cycles with conflicts so far: %d; later ones are logged at DEBUG)",
                 self.name,
                 conflicts,
                 self.sign_conflict_cycles,

@@ -384,7 +384,7 @@ class Setpoints:
         [pu]; 0 where it is inside them. None: not computed (pass-through).
     sign_conflicts : int
         Coefficients whose whole interval was negative this cycle, against the physical
-        sign prior (they kept their plain interval); see
+        sign prior (read as ``[0, |K̂| + ΔK]``, no lever); see
         :mod:`voltsense.control.uncertainty`.
     """
 

@@ -18,7 +18,11 @@ voltage in the worst case (``K̂ − ΔK < 0``), so the robust QP prefers doing 
 the prior the worst case of a curtailment is "no effect", never the wrong direction.
 
 Where the data contradict the prior (``K̂ + ΔK < 0``: the whole interval is negative) the
-coefficient keeps its plain interval and is counted as a *sign conflict*.
+estimate is wrong (errors in variables: a bus whose output hardly moves), not the grid: the
+interval becomes ``[0, |K̂| + ΔK]`` with nominal 0, so the coefficient is no lever (no gain,
+nominal or worst case) and moving it can only cost; it is counted as a *sign conflict*.
+Until this release the plain negative interval was kept, and both controllers read an
+injection of reactive power as lowering the voltage (docs/control.md).
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ class Intervals:
         ``≥ 0``: the interval is ``[nominal − down, nominal + up]`` [same unit].
     conflicts : ndarray of bool
         True where the sign prior was asked for but contradicted (``K̂ + ΔK < 0``), so the
-        plain interval was kept.
+        interval is ``[0, |K̂| + ΔK]`` with nominal 0.
     """
 
     nominal: FloatArray
@@ -71,8 +75,12 @@ def intervals(coef: ArrayLike, half_width: ArrayLike, *, sign_prior: bool) -> In
         return Intervals(k.copy(), dk.copy(), dk.copy(), np.zeros(k.shape, dtype=bool))
     hi = k + dk
     conflicts = hi < 0
-    lo = np.where(conflicts, k - dk, np.maximum(k - dk, 0.0))
-    nominal = np.where(conflicts, k, np.clip(k, lo, hi))
+    # A contradicted interval (entirely below 0) is the estimator's error, not the grid's:
+    # the truth is >= 0, of about the size the data show. [0, |K̂| + ΔK] with nominal 0:
+    # the coefficient is no lever (no gain, nominal or worst case) and moving it can harm.
+    hi = np.where(conflicts, np.abs(k) + dk, hi)
+    lo = np.maximum(k - dk, 0.0)
+    nominal = np.clip(k, lo, hi)
     return Intervals(
         nominal=np.asarray(nominal, dtype=np.float64),
         up=np.asarray(hi - nominal, dtype=np.float64),

@@ -498,7 +498,8 @@ class ControlSettings:
     sign_prior: bool = _key(
         True,
         "robust: cut the coefficient intervals at 0 (an injection never lowers a voltage in a "
-        "radial feeder; a contradicted interval keeps its plain bounds, counted)",
+        "radial feeder; an interval entirely below 0 is read as [0, |K| + dK], no lever, "
+        "counted)",
     )
     nominal_floor: bool = _key(
         True,
