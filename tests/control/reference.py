@@ -118,14 +118,16 @@ def cut_intervals(
     coef: np.ndarray, half_width: np.ndarray, sign_prior: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(nominal, lower end, upper end) of each interval; with the sign prior the interval
-    [K̂ − ΔK, K̂ + ΔK] is intersected with K >= 0 unless it lies entirely below 0, and the
-    nominal is the estimate moved into the intersection."""
+    [K̂ − ΔK, K̂ + ΔK] is intersected with K >= 0 and the nominal is the estimate moved into
+    the intersection; an interval entirely below 0 (a contradiction) becomes
+    [0, |K̂| + ΔK] with nominal 0."""
     lo, hi = coef - half_width, coef + half_width
     nominal = coef.copy()
     if sign_prior:
-        keep = hi >= 0
-        lo = np.where(keep, np.maximum(lo, 0.0), lo)
-        nominal = np.where(keep, np.minimum(np.maximum(coef, lo), hi), coef)
+        contradicted = hi < 0
+        hi = np.where(contradicted, np.abs(coef) + half_width, hi)
+        lo = np.maximum(lo, 0.0)
+        nominal = np.minimum(np.maximum(coef, lo), hi)
     return nominal, lo, hi
 
 

@@ -303,13 +303,19 @@ def test_four_quadrant_plant_vs_vertex_enumeration(xi: float) -> None:
         PlantSpec("PV1", "B11", 15.0, 0.9, q_control=False),
         PlantSpec("PV2", "B09", 25.0, 0.85, q_control=True),
     ]
-    ctrl = RobustController(plants, 2, xi=xi)
+    ctrl = RobustController(plants, 2, xi=xi)  # the defaults: sign prior, nominal floor
+    w = DEFAULT_NOMINAL_WEIGHT
     for seed in range(8):
         inputs = random_inputs(np.random.default_rng(seed), plants, 2, v_range=(1.03, 1.06))
         res = ctrl.solve(inputs)
-        p, q, s = vertex_robust_qp(plants, inputs, xi, DEFAULT_PENALTY)
-        f_ours = objective(inputs, res.p_kw, res.q_kvar, res.slack_pu, DEFAULT_PENALTY)
-        f_ref = objective(inputs, p, q, s, DEFAULT_PENALTY)
+        p, q, s = vertex_robust_qp(
+            plants, inputs, xi, DEFAULT_PENALTY, sign_prior=True, nominal_weight=w
+        )
+        s_nom = ctrl._evaluate(ctrl._clean(inputs)[0], p, q).nominal_slack
+        f_ours = objective(
+            inputs, res.p_kw, res.q_kvar, res.slack_pu, DEFAULT_PENALTY, res.nominal_slack_pu, w
+        )
+        f_ref = objective(inputs, p, q, s, DEFAULT_PENALTY, s_nom, w)
         assert f_ours == pytest.approx(f_ref, rel=1e-6, abs=1e-5)
         np.testing.assert_allclose(res.q_kvar, q, atol=5e-3)
         np.testing.assert_allclose(res.slack_pu, s, atol=1e-7)
