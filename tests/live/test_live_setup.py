@@ -65,7 +65,11 @@ def test_a_p_only_inverter_on_a_shared_bus_keeps_the_bus_q_regressor(tmp_path: P
         lambda t: t.replace('plant = "PV1"\n', 'plant = "PV1"\nshared_bus = true\n', 1),
     )
     assert site.inverters[0].shared_bus
-    assert "B11" in live_setup(site).loop.q_buses
+    ls = live_setup(site).loop
+    assert "B11" in ls.q_buses
+    # and the controller starts from the plant's setpoint, not the bus's P and Q
+    assert [(p.name, p.shared_bus) for p in ls.plants] == [("PV1", True), ("PV2", False)]
+    assert not any(p.shared_bus for p in live_setup(_site(tmp_path)).loop.plants)
     with pytest.raises(ConfigError, match=r"inverter\[0\]\.shared_bus"):
         _site(
             tmp_path, lambda t: t.replace('plant = "PV1"\n', 'plant = "PV1"\nshared_bus = 3\n', 1)

@@ -41,7 +41,9 @@ def _seed(p: np.ndarray, q: np.ndarray, v0: np.ndarray, rng: np.random.Generator
     return seed, reg.layout
 
 
-def _seeded_loop(controller="robust", *, settings=None, clock=None, model_error=0.0):
+def _seeded_loop(
+    controller="robust", *, settings=None, clock=None, model_error=0.0, shared_a=False
+):
     rng = np.random.default_rng(0)
     n = 3000
     p = np.cumsum(rng.normal(0, 0.5, (n, 2)), axis=0)
@@ -49,7 +51,7 @@ def _seeded_loop(controller="robust", *, settings=None, clock=None, model_error=
     v0 = 1.0 + np.cumsum(rng.normal(0, 1e-5, n))
     seed, layout = _seed(p, q, v0, rng, model_error)
     plants = [
-        PlantSpec("PV_A", "A", s_kva=30.0, pf_min=0.9, q_control=True),
+        PlantSpec("PV_A", "A", s_kva=30.0, pf_min=0.9, q_control=True, shared_bus=shared_a),
         PlantSpec("PV_B", "B", s_kva=30.0, q_control=False),
     ]
     kwargs = {"xi": 2.0} if controller == "robust" else {}
@@ -300,3 +302,67 @@ def test_decoupled_readout_carries_the_model_error() -> None:
     np.testing.assert_allclose(wide.kp_pu_per_kw, base.kp_pu_per_kw)
     expected = np.hypot(base.dkp_pu_per_kw, z * 0.05 * base.kp_pu_per_kw)
     np.testing.assert_allclose(wide.dkp_pu_per_kw, expected, rtol=1e-9)
+
+
+class _Recording:
+    """A controller wrapper that keeps the inputs of every solve."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.inputs = []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def solve(self, inputs):
+        self.inputs.append(inputs)
+        return self.inner.solve(inputs)
+
+
+def _run_with_generator_at_a(shared_a: bool, cycles: int = 20):
+    """Closed loop on the linear twin with an uncontrolled 12-kW generator beside PV_A: the
+    PMU at A measures the sum. Returns the loop, its recorded inputs and the true voltages
+    at the last setpoints."""
+    loop = _seeded_loop("nonrobust", shared_a=shared_a)
+    loop.controller = recording = _Recording(loop.controller)
+    rng = np.random.default_rng(2)
+    other = np.array([12.0, 0.0])
+    second = 0
+    records = []
+    for _ in range(cycles):
+        secs = np.arange(second, second + 30)
+        plant = np.minimum(loop.setpoint_p_kw, 25.0) + rng.normal(0, 0.05, (30, 2))
+        q = np.column_stack([np.full(30, loop.setpoint_q_kvar[0]), np.zeros(30)])
+        _feed(loop, secs, plant + other, q)
+        second += 30
+        records.append(loop.cycle(second))
+        assert not records[-1].fallback
+    plant = np.minimum(loop.setpoint_p_kw, 25.0)
+    q_set = np.array([[loop.setpoint_q_kvar[0], 0.0]])
+    v = _grid((plant + other)[None], q_set, np.array([1.02]))[0, 1:]
+    return records, recording.inputs, v
+
+
+def test_a_shared_bus_plant_starts_from_its_setpoint_not_the_bus_measurement() -> None:
+    records, inputs, v = _run_with_generator_at_a(shared_a=True)
+    # PV_A's output is the setpoint in force (below the 25-kW forecast here), not the
+    # bus's 12 kW more; PV_B, alone on its bus, is its measurement (setpoint + noise).
+    first = inputs[0]
+    assert first.p_meas_kw[0] == 25.0 and first.q_meas_kvar[0] == 0.0  # uncurtailed start
+    for before, now in zip(records[:-1], inputs[1:], strict=True):
+        assert before.p_kw[0] < 25.0
+        assert now.p_meas_kw[0] == before.p_kw[0]
+        assert now.q_meas_kvar[0] == before.q_kvar[0]
+        assert now.p_meas_kw[1] != before.p_kw[1]
+        assert abs(now.p_meas_kw[1] - min(25.0, before.p_kw[1])) < 0.3
+    # The loop holds the limit at the true voltages (0.6e-4 pu below it here).
+    assert v.max() <= 1.04
+
+
+def test_a_shared_bus_read_as_the_plant_overshoots_the_limit() -> None:
+    """The same grid with the bus's measurement taken as the plant's output: the 12 kW of
+    the other generator look like curtailment already made, and the voltage stays above the
+    limit (what rural feeders showed before PlantSpec.shared_bus)."""
+    _, inputs, v = _run_with_generator_at_a(shared_a=False)
+    assert inputs[-1].p_meas_kw[0] > 12.0
+    assert v.max() > 1.04 + 2e-3

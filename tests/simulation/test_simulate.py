@@ -255,3 +255,14 @@ def test_measurements_round_trip_through_voltsense_estimate(tmp_path):
     sep = joined.loc[("B07", "B14")]
     upper = combo["coef"] + combo["half_width"]
     assert sep["coef"] == pytest.approx(upper / 2) and sep["half_width"] == pytest.approx(upper / 2)
+
+
+def test_a_plant_sharing_its_bus_is_marked_so() -> None:
+    """The default scenario's plants are alone on their buses; CIGRE LV's sit beside the
+    residential loads of R15 and R18, whose PMU measures the sum (PlantSpec.shared_bus)."""
+    assert [(p.name, p.shared_bus) for p in prepare("desl-2022-07-18").plants] == [
+        ("PV1", False),
+        ("PV2", False),
+    ]
+    cigre = prepare("cigre-lv-residential")
+    assert {p.bus: p.shared_bus for p in cigre.plants} == {"Bus R18": True, "Bus R15": True}

@@ -70,6 +70,12 @@ class PlantSpec:
     q_control : bool
         True for a four-quadrant converter that takes reactive power setpoints; False for a
         P-only converter (q = 0).
+    shared_bus : bool
+        True if other injections (a load, another generator) share the plant's bus: the
+        bus's measured P and Q are then not the plant's output, and the control loop takes
+        the plant's output as its setpoint in force capped by the MPP forecast
+        (docs/control.md, "The plant's own output"). False: the bus's measurement is the
+        plant's output.
     """
 
     name: str
@@ -77,6 +83,7 @@ class PlantSpec:
     s_kva: float
     pf_min: float = 0.9
     q_control: bool = False
+    shared_bus: bool = False
 
     def __post_init__(self) -> None:
         problems = []

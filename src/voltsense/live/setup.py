@@ -210,13 +210,22 @@ def live_setup(site: SiteConfig, *, overrides: Sequence[str] = ()) -> LiveSetup:
         problems.append("inverter: at least one [[inverter]] entry is required to control")
     if problems:
         raise ConfigError(problems, source=site.source)
+    # a P-only inverter's bus has no Q regressor unless the site says a load shares it
+    # (the PMU sees the bus's current, not what is behind it; docs/live.md), and the
+    # controller's baseline on a shared bus is the plant's setpoint, not the bus's P and Q
+    shared = {inv.bus for inv in site.inverters if inv.shared_bus}
+    plant_buses = [p.bus for p in pv]
     plants = tuple(
-        PlantSpec(name=p.name, bus=p.bus, s_kva=p.s_kva, pf_min=p.pf_min, q_control=p.q_control)
+        PlantSpec(
+            name=p.name,
+            bus=p.bus,
+            s_kva=p.s_kva,
+            pf_min=p.pf_min,
+            q_control=p.q_control,
+            shared_bus=p.bus in shared or plant_buses.count(p.bus) > 1,
+        )
         for p in pv
     )
-    # a P-only inverter's bus has no Q regressor unless the site says a load shares it
-    # (the PMU sees the bus's current, not what is behind it; docs/live.md)
-    shared = {inv.bus for inv in site.inverters if inv.shared_bus}
     p_only = {p.bus for p in plants if not p.q_control} - shared
     q_buses = tuple(b for b in injection_buses if b not in p_only)
     layout = FeatureLayout(

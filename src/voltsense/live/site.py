@@ -85,7 +85,9 @@ A site file is TOML (example: ``examples/site-loopback.toml``)::
     q_control = false                #   pf_min, surface_tilt, surface_azimuth, gamma_pdc,
                                      #   eta_inv_nom, losses_pct, temperature_model
     # shared_bus = false             # true: a load or another generator shares the bus, so
-                                     #   its Q stays a regressor when the inverter is P only
+                                     #   its Q stays a regressor when the inverter is P only,
+                                     #   and the controller starts from the plant's setpoint
+                                     #   (not the bus's measured P, Q: docs/control.md)
 
 :func:`load_site` checks everything and raises one :class:`~voltsense.errors.ConfigError`
 listing every problem with its file, key and the allowed values. Loopback by default:

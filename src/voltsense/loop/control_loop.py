@@ -338,6 +338,9 @@ class ControlLoop:
             [layout.q_buses.index(p.bus) if p.bus in layout.q_buses else -1 for p in self.plants],
             dtype=np.int64,
         )
+        # Plants whose bus's measurement is not their own output (docs/control.md).
+        self._shared = np.array([p.shared_bus for p in self.plants], dtype=bool)
+        self._zeta = np.array([p.zeta if p.q_control else 0.0 for p in self.plants])
         # Columns of the injection table: the q features (the plants' are _plant_col).
         self._q_feature_col = np.array(
             [self.injection_buses.index(b) for b in layout.q_buses], dtype=np.int64
@@ -730,9 +733,32 @@ class ControlLoop:
             if predicted.shape == measured.shape:
                 expected = np.where(np.isfinite(predicted), predicted, measured)
         # After a curtailment step the plant goes down to its new setpoint: that is expected.
+        # On a shared bus the measured P is not the plant's: no jump rule for that plant.
         plant_p = np.fmin(period.p_kw[self._plant_col], self.setpoint_p_kw)
+        if self._shared.any():
+            plant_p = np.where(self._shared, np.nan, plant_p)
         self.trigger.reset_reference(
             second, expected_vm_pu=expected, plant_p_kw=plant_p, regular=regular
+        )
+
+    def _plant_output(
+        self, p_bus_kw: FloatArray, q_bus_kvar: FloatArray, p_mpp_kw: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """The plants' output the decision starts from (``Δp = p − p_meas``).
+
+        Where a plant is alone on its bus, the bus's measured P and Q. Where other
+        injections share the bus (``PlantSpec.shared_bus``), the bus's measurement is their
+        sum, and taking it as the plant's would count the load or the other generator as
+        curtailment already made (or still to make): the plant's output is then its
+        setpoint in force capped by the MPP forecast, and the reactive setpoint in force
+        within the power-factor limit at that P (``q = 0`` for a P-only plant).
+        """
+        p_model = np.fmin(self.setpoint_p_kw, np.maximum(p_mpp_kw, 0.0))  # NaN forecast: setpoint
+        q_cap = self._zeta * p_model
+        q_model = np.clip(self.setpoint_q_kvar, -q_cap, q_cap)
+        return (
+            np.where(self._shared, p_model, p_bus_kw),
+            np.where(self._shared, q_model, q_bus_kvar),
         )
 
     def _latest(self, values: FloatArray) -> FloatArray:
@@ -762,6 +788,8 @@ class ControlLoop:
         p_meas = p_inj[self._plant_col]
         q_meas = q_inj[self._plant_col]
         p_mpp = np.asarray(self.mpp_forecaster(rows.ghi, rows.temp_air, second), dtype=float)
+        if self._shared.any():
+            p_meas, q_meas = self._plant_output(p_meas, q_meas, p_mpp)
         if true_coefficients is not None:
             kp = np.asarray(true_coefficients[0], dtype=float)
             kq = np.asarray(true_coefficients[1], dtype=float)

@@ -92,9 +92,25 @@ class Prepared:
 
 
 def _plant_specs(inputs: DayInputs) -> tuple[PlantSpec, ...]:
+    # A plant shares its bus if anything else injects there on either day (a load, an
+    # uncontrolled generator, another controllable plant): the bus's PMU then measures
+    # the sum, not the plant.
+    buses = [p.bus for p in inputs.plants]
+    idx = inputs.plant_bus_index
+    other = np.zeros(idx.size, dtype=bool)
+    for series in (inputs.day, inputs.previous):
+        other |= np.any(series.p_kw[:, idx] != 0.0, axis=0)
+        other |= np.any(series.q_kvar[:, idx] != 0.0, axis=0)
     return tuple(
-        PlantSpec(name=p.name, bus=p.bus, s_kva=p.s_kva, pf_min=p.pf_min, q_control=p.q_control)
-        for p in inputs.plants
+        PlantSpec(
+            name=p.name,
+            bus=p.bus,
+            s_kva=p.s_kva,
+            pf_min=p.pf_min,
+            q_control=p.q_control,
+            shared_bus=bool(other[k]) or buses.count(p.bus) > 1,
+        )
+        for k, p in enumerate(inputs.plants)
     )
 
 
