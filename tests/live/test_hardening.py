@@ -511,3 +511,48 @@ def test_reports_far_in_the_future_reach_the_counters(prep: Prepared, tmp_path: 
     assert counters["reports_out_of_window"] == 20
     events = _events(run_site.log_path)
     assert events["message"].str.contains("outside the time window").any()
+
+
+def test_a_failed_setpoint_leaves_the_last_one_taken_in_force(tmp_path) -> None:
+    """A setpoint that never reached its inverter must not become the loop's setpoint in
+    force: the next decision of a plant on a shared bus starts from it (docs/control.md,
+    "The plant's own output"). The last one the inverter took stays, or no cap once that
+    one expired; a failure of an older setpoint after a newer one was sent changes nothing."""
+    from voltsense.actuation.base import Delivery, Setpoint
+    from voltsense.live.runner import Runner
+
+    from .conftest import setup_with_twin_seed
+    from .test_live_inprocess import WINDOW, make_site, prepared
+
+    site = make_site(tmp_path, WINDOW)
+    now = [1_797_552_000.0]
+    runner = Runner(
+        setup_with_twin_seed(prepared(site), site), site, clock=lambda: int(now[0] * 1e9)
+    )
+    loop = runner.loop
+    j = runner._plant_names.index("PV2")
+    no_cap = float(loop.setpoint_p_kw[j])
+
+    def send(p_kw: float, q_kvar: float, valid_s: float = 90.0) -> Setpoint:
+        sp = Setpoint("PV2", p_kw, q_kvar, valid_until=now[0] + valid_s)
+        loop.setpoint_p_kw[j], loop.setpoint_q_kvar[j] = p_kw, q_kvar  # what a cycle does
+        runner._newest_sent[sp.plant] = id(sp)
+        return sp
+
+    # nothing taken yet: a failure means the inverter runs uncapped at q = 0
+    first = send(12.0, -3.0)
+    runner._on_delivery(Delivery(first, "failed", 3, error="timeout"))
+    assert (loop.setpoint_p_kw[j], loop.setpoint_q_kvar[j]) == (no_cap, 0.0)
+    taken = send(12.0, -3.0)
+    runner._on_delivery(Delivery(taken, "acked", 1, rtt_s=0.01))
+    lost = send(20.0, 0.0)
+    runner._on_delivery(Delivery(lost, "failed", 3, error="timeout"))
+    assert (loop.setpoint_p_kw[j], loop.setpoint_q_kvar[j]) == (12.0, -3.0)
+    # an older setpoint failing after a newer one went out leaves the newer one
+    newer = send(15.0, -1.0)
+    runner._on_delivery(Delivery(lost, "failed", 3, error="timeout"))
+    assert (loop.setpoint_p_kw[j], loop.setpoint_q_kvar[j]) == (15.0, -1.0)
+    # the last one taken has expired by the time the newest fails: no cap
+    now[0] += 120.0
+    runner._on_delivery(Delivery(newer, "failed", 3, error="timeout"))
+    assert (loop.setpoint_p_kw[j], loop.setpoint_q_kvar[j]) == (no_cap, 0.0)

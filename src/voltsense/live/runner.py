@@ -270,6 +270,10 @@ class Runner:
         self._next_cycle: int | None = None
         self._last_row_soc: int | None = None
         self._sent_at: dict[int, pd.Timestamp] = {}
+        # per plant: the newest setpoint sent, and the last one the inverter took (acked, or
+        # sent where no ack is asked for): a failed newest one leaves that one in force
+        self._newest_sent: dict[str, int] = {}
+        self._taken: dict[str, Setpoint] = {}
         self._latency_ms: list[float] = []
         self._cycle_ms: list[float] = []
         self._rows = 0
@@ -589,6 +593,7 @@ class Runner:
         self._cycle_ms.append(rec.cycle_ms)
         for sp in setpoints:
             self._sent_at[id(sp)] = ts
+            self._newest_sent[sp.plant] = id(sp)
         try:
             self._log_cycle(rec, ts, setpoints, latency)
         except Exception:  # a logging failure must not stop control; counted, retried
@@ -805,7 +810,12 @@ class Runner:
         self._commit()
 
     def _on_delivery(self, delivery: Delivery) -> None:
-        ts = self._sent_at.pop(id(delivery.setpoint), None)
+        sp = delivery.setpoint
+        if delivery.status in ("acked", "sent"):
+            self._taken[sp.plant] = sp
+        elif delivery.status == "failed" and self._newest_sent.get(sp.plant) == id(sp):
+            self._keep_in_force(sp.plant)
+        ts = self._sent_at.pop(id(sp), None)
         if ts is None or self._log is None:
             return
         self._log.set_setpoint_status(ts, delivery.setpoint.plant, delivery.status)
@@ -817,6 +827,27 @@ class Runner:
                 f"{delivery.attempts} attempts: {delivery.error}",
                 source="actuation",
             )
+
+    def _keep_in_force(self, plant: str) -> None:
+        """The plant's newest setpoint failed: the loop's setpoint in force for it becomes
+        the last one the inverter took (or no cap and ``q = 0`` once that one expired, or if
+        there was none), so that the next decision starts from what the plant does: the
+        plant's output where it shares its bus (docs/control.md, "The plant's own output"),
+        the trigger's reference and the checkpoint."""
+        if plant not in self._plant_names:
+            return
+        j = self._plant_names.index(plant)
+        prev = self._taken.get(plant)
+        expired = prev is None or (prev.valid_until is not None and prev.valid_until <= self._now())
+        if prev is None or expired:
+            p, q = float(self._no_setpoint_p[j]), 0.0
+        else:
+            p, q = min(float(prev.p_kw), float(self._no_setpoint_p[j])), float(prev.q_kvar)
+        self.loop.setpoint_p_kw[j] = p
+        self.loop.setpoint_q_kvar[j] = q
+        log.warning(
+            "setpoint for %s failed: the loop takes %.3g kW, %.3g kvar as in force", plant, p, q
+        )
 
     # -- lifecycle -----------------------------------------------------------------------
 
