@@ -1250,6 +1250,7 @@ class Runner:
             "cycles_total": lc.cycles,
             "rls_updates": lc.rls_updates,
             "probes": lc.probes,
+            "q_probes": lc.q_probes,
             "slack_step_pairs_dropped": lc.slack_step_pairs_dropped,
             "setpoints_sent": int(act.get("setpoints_sent", 0)),
             "setpoints_acked": int(act.get("setpoints_acked", 0)),

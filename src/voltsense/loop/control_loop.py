@@ -102,6 +102,12 @@ class LoopSettings:
         exciting the estimator.
     probe_depth : float
         Depth of a probe, as a share of the plant's forecast MPP [1].
+    probe_q_depth : float
+        Reactive probes (0: none): in ``probe_share`` of the cycles, drawn per four-quadrant
+        plant apart from the P probes, its reactive setpoint is moved towards absorption by
+        this share of its reactive capability at its P setpoint for one period (absorbing:
+        a probe cannot raise a voltage), so that a plant whose Q the controller holds still
+        keeps its Kq identified (docs/control.md, "Reactive probes") [1].
     probe_seed : int or None
         Seed of the probes' random draws (None: fresh entropy).
     sensor_margin_pu : float
@@ -125,10 +131,13 @@ class LoopSettings:
     sensor_margin_pu: float = 0.0
     probe_share: float = DEFAULTS.probe_share
     probe_depth: float = DEFAULTS.probe_depth
+    probe_q_depth: float = 0.0
     probe_seed: int | None = None
 
     def __post_init__(self) -> None:
         problems = []
+        if not (math.isfinite(self.probe_q_depth) and 0 <= self.probe_q_depth <= 1):
+            problems.append(f"probe_q_depth={self.probe_q_depth!r} must lie in [0, 1]")
         if not (math.isfinite(self.probe_share) and 0 <= self.probe_share <= 0.5):
             problems.append(f"probe_share={self.probe_share!r} must lie in [0, 0.5]")
         if not (math.isfinite(self.probe_depth) and 0 < self.probe_depth <= 0.5):
@@ -224,6 +233,7 @@ class LoopCounters:
     rows_ingested: int = 0
     triggered_cycles: int = 0
     probes: int = 0
+    q_probes: int = 0
     #: regression pairs left out for an upstream voltage step (a tap; docs/estimation.md)
     slack_step_pairs_dropped: int = 0
     #: readouts of a collinear pair left unbounded: its combination's interval lay below 0
@@ -341,6 +351,7 @@ class ControlLoop:
         # Plants whose bus's measurement is not their own output (docs/control.md).
         self._shared = np.array([p.shared_bus for p in self.plants], dtype=bool)
         self._zeta = np.array([p.zeta if p.q_control else 0.0 for p in self.plants])
+        self._s_kva = np.array([p.s_kva for p in self.plants], dtype=float)
         # Columns of the injection table: the q features (the plants' are _plant_col).
         self._q_feature_col = np.array(
             [self.injection_buses.index(b) for b in layout.q_buses], dtype=np.int64
@@ -655,7 +666,9 @@ class ControlLoop:
             log.warning("cycle at %s s: fallback (%s), previous setpoints kept", second, reason)
         else:
             self.setpoint_p_kw = self._probed(np.asarray(setpoints.p_kw, dtype=float), p_mpp)
-            self.setpoint_q_kvar = np.asarray(setpoints.q_kvar, dtype=float).copy()
+            self.setpoint_q_kvar = self._probed_q(
+                np.asarray(setpoints.q_kvar, dtype=float), self.setpoint_p_kw, p_mpp
+            )
         self._reset_trigger(
             second, setpoints if not reason else None, period, regular=not triggered
         )
@@ -707,6 +720,26 @@ class ControlLoop:
             cap = np.minimum(out, mpp) - self.settings.probe_depth * mpp
             out[drawn] = np.maximum(cap[drawn], 0.0)
             self.counters.probes += int(drawn.sum())
+        return out
+
+    def _probed_q(self, q_kvar: FloatArray, p_kw: FloatArray, p_mpp_kw: FloatArray) -> FloatArray:
+        """``q_kvar`` with the four-quadrant plants drawn for a reactive probe moved towards
+        absorption by ``probe_q_depth`` of their reactive capability at ``min(p, MPP)``
+        (power factor and rating), never beyond it; drawn apart from the P probes."""
+        out = q_kvar.copy()
+        depth = self.settings.probe_q_depth
+        share = self.settings.probe_share
+        if depth <= 0 or share <= 0:
+            return out
+        drawn = self._probe_rng.random(out.size) < share
+        mpp = np.nan_to_num(np.asarray(p_mpp_kw, dtype=float), nan=0.0)
+        drawn &= (mpp > 0) & (self._zeta > 0)
+        if drawn.any():
+            p = np.minimum(p_kw, mpp)
+            cap = np.minimum(self._zeta * p, np.sqrt(np.maximum(self._s_kva**2 - p**2, 0.0)))
+            moved = np.maximum(out - depth * cap, -cap)
+            out[drawn] = np.minimum(out[drawn], moved[drawn])
+            self.counters.q_probes += int(drawn.sum())
         return out
 
     def _reset_trigger(

@@ -142,7 +142,7 @@ class LoopSetup:
         The learned disturbance margin.
     controller : ControllerSettings
         The central controllers' parameters.
-    probe_share, probe_depth : float
+    probe_share, probe_depth, probe_q_depth : float
         Probing of the plants by robust and non-robust (:class:`LoopSettings`).
     probe_seed : int or None
         Seed of the probes' draws (``simulate``: the scenario's; live: None, fresh).
@@ -171,6 +171,7 @@ class LoopSetup:
     controller: ControllerSettings
     probe_share: float = DEFAULTS.probe_share
     probe_depth: float = DEFAULTS.probe_depth
+    probe_q_depth: float = 0.0
     probe_seed: int | None = None
 
     @property
@@ -244,6 +245,7 @@ def loop_setup(
         sensor_margin_pu=c.sensor_margin_pu,
         probe_share=c.probe_share,
         probe_depth=c.probe_depth,
+        probe_q_depth=c.probe_q_depth,
         probe_seed=probe_seed,
         margin=MarginSettings(
             kind=c.margin,
@@ -366,6 +368,7 @@ def build_loop(
         sensor_margin_pu=setup.sensor_margin_pu,
         probe_share=setup.probe_share if controller in ("robust", "nonrobust") else 0.0,
         probe_depth=setup.probe_depth,
+        probe_q_depth=setup.probe_q_depth,
         probe_seed=setup.probe_seed,
     )
     m = setup.margin

@@ -246,7 +246,13 @@ def _identification(result: SimulationResult) -> str:
         f"<p class='note'>Identification: {int(d['probes'])} probes (a plant's P setpoint "
         "lowered for one period so that the estimator can tell the plants apart; "
         'docs/control.md, "Probing"); '
-        f"{int(d.get('slack_step_pairs_dropped', 0))} regression pairs left out for an "
+        + (
+            f"{int(d['q_probes'])} reactive probes (a four-quadrant plant's Q moved towards "
+            'absorption for one period; docs/control.md, "Reactive probes"); '
+            if d.get("q_probes")
+            else ""
+        )
+        + f"{int(d.get('slack_step_pairs_dropped', 0))} regression pairs left out for an "
         "upstream voltage step (docs/estimation.md).</p>"
     )
 

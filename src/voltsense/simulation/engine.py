@@ -864,6 +864,7 @@ def _result(
         "controller_slack_cycles": int(np.sum(cycles["slack_max_pu"] > 1e-9)) if len(cycles) else 0,
         "rls_updates": loop.counters.rls_updates,
         "probes": loop.counters.probes,
+        "q_probes": loop.counters.q_probes,
         "rows_ingested": loop.counters.rows_ingested,
         "slack_step_pairs_dropped": loop.counters.slack_step_pairs_dropped,
         "sign_bound_conflicts": loop.counters.sign_bound_conflicts,
