@@ -366,3 +366,42 @@ def test_a_shared_bus_read_as_the_plant_overshoots_the_limit() -> None:
     _, inputs, v = _run_with_generator_at_a(shared_a=False)
     assert inputs[-1].p_meas_kw[0] > 12.0
     assert v.max() > 1.04 + 2e-3
+
+
+class _RecordingOut(_Recording):
+    def solve(self, inputs):
+        out = super().solve(inputs)
+        self.outputs = [*getattr(self, "outputs", []), out]
+        return out
+
+
+def test_reactive_probes_move_a_four_quadrant_plant_towards_absorption() -> None:
+    settings = LoopSettings(
+        period_s=30, window_s=300, v_max_pu=1.04, probe_share=0.5, probe_q_depth=0.3, probe_seed=3
+    )
+    loop = _seeded_loop("nonrobust", settings=settings)
+    loop.controller = recording = _RecordingOut(loop.controller)
+    rng = np.random.default_rng(2)
+    second, records = 0, []
+    for _ in range(30):
+        secs = np.arange(second, second + 30)
+        p = np.minimum(loop.setpoint_p_kw, 25.0) + rng.normal(0, 0.05, (30, 2))
+        q = np.column_stack([np.full(30, loop.setpoint_q_kvar[0]), np.zeros(30)])
+        _feed(loop, secs, p, q)
+        second += 30
+        records.append(loop.cycle(second))
+    plant = loop.plants[0]
+    moved = 0
+    for rec, out in zip(records, recording.outputs, strict=True):
+        assert rec.q_kvar[1] == 0.0  # a P-only plant is never probed in Q
+        p = min(rec.p_kw[0], 25.0)
+        cap = min(plant.zeta * p, np.sqrt(plant.s_kva**2 - p**2))
+        assert rec.q_kvar[0] >= -cap - 1e-9  # never beyond the capability
+        if rec.q_kvar[0] != out.q_kvar[0]:
+            moved += 1
+            expected = max(out.q_kvar[0] - 0.3 * cap, -cap)
+            assert rec.q_kvar[0] == pytest.approx(min(out.q_kvar[0], expected))
+            assert rec.q_kvar[0] < out.q_kvar[0]  # towards absorption only
+    assert moved == loop.counters.q_probes > 5
+    with pytest.raises(ConfigError, match="probe_q_depth"):
+        LoopSettings(probe_q_depth=1.5)

@@ -77,6 +77,11 @@ class EstimatorDefaults:
         controller moves together can still be told apart.
     probe_depth : float
         Depth of a probe, as a share of the plant's forecast MPP [1].
+    probe_q_depth : float
+        Reactive probes of the four-quadrant plants, drawn apart from the P probes with the
+        same share: the Q setpoint moved towards absorption by this share of the plant's
+        reactive capability for one period [1]; chosen on the DESL tuning days
+        (docs/control.md, "Reactive probes").
     """
 
     method: Literal["sf", "f"] = "sf"
@@ -102,6 +107,7 @@ class EstimatorDefaults:
     bias_compensation_jackknife_blocks: int = 0
     probe_share: float = 0.05
     probe_depth: float = 0.05
+    probe_q_depth: float = 0.2
 
 
 DEFAULTS = EstimatorDefaults()

@@ -131,7 +131,7 @@ class LoopSettings:
     sensor_margin_pu: float = 0.0
     probe_share: float = DEFAULTS.probe_share
     probe_depth: float = DEFAULTS.probe_depth
-    probe_q_depth: float = 0.0
+    probe_q_depth: float = DEFAULTS.probe_q_depth
     probe_seed: int | None = None
 
     def __post_init__(self) -> None:

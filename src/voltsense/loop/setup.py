@@ -171,7 +171,7 @@ class LoopSetup:
     controller: ControllerSettings
     probe_share: float = DEFAULTS.probe_share
     probe_depth: float = DEFAULTS.probe_depth
-    probe_q_depth: float = 0.0
+    probe_q_depth: float = DEFAULTS.probe_q_depth
     probe_seed: int | None = None
 
     @property

@@ -552,12 +552,13 @@ class ControlSettings:
         tuned=True,
     )
     probe_q_depth: float = _key(
-        0.0,
+        DEFAULTS.probe_q_depth,
         "reactive probes (four-quadrant plants; 0 = off): in probe_share of the cycles, drawn "
         "apart from the P probes, the plant's Q setpoint moved towards absorption by this "
         "share of its reactive capability for one period (docs/control.md)",
         lo=0,
         hi=1,
+        tuned=True,
     )
     mpp_forecast: Literal["persistence", "clearsky"] = _key(
         "persistence",
