@@ -20,6 +20,9 @@ Re-recorded for the decoupled regressors (``estimation.decouple`` true, ``drift`
 ``model_error`` 0.01) and the nominal floor's weight 1e3 -> 1: every controller's estimates
 moved, robust's and non-robust's setpoints with them; the oracle's voltages and curtailment
 did not (true coefficients, never probed, no floor).
+Re-recorded for the reactive probes (``control.probe_q_depth`` 0 -> 0.2): robust's and
+non-robust's setpoints, voltages and estimates moved (PV2's Q is probed); the oracle's did
+not (it is never probed).
 
 The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
 estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
@@ -37,25 +40,25 @@ MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
 RECORDED = {
     "robust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.993790345808284,
+        "voltage.min_pu": 0.993619644128948,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.042771931492758375,
-        "curtailment.delivered_kwh": 14.160870668511121,
-        "curtailment.curtailed_kwh": 3.40722954943587,
-        "estimation.Kp[B09,B09].rmse": 0.03172518365976099,
-        "estimation.Kp[B09,B09].pinaw": 0.3112167585067501,
-        "estimation.Kp[B11,B03].rmse": 0.18404062882460603,
+        "voltage.violation_pu_s": 0.04273928125227222,
+        "curtailment.delivered_kwh": 14.135971993620599,
+        "curtailment.curtailed_kwh": 3.4321282243263926,
+        "estimation.Kp[B09,B09].rmse": 0.024636218582187962,
+        "estimation.Kp[B09,B09].pinaw": 0.3207155988133105,
+        "estimation.Kp[B11,B03].rmse": 0.18513233226337747,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937788826082599,
-        "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04277005537813783,
-        "curtailment.delivered_kwh": 14.163495484990799,
-        "curtailment.curtailed_kwh": 3.4046047329561926,
-        "estimation.Kp[B09,B09].rmse": 0.03120295828301793,
-        "estimation.Kp[B09,B09].pinaw": 0.3086855801772314,
-        "estimation.Kp[B11,B03].rmse": 0.19676580394636076,
+        "voltage.min_pu": 0.9936067471593054,
+        "voltage.seconds_above_max": 33.0,
+        "voltage.violation_pu_s": 0.04282484129862252,
+        "curtailment.delivered_kwh": 14.157939184185274,
+        "curtailment.curtailed_kwh": 3.4101610337617174,
+        "estimation.Kp[B09,B09].rmse": 0.0297649132226024,
+        "estimation.Kp[B09,B09].pinaw": 0.3195153363887637,
+        "estimation.Kp[B11,B03].rmse": 0.18673230615352743,
     },
     "oracle": {
         "voltage.min_pu": 0.9937884126642073,
