@@ -365,6 +365,11 @@ class ControlLoop:
         self._event_seconds: list[int] = []  # triggered cycles' control samples (left out)
         self.counters = LoopCounters()
         self._probe_rng = np.random.default_rng(settings.probe_seed)
+        # the reactive probes draw from their own stream: the P probes stay those of a loop
+        # without them
+        self._q_probe_rng = np.random.default_rng(
+            None if settings.probe_seed is None else [settings.probe_seed, 1]
+        )
         n_pv = len(self.plants)
         self.setpoint_p_kw = np.array([p.s_kva for p in self.plants], dtype=float)
         self.setpoint_q_kvar = np.zeros(n_pv)
@@ -666,9 +671,10 @@ class ControlLoop:
             log.warning("cycle at %s s: fallback (%s), previous setpoints kept", second, reason)
         else:
             self.setpoint_p_kw = self._probed(np.asarray(setpoints.p_kw, dtype=float), p_mpp)
-            self.setpoint_q_kvar = self._probed_q(
+            q_set = self._within_capability(
                 np.asarray(setpoints.q_kvar, dtype=float), self.setpoint_p_kw, p_mpp
             )
+            self.setpoint_q_kvar = self._probed_q(q_set, self.setpoint_p_kw, p_mpp)
         self._reset_trigger(
             second, setpoints if not reason else None, period, regular=not triggered
         )
@@ -722,6 +728,22 @@ class ControlLoop:
             self.counters.probes += int(drawn.sum())
         return out
 
+    def _q_capability(self, p_kw: FloatArray, p_mpp_kw: FloatArray) -> FloatArray:
+        """Each plant's reactive capability at ``min(p, MPP)`` [kvar]: its power factor
+        and rating (0 for a P-only plant); at ``p`` where the forecast is missing."""
+        mpp = np.asarray(p_mpp_kw, dtype=float)
+        p = np.where(np.isfinite(mpp), np.minimum(p_kw, np.maximum(mpp, 0.0)), p_kw)
+        return np.minimum(self._zeta * p, np.sqrt(np.maximum(self._s_kva**2 - p**2, 0.0)))
+
+    def _within_capability(
+        self, q_kvar: FloatArray, p_kw: FloatArray, p_mpp_kw: FloatArray
+    ) -> FloatArray:
+        """``q_kvar`` clipped to what the plants can deliver at their P setpoints: a P probe
+        lowers a P the controller's Q was feasible for, and the converter would clip that Q
+        (the setpoint in force is then what the plant does)."""
+        cap = self._q_capability(p_kw, p_mpp_kw)
+        return np.where(self._zeta > 0, np.clip(q_kvar, -cap, cap), q_kvar)
+
     def _probed_q(self, q_kvar: FloatArray, p_kw: FloatArray, p_mpp_kw: FloatArray) -> FloatArray:
         """``q_kvar`` with the four-quadrant plants drawn for a reactive probe moved towards
         absorption by ``probe_q_depth`` of their reactive capability at ``min(p, MPP)``
@@ -731,12 +753,11 @@ class ControlLoop:
         share = self.settings.probe_share
         if depth <= 0 or share <= 0:
             return out
-        drawn = self._probe_rng.random(out.size) < share
+        drawn = self._q_probe_rng.random(out.size) < share
         mpp = np.nan_to_num(np.asarray(p_mpp_kw, dtype=float), nan=0.0)
         drawn &= (mpp > 0) & (self._zeta > 0)
         if drawn.any():
-            p = np.minimum(p_kw, mpp)
-            cap = np.minimum(self._zeta * p, np.sqrt(np.maximum(self._s_kva**2 - p**2, 0.0)))
+            cap = self._q_capability(p_kw, mpp)
             moved = np.maximum(out - depth * cap, -cap)
             out[drawn] = np.minimum(out[drawn], moved[drawn])
             self.counters.q_probes += int(drawn.sum())
