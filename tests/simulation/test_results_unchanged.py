@@ -20,7 +20,7 @@ Re-recorded for the decoupled regressors (``estimation.decouple`` true, ``drift`
 ``model_error`` 0.01) and the nominal floor's weight 1e3 -> 1: every controller's estimates
 moved, robust's and non-robust's setpoints with them; the oracle's voltages and curtailment
 did not (true coefficients, never probed, no floor).
-Re-recorded for the reactive probes (``control.probe_q_depth`` 0 -> 0.2): robust's and
+Re-recorded for the reactive probes (``control.probe_q_depth`` 0 -> 0.4): robust's and
 non-robust's setpoints, voltages and estimates moved (PV2's Q is probed); the oracle's did
 not (it is never probed).
 
@@ -40,25 +40,25 @@ MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
 RECORDED = {
     "robust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937810502297808,
+        "voltage.min_pu": 0.9937938591326209,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04276816272981532,
-        "curtailment.delivered_kwh": 14.153492621479266,
-        "curtailment.curtailed_kwh": 3.414607596467725,
-        "estimation.Kp[B09,B09].rmse": 0.03402224713007353,
-        "estimation.Kp[B09,B09].pinaw": 0.3198166672411234,
-        "estimation.Kp[B11,B03].rmse": 0.18175028867632873,
+        "voltage.violation_pu_s": 0.04277187906361957,
+        "curtailment.delivered_kwh": 14.139030880374891,
+        "curtailment.curtailed_kwh": 3.4290693375721,
+        "estimation.Kp[B09,B09].rmse": 0.033904821509088634,
+        "estimation.Kp[B09,B09].pinaw": 0.32221911061193703,
+        "estimation.Kp[B11,B03].rmse": 0.18386208959551315,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9938028202791518,
+        "voltage.min_pu": 0.9938048259770422,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.0427805096757492,
-        "curtailment.delivered_kwh": 14.168472287299734,
-        "curtailment.curtailed_kwh": 3.3996279306472577,
-        "estimation.Kp[B09,B09].rmse": 0.03375328066210075,
-        "estimation.Kp[B09,B09].pinaw": 0.3142423621513211,
-        "estimation.Kp[B11,B03].rmse": 0.18275621332016323,
+        "voltage.violation_pu_s": 0.04278117075143384,
+        "curtailment.delivered_kwh": 14.151137676638983,
+        "curtailment.curtailed_kwh": 3.416962541308008,
+        "estimation.Kp[B09,B09].rmse": 0.033732701402018325,
+        "estimation.Kp[B09,B09].pinaw": 0.3173573869769874,
+        "estimation.Kp[B11,B03].rmse": 0.18385972978875348,
     },
     "oracle": {
         "voltage.min_pu": 0.9937884126642073,

@@ -107,7 +107,7 @@ class EstimatorDefaults:
     bias_compensation_jackknife_blocks: int = 0
     probe_share: float = 0.05
     probe_depth: float = 0.05
-    probe_q_depth: float = 0.2
+    probe_q_depth: float = 0.4
 
 
 DEFAULTS = EstimatorDefaults()
