@@ -29,7 +29,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from voltsense.control import PlantSpec
 from voltsense.errors import ConfigError
 from voltsense.estimation import FeatureLayout, RecursiveLeastSquares
 from voltsense.estimation.decoupling import decoupling_for
@@ -39,6 +38,7 @@ from voltsense.forecast.site import SiteMppForecaster
 from voltsense.live.channels import StreamLayout, site_layouts
 from voltsense.live.site import SiteConfig
 from voltsense.loop import LoopSetup, loop_setup
+from voltsense.loop.setup import plant_specs
 from voltsense.scenario.config import (
     ControlSettings,
     EstimationSettings,
@@ -214,18 +214,7 @@ def live_setup(site: SiteConfig, *, overrides: Sequence[str] = ()) -> LiveSetup:
     # (the PMU sees the bus's current, not what is behind it; docs/live.md), and the
     # controller's baseline on a shared bus is the plant's setpoint, not the bus's P and Q
     shared = {inv.bus for inv in site.inverters if inv.shared_bus}
-    plant_buses = [p.bus for p in pv]
-    plants = tuple(
-        PlantSpec(
-            name=p.name,
-            bus=p.bus,
-            s_kva=p.s_kva,
-            pf_min=p.pf_min,
-            q_control=p.q_control,
-            shared_bus=p.bus in shared or plant_buses.count(p.bus) > 1,
-        )
-        for p in pv
-    )
+    plants = plant_specs(pv, [p.bus in shared for p in pv])
     p_only = {p.bus for p in plants if not p.q_control} - shared
     q_buses = tuple(b for b in injection_buses if b not in p_only)
     layout = FeatureLayout(

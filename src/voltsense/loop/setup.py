@@ -40,11 +40,33 @@ __all__ = [
     "build_loop",
     "controller_for",
     "loop_setup",
+    "plant_specs",
     "safety_net_for",
     "trigger_for",
 ]
 
 CENTRAL_CONTROLLERS = ("robust", "nonrobust", "oracle")
+
+
+def plant_specs(pv: Sequence[Any], shared_bus: Sequence[bool]) -> tuple[PlantSpec, ...]:
+    """The controller's plants from ``[[pv]]`` settings (``name``, ``bus``, ``s_kva``,
+    ``pf_min``, ``q_control``), ``shared_bus`` where something else injects at a plant's bus
+    (the site says so, or the scenario has it); two controllable plants on one bus share it
+    too (docs/control.md, "The plant's own output")."""
+    buses = [p.bus for p in pv]
+    return tuple(
+        PlantSpec(
+            name=p.name,
+            bus=p.bus,
+            s_kva=p.s_kva,
+            pf_min=p.pf_min,
+            q_control=p.q_control,
+            shared_bus=bool(shared) or buses.count(p.bus) > 1,
+        )
+        for p, shared in zip(pv, shared_bus, strict=True)
+    )
+
+
 """The controllers that send setpoints every period (and so can trigger extra cycles and
 have the local safety net under their setpoints)."""
 

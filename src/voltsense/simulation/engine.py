@@ -52,6 +52,7 @@ from voltsense.loop import build_loop as build_setup_loop
 from voltsense.loop.setup import CENTRAL_CONTROLLERS as CENTRAL_CONTROLLERS  # re-exported
 from voltsense.loop.setup import (
     controller_for,
+    plant_specs,
     safety_net_for,
     trigger_for,
 )
@@ -93,25 +94,13 @@ class Prepared:
 
 def _plant_specs(inputs: DayInputs) -> tuple[PlantSpec, ...]:
     # A plant shares its bus if anything else injects there on either day (a load, an
-    # uncontrolled generator, another controllable plant): the bus's PMU then measures
-    # the sum, not the plant.
-    buses = [p.bus for p in inputs.plants]
+    # uncontrolled generator): the bus's PMU then measures the sum, not the plant.
     idx = inputs.plant_bus_index
     other = np.zeros(idx.size, dtype=bool)
     for series in (inputs.day, inputs.previous):
         other |= np.any(series.p_kw[:, idx] != 0.0, axis=0)
         other |= np.any(series.q_kvar[:, idx] != 0.0, axis=0)
-    return tuple(
-        PlantSpec(
-            name=p.name,
-            bus=p.bus,
-            s_kva=p.s_kva,
-            pf_min=p.pf_min,
-            q_control=p.q_control,
-            shared_bus=bool(other[k]) or buses.count(p.bus) > 1,
-        )
-        for k, p in enumerate(inputs.plants)
-    )
+    return plant_specs(inputs.plants, other.tolist())
 
 
 def _network(scenario: Scenario) -> Network:
