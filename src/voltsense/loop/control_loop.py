@@ -805,10 +805,10 @@ class ControlLoop:
         sum, and taking it as the plant's would count the load or the other generator as
         curtailment already made (or still to make): the plant's output is then its
         setpoint in force capped by the MPP forecast, and the reactive setpoint in force
-        within the power-factor limit at that P (``q = 0`` for a P-only plant).
+        within the converter's capability at that P (``q = 0`` for a P-only plant).
         """
         p_model = np.fmin(self.setpoint_p_kw, np.maximum(p_mpp_kw, 0.0))  # NaN forecast: setpoint
-        q_cap = self._zeta * p_model
+        q_cap = self._q_capability(self.setpoint_p_kw, p_mpp_kw)
         q_model = np.clip(self.setpoint_q_kvar, -q_cap, q_cap)
         return (
             np.where(self._shared, p_model, p_bus_kw),
