@@ -838,8 +838,7 @@ class Runner:
             return
         j = self._plant_names.index(plant)
         prev = self._taken.get(plant)
-        expired = prev is None or (prev.valid_until is not None and prev.valid_until <= self._now())
-        if prev is None or expired:
+        if prev is None or (prev.valid_until is not None and prev.valid_until <= self._now()):
             p, q = float(self._no_setpoint_p[j]), 0.0
         else:
             p, q = min(float(prev.p_kw), float(self._no_setpoint_p[j])), float(prev.q_kvar)

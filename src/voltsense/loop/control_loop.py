@@ -728,11 +728,16 @@ class ControlLoop:
             self.counters.probes += int(drawn.sum())
         return out
 
+    @staticmethod
+    def _capped(p_kw: FloatArray, p_mpp_kw: FloatArray) -> FloatArray:
+        """What the plants deliver at P setpoints ``p_kw``: ``min(p, MPP)``, ``p`` where the
+        forecast is missing (NaN) [kW]."""
+        return np.fmin(p_kw, np.maximum(np.asarray(p_mpp_kw, dtype=float), 0.0))
+
     def _q_capability(self, p_kw: FloatArray, p_mpp_kw: FloatArray) -> FloatArray:
-        """Each plant's reactive capability at ``min(p, MPP)`` [kvar]: its power factor
-        and rating (0 for a P-only plant); at ``p`` where the forecast is missing."""
-        mpp = np.asarray(p_mpp_kw, dtype=float)
-        p = np.where(np.isfinite(mpp), np.minimum(p_kw, np.maximum(mpp, 0.0)), p_kw)
+        """Each plant's reactive capability at :meth:`_capped` P [kvar]: its power factor
+        and rating (0 for a P-only plant)."""
+        p = self._capped(p_kw, p_mpp_kw)
         return np.minimum(self._zeta * p, np.sqrt(np.maximum(self._s_kva**2 - p**2, 0.0)))
 
     def _within_capability(
@@ -807,7 +812,7 @@ class ControlLoop:
         setpoint in force capped by the MPP forecast, and the reactive setpoint in force
         within the converter's capability at that P (``q = 0`` for a P-only plant).
         """
-        p_model = np.fmin(self.setpoint_p_kw, np.maximum(p_mpp_kw, 0.0))  # NaN forecast: setpoint
+        p_model = self._capped(self.setpoint_p_kw, p_mpp_kw)
         q_cap = self._q_capability(self.setpoint_p_kw, p_mpp_kw)
         q_model = np.clip(self.setpoint_q_kvar, -q_cap, q_cap)
         return (

@@ -46,6 +46,8 @@ __all__ = [
 ]
 
 CENTRAL_CONTROLLERS = ("robust", "nonrobust", "oracle")
+"""The controllers that send setpoints every period (and so can trigger extra cycles and
+have the local safety net under their setpoints)."""
 
 
 def plant_specs(pv: Sequence[Any], shared_bus: Sequence[bool]) -> tuple[PlantSpec, ...]:
@@ -65,10 +67,6 @@ def plant_specs(pv: Sequence[Any], shared_bus: Sequence[bool]) -> tuple[PlantSpe
         )
         for p, shared in zip(pv, shared_bus, strict=True)
     )
-
-
-"""The controllers that send setpoints every period (and so can trigger extra cycles and
-have the local safety net under their setpoints)."""
 
 
 @dataclass(frozen=True)
