@@ -395,7 +395,9 @@ def test_absurd_voltages_are_rejected_and_do_not_reach_the_estimator(
     )
     counters, _, _ = asyncio.run(emulate_and_run(prep, emu_site, run_site, 20.0, proxies=(proxy,)))
 
-    assert len(hits) >= 10 * seconds - 2
+    # the emulator skips frames it is late for (10 per second when idle): under CPU load
+    # fewer fall in the window, and every one that does must be rejected
+    assert len(hits) >= 5 * seconds
     assert counters["rejected"].get("implausible", 0) == len(hits)
     assert "solver_failed" not in counters["fallback_reasons"]
     assert counters["checkpoints_refused"] == 0
