@@ -33,6 +33,7 @@ __all__ = [
     "SetpointArrays",
     "SimulatedActuator",
     "deliver_injection",
+    "reactive_capability",
 ]
 
 _log = logging.getLogger(__name__)
@@ -161,11 +162,23 @@ def deliver_injection(
     pf = np.asarray(pf_min, dtype=float)
     q_ok = np.asarray(q_capable, dtype=bool)
     p = np.maximum(np.minimum(np.minimum(p_set, p_av), s), 0.0)
-    zeta = np.sqrt(1.0 - pf**2) / pf
-    q_max = np.minimum(np.sqrt(np.maximum(s**2 - p**2, 0.0)), zeta * p)
-    q_max = np.where(q_ok, q_max, 0.0)
+    q_max = reactive_capability(p, s_kva=s, pf_min=pf, q_capable=q_ok)
     q = np.minimum(np.maximum(q_set, -q_max), q_max)  # np.clip, without its overhead
     return DeliveredInjection(p_kw=p, q_kvar=q + 0.0)  # + 0.0 turns -0.0 into 0.0
+
+
+def reactive_capability(
+    p_kw: ArrayLike, *, s_kva: ArrayLike, pf_min: ArrayLike, q_capable: ArrayLike
+) -> NDArray[np.float64]:
+    """Largest ``|q|`` [kvar] converters deliver at active power ``p_kw`` (0 <= p <= S):
+    ``min(sqrt(S² − p²), ζ·p)`` with ``ζ = sqrt(1 − pf_min²)/pf_min``, 0 where not
+    ``q_capable``. Arguments broadcast like :func:`deliver_injection`'s."""
+    p = np.asarray(p_kw, dtype=float)
+    s = np.asarray(s_kva, dtype=float)
+    pf = np.asarray(pf_min, dtype=float)
+    zeta = np.sqrt(1.0 - pf**2) / pf
+    q_max = np.minimum(np.sqrt(np.maximum(s**2 - p**2, 0.0)), zeta * p)
+    return np.where(np.asarray(q_capable, dtype=bool), q_max, 0.0)
 
 
 class SimulatedActuator:

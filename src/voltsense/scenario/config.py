@@ -707,6 +707,15 @@ class EstimationSettings:
         lo=0,
         hi=0.5,
     )
+    seed_probe_q_depth: float = _key(
+        0.0,
+        "previous day (LS seed): in random periods, drawn apart from the P probes, each "
+        "four-quadrant plant absorbs this share of its reactive capability at its P, so that "
+        "the seed sees its Q move (0 = Q stays 0)",
+        lo=0,
+        hi=1,
+        tuned=True,
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -20,7 +20,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from voltsense import metrics as est_metrics
-from voltsense.actuation.simulated import deliver_injection
+from voltsense.actuation.simulated import deliver_injection, reactive_capability
 from voltsense.control import (
     CONTROLLER_NAMES,
     LocalInverterControl,
@@ -146,19 +146,55 @@ def probe_caps(n_t: int, n_pv: int, *, share: float, period_s: int, seed: int) -
     return np.repeat(steps, period_s, axis=0)[:n_t]
 
 
+def probe_q(
+    p_pv_kw: FloatArray,
+    plants: Sequence[PlantSpec],
+    *,
+    depth: float,
+    period_s: int,
+    seed: int,
+) -> FloatArray:
+    """Seed-day reactive probing [kvar]: per period and four-quadrant plant, with
+    probability 1/2, a reactive setpoint that absorbs ``depth`` of the plant's capability at
+    its P of the period's first second, held for the period and clipped to the capability
+    every second (what the converter delivers); 0 otherwise and for P-only plants.
+
+    Drawn from its own stream, so the P probes (:func:`probe_caps`) do not change with it.
+    The P probes alone leave a four-quadrant plant's Q at 0 all day: its Kq is then seen
+    only through the sensor noise on Q and comes out attenuated towards 0 with an interval
+    too narrow for the error (docs/estimation.md, "Probing the seed's Q").
+    """
+    n_t, n_pv = p_pv_kw.shape
+    if depth <= 0 or n_pv == 0 or not any(p.q_control for p in plants):
+        return np.zeros((n_t, n_pv))
+    deliver = _Delivery(plants)
+    rng = stream(seed, "seed-probe-q")
+    n_periods = -(-n_t // period_s)
+    drawn = rng.integers(0, 2, (n_periods, n_pv)).astype(bool) & deliver.q_capable
+    first = np.clip(p_pv_kw[::period_s], 0.0, deliver.s_kva)
+    q_max = reactive_capability(
+        first, s_kva=deliver.s_kva, pf_min=deliver.pf_min, q_capable=deliver.q_capable
+    )
+    q_set = np.where(drawn, -depth * q_max, 0.0)
+    q_set = np.repeat(q_set, period_s, axis=0)[:n_t]
+    return deliver(p_pv_kw, q_set, p_pv_kw)[1]
+
+
 def _open_loop(
     network: Network,
     series: DaySeries,
     bus_index: NDArray[np.int64],
     caps: FloatArray | None = None,
+    q_pv_kvar: FloatArray | None = None,
 ) -> Any:
-    """The day with every controllable plant at its maximum power (times ``caps``)."""
+    """The day with every controllable plant at its maximum power (times ``caps``) and Q
+    ``q_pv_kvar`` (default 0)."""
     p_pv = series.p_mpp_kw if caps is None else series.p_mpp_kw * caps
     p, q = with_pv(
         series.p_kw,
         series.q_kvar,
         p_pv_kw=p_pv,
-        q_pv_kvar=np.zeros_like(series.p_mpp_kw),
+        q_pv_kvar=np.zeros_like(series.p_mpp_kw) if q_pv_kvar is None else q_pv_kvar,
         bus_index=bus_index,
     )
     return network.power_flow(p, q, vm_slack_pu=series.vm_slack_pu), p, q
@@ -223,7 +259,16 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         period_s=scenario.control.period_s,
         seed=scenario.seed,
     )
-    previous, p_prev, q_prev = _open_loop(network, inputs.previous, inputs.plant_bus_index, caps)
+    q_probes = probe_q(
+        inputs.previous.p_mpp_kw * caps,
+        plants,
+        depth=est.seed_probe_q_depth,
+        period_s=scenario.control.period_s,
+        seed=scenario.seed,
+    )
+    previous, p_prev, q_prev = _open_loop(
+        network, inputs.previous, inputs.plant_bus_index, caps, q_probes
+    )
 
     sensors = _sensors(scenario, network, pmu_buses, injection_buses, inputs.previous)
     seen = sensors.measure(previous.vm_pu, previous.va_degree, p_prev, q_prev)
