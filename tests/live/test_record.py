@@ -234,7 +234,7 @@ def test_the_record_command_imports_no_model(
 
 
 async def _record_probing(
-    prep: Prepared, site: SiteConfig, out: Path, seconds: float
+    prep: Prepared, site: SiteConfig, out: Path, seconds: float, *, q_depth: float = 0.0
 ) -> tuple[dict[str, Any], dict[int, TwinState], Any, Emulator]:
     from voltsense.live.recorder import ProbeSettings
 
@@ -249,7 +249,8 @@ async def _record_probing(
 
     emulator.state = recording  # type: ignore[method-assign]
     async with emulator:
-        recorder = Recorder(site, out, probe=ProbeSettings(share=0.3, period_s=2, seed=3))
+        probe = ProbeSettings(share=0.3, period_s=2, seed=3, q_depth=q_depth)
+        recorder = Recorder(site, out, probe=probe)
         counters = await recorder.run(duration_s=seconds)
         await asyncio.sleep(1.2)  # the release reaches the twin at the next second
         released = emulator.actuator.setpoints()
@@ -280,6 +281,50 @@ def test_probing_curtails_within_bounds_through_the_sites_inverters(
     # every plant released at the end
     assert np.isinf(released.p_kw).all()
     assert emulator.counters["setpoints_rejected"] == 0
+
+
+@pytest.mark.timeout(90)
+def test_reactive_probes_reach_the_four_quadrant_plant_within_its_capability(
+    prep: Prepared, site: SiteConfig, tmp_path: Path
+) -> None:
+    out = tmp_path / "probe-q.parquet"
+    counters, states, released, emulator = asyncio.run(
+        _record_probing(prep, site, out, 11.0, q_depth=0.4)
+    )
+    assert counters["q_probe_steps"] >= 1 and counters["setpoints_failed"] == 0
+    raw = pd.read_parquet(out)
+    assert "q_set_kvar.PV2" in raw.columns and "q_set_kvar.PV1" not in raw.columns
+    assert (raw["q_set_kvar.PV2"].dropna() <= 0.0).all()
+    assert (raw["q_set_kvar.PV2"] < 0.0).any()
+    # the twin's PV2 absorbed, never beyond 0.4 of its capability (27 kVA, pf 0.85) at the
+    # power it had; PV1 (P only) never moved its Q
+    zeta = np.sqrt(1 - 0.85**2) / 0.85
+    q2 = np.array([st.q_pv_kvar[1] for st in states.values()])
+    p2 = np.array([st.p_pv_kw[1] for st in states.values()])
+    cap = np.minimum(zeta * p2, np.sqrt(np.maximum(27.0**2 - p2**2, 0.0)))
+    assert q2.min() < -0.5
+    assert (q2 >= -0.4 * cap * 1.05 - 1e-9).all()
+    assert all(st.q_pv_kvar[0] == 0.0 for st in states.values())
+    # released: no cap, q = 0
+    assert np.isinf(released.p_kw).all() and (released.q_kvar == 0.0).all()
+    assert emulator.counters["setpoints_rejected"] == 0
+
+
+def test_reactive_probes_need_the_converters_rating(site: SiteConfig, tmp_path: Path) -> None:
+    import dataclasses
+
+    from voltsense.live.recorder import ProbeSettings
+
+    inverters = tuple(
+        dataclasses.replace(v, plant_keys=(("q_control", True),)) if v.plant == "PV2" else v
+        for v in site.inverters
+    )
+    unrated = dataclasses.replace(site, inverters=inverters)
+    with pytest.raises(ConfigError, match=r"inverter\[1\].s_kva: None; reactive probes need"):
+        Recorder(unrated, tmp_path / "x.parquet", probe=ProbeSettings(q_depth=0.4))
+    Recorder(unrated, tmp_path / "y.parquet", probe=ProbeSettings(q_depth=0.0))
+    with pytest.raises(ConfigError, match="q_depth"):
+        ProbeSettings(q_depth=1.5)
 
 
 def test_probing_needs_the_plants_measured_power(site: SiteConfig, tmp_path: Path) -> None:

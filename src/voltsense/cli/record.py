@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from voltsense.errors import ConfigError
+from voltsense.estimation.defaults import DEFAULTS
 
 EPILOG = """\
 Reads every [[pmu]] of the site file (CFG-2, turn on, reconnect with backoff; the same
@@ -24,8 +25,11 @@ the same output appends to its log. A JSON line of counters goes to stdout.
 
 --probe: every --probe-period seconds each inverter's plant is, with probability 1/2,
 capped at most --probe-share below the power it last delivered without a cap, else
-released; q = 0; the setpoints go out as 'run' sends them (UDP with acks, SunSpec) with
-the site's [actuation] validity, are logged, appear as p_cap_kw.<plant> (NaN: no cap),
+released; each four-quadrant plant (q_control = true and s_kva in its [[inverter]])
+also absorbs, with probability 1/2 and drawn apart, --probe-q-depth of its reactive
+capability at that power, else q = 0 (docs/estimation.md, "Probing the seed's Q"); the
+setpoints go out as 'run' sends them (UDP with acks, SunSpec) with the site's [actuation]
+validity, are logged, appear as p_cap_kw.<plant> (NaN: no cap) and q_set_kvar.<plant>,
 and every plant is released at the end. Each inverter's bus needs a current phasor.
 
 The site file must say what each PMU streams (no grid model is read): per [[pmu]]
@@ -89,6 +93,14 @@ def register(subparsers: Any) -> None:
         help="seconds between steps (default: %(default)s)",
     )
     parser.add_argument(
+        "--probe-q-depth",
+        type=float,
+        default=DEFAULTS.seed_probe_q_depth,
+        metavar="SHARE",
+        help="reactive steps of the four-quadrant plants, as a share of their reactive "
+        "capability, [0, 1]; 0 = q stays 0 (default: %(default)s)",
+    )
+    parser.add_argument(
         "--probe-seed", type=int, default=0, metavar="N", help="seed of the random steps"
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log connections too")
@@ -106,7 +118,12 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration={args.duration}; allowed: a number of seconds > 0")
     site = load_site(args.site)
     probe = (
-        ProbeSettings(share=args.probe_share, period_s=args.probe_period, seed=args.probe_seed)
+        ProbeSettings(
+            share=args.probe_share,
+            period_s=args.probe_period,
+            seed=args.probe_seed,
+            q_depth=args.probe_q_depth,
+        )
         if args.probe
         else None
     )

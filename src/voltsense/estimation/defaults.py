@@ -82,6 +82,11 @@ class EstimatorDefaults:
         same share: the Q setpoint moved towards absorption by this share of the plant's
         reactive capability for one period [1]; chosen on the DESL tuning days
         (docs/control.md, "Reactive probes").
+    seed_probe_q_depth : float
+        Reactive probes of the seed day (``simulate``'s previous day, ``record --probe``):
+        in random periods, drawn apart from the P probes, each four-quadrant plant absorbs
+        this share of its reactive capability [1]; chosen on the DESL tuning days
+        (docs/estimation.md, "Probing the seed's Q").
     """
 
     method: Literal["sf", "f"] = "sf"
@@ -108,6 +113,7 @@ class EstimatorDefaults:
     probe_share: float = 0.05
     probe_depth: float = 0.05
     probe_q_depth: float = 0.4
+    seed_probe_q_depth: float = 0.8
 
 
 DEFAULTS = EstimatorDefaults()

@@ -16,10 +16,17 @@ second; recording again with the same output appends to its log and rewrites the
 their buses when their output changes, so a recording of a steady day cannot tell their
 coefficients. With probing, every ``period_s`` each plant is, with probability one half,
 curtailed to a random share of its power (at most ``share`` below the last power measured
-while it had no cap, so that steps never compound; q = 0),
+while it had no cap, so that steps never compound),
 else released (no cap), through the site's own inverters (UDP, SunSpec) exactly as ``run``
 sends setpoints; each setpoint has the site's validity and all are released at the end.
-The cap in force is in the recording as ``p_cap_kw.<plant>`` (NaN: no cap).
+The cap in force is in the recording as ``p_cap_kw.<plant>`` (NaN: no cap). With
+``q_depth`` (the default, :data:`~voltsense.estimation.defaults.DEFAULTS`
+``.seed_probe_q_depth``), each four-quadrant plant (``q_control = true`` in its
+``[[inverter]]``) also absorbs, with probability one half and drawn apart from the caps,
+``q_depth`` of its reactive capability at that power (power factor and rating), else
+q = 0: without it the seed sees the plant's Q move only through the sensor noise and learns
+an attenuated Kq with too narrow an interval (docs/estimation.md, "Probing the seed's Q").
+The reactive setpoint in force is ``q_set_kvar.<plant>``.
 
 Nothing here imports :mod:`voltsense.simulation` or pandapower.
 """
@@ -48,9 +55,11 @@ from voltsense.actuation.base import (
     Setpoint,
     is_loopback_host,
 )
+from voltsense.actuation.simulated import reactive_capability
 from voltsense.actuation.sunspec import SunSpecInverterClient
 from voltsense.actuation.udp import SequenceCounter, UdpSetpointSender
 from voltsense.errors import ConfigError, VoltsenseError
+from voltsense.estimation.defaults import DEFAULTS
 from voltsense.live.aligner import Aligner, MeasurementRow, PmuLayout
 from voltsense.live.c37118 import ConfigFrame, DataFrame
 from voltsense.live.channels import (
@@ -84,11 +93,15 @@ class ProbeSettings:
         Seconds between steps (at UTC multiples), at least 2.
     seed : int
         Seed of the random steps (the same seed, the same steps).
+    q_depth : float
+        Reactive probes of the four-quadrant plants: the share of the reactive capability
+        absorbed in a step [0, 1]; 0 = q stays 0.
     """
 
     share: float = 0.2
     period_s: int = 30
     seed: int = 0
+    q_depth: float = DEFAULTS.seed_probe_q_depth
 
     def __post_init__(self) -> None:
         problems = []
@@ -100,8 +113,39 @@ class ProbeSettings:
             or self.period_s < 2
         ):
             problems.append(f"probe period_s={self.period_s!r}; allowed: an integer >= 2")
+        if not (
+            isinstance(self.q_depth, int | float)
+            and not isinstance(self.q_depth, bool)
+            and 0.0 <= self.q_depth <= 1.0
+        ):
+            problems.append(f"probe q_depth={self.q_depth!r}; allowed: a number in [0, 1]")
         if problems:
             raise ConfigError(problems, source="record")
+
+
+def _reactive_ratings(site: SiteConfig) -> dict[str, tuple[float, float]]:
+    """``(s_kva, pf_min)`` of each plant whose ``[[inverter]]`` says ``q_control = true``
+    (``pf_min`` defaults to 0.9, as a scenario's ``[[pv]]``)."""
+    out: dict[str, tuple[float, float]] = {}
+    problems = []
+    for i, inv in enumerate(site.inverters):
+        keys = dict(inv.plant_keys)
+        if keys.get("q_control") is not True:
+            continue
+        s_kva, pf_min = keys.get("s_kva"), keys.get("pf_min", 0.9)
+        if isinstance(s_kva, bool) or not isinstance(s_kva, int | float) or not s_kva > 0:
+            problems.append(
+                f"inverter[{i}].s_kva: {s_kva!r}; reactive probes need the converter's rating "
+                "(a number > 0 [kVA]), or record --probe-q-depth 0"
+            )
+            continue
+        if isinstance(pf_min, bool) or not isinstance(pf_min, int | float) or not 0 < pf_min <= 1:
+            problems.append(f"inverter[{i}].pf_min: {pf_min!r}; allowed: a number in (0, 1]")
+            continue
+        out[inv.plant] = (float(s_kva), float(pf_min))
+    if problems:
+        raise ConfigError(problems, source=site.source)
+    return out
 
 
 def recording_columns(layouts: tuple[StreamLayout, ...]) -> list[str]:
@@ -188,6 +232,7 @@ class Recorder:
         )
         self.columns = recording_columns(self.layouts)
         self._plants = [inv.plant for inv in site.inverters]
+        self._ratings: dict[str, tuple[float, float]] = {}
         if probe is not None:
             if not site.inverters:
                 raise ConfigError("record --probe: the site file has no [[inverter]] to probe")
@@ -200,8 +245,15 @@ class Recorder:
             if unmeasured:
                 raise ConfigError(unmeasured, source=site.source)
             self.columns += [f"p_cap_kw.{plant}" for plant in self._plants]
+            if probe.q_depth > 0:
+                self._ratings = _reactive_ratings(site)
+                self.columns += [f"q_set_kvar.{plant}" for plant in self._ratings]
         self._rng = np.random.default_rng(probe.seed if probe is not None else 0)
+        # the reactive steps' own stream: the caps are those of a recording without them
+        self._q_rng = np.random.default_rng([probe.seed if probe is not None else 0, 1])
         self._caps: dict[str, float] = dict.fromkeys(self._plants, math.inf)
+        self._q_set: dict[str, float] = dict.fromkeys(self._plants, 0.0)
+        self._q_probe_steps = 0
         self._last_p: dict[str, float] = {}
         self._actuator: RoutingActuator | None = None
         self._closers: list[Any] = []
@@ -313,6 +365,7 @@ class Recorder:
         numbers = [*vm_pu, *s_kva.real, *s_kva.imag, ghi, temp_air]
         if self.probe is not None:
             numbers += [self._caps[plant] for plant in self._plants]  # inf: not stored
+            numbers += [self._q_set[plant] for plant in self._ratings]
             free = {inv.bus for inv in self.site.inverters if self._caps[inv.plant] == math.inf}
             for b, p in zip(self.injection_buses, s_kva.real, strict=True):
                 if math.isfinite(p) and b in free:
@@ -373,7 +426,7 @@ class Recorder:
                     unit_id=inv.unit_id or 1,
                     timeout_s=act.timeout_s,
                     retries=act.retries,
-                    reactive=False,
+                    reactive=inv.plant in self._ratings,
                     clock=lambda: self.clock() / 1e9,
                 )
                 self._closers.append(client)
@@ -384,7 +437,8 @@ class Recorder:
         assert self._actuator is not None
         valid_until = self._now() + self.site.actuation.validity_s
         setpoints = [
-            Setpoint(plant, cap, 0.0, valid_until=valid_until) for plant, cap in caps.items()
+            Setpoint(plant, cap, self._q_set[plant], valid_until=valid_until)
+            for plant, cap in caps.items()
         ]
         try:
             self._actuator.send(setpoints)
@@ -407,6 +461,14 @@ class Recorder:
             else:
                 caps[plant] = math.inf
         self._caps = caps
+        for plant, (s_kva, pf_min) in self._ratings.items():
+            p = min(caps[plant], self._last_p.get(by_plant[plant], math.nan))
+            q = 0.0
+            if math.isfinite(p) and p > 0.0 and self._q_rng.random() < 0.5:
+                cap = reactive_capability(min(p, s_kva), s_kva=s_kva, pf_min=pf_min, q_capable=True)
+                q = -self.probe.q_depth * float(cap)
+                self._q_probe_steps += 1
+            self._q_set[plant] = q
         self._probe_steps += 1
         self._send(caps, source="probe")
 
@@ -482,6 +544,7 @@ class Recorder:
                         await t
             if self._actuator is not None:  # release every plant, then wait for the acks
                 self._caps = dict.fromkeys(self._plants, math.inf)
+                self._q_set = dict.fromkeys(self._plants, 0.0)
                 self._send(self._caps, source="release")
                 waits = [a.drain() for a in self._closers]
                 with contextlib.suppress(TimeoutError, Exception):
@@ -551,6 +614,7 @@ class Recorder:
             "reports_duplicate": al["duplicates"],
             "reports_out_of_window": al["out_of_window"],
             "probe_steps": self._probe_steps,
+            "q_probe_steps": self._q_probe_steps,
             "setpoints_sent": int(act.get("setpoints_sent", 0)),
             "setpoints_acked": int(act.get("setpoints_acked", 0)),
             "setpoints_failed": int(act.get("setpoints_failed", 0)),

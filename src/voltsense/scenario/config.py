@@ -708,7 +708,7 @@ class EstimationSettings:
         hi=0.5,
     )
     seed_probe_q_depth: float = _key(
-        0.0,
+        DEFAULTS.seed_probe_q_depth,
         "previous day (LS seed): in random periods, drawn apart from the P probes, each "
         "four-quadrant plant absorbs this share of its reactive capability at its P, so that "
         "the seed sees its Q move (0 = Q stays 0)",
