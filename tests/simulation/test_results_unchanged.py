@@ -23,6 +23,9 @@ did not (true coefficients, never probed, no floor).
 Re-recorded for the reactive probes (``control.probe_q_depth`` 0 -> 0.4): robust's and
 non-robust's setpoints, voltages and estimates moved (PV2's Q is probed); the oracle's did
 not (it is never probed).
+Re-recorded for the seed day's reactive probes (``estimation.seed_probe_q_depth`` 0 -> 0.8):
+the seed moved, so every controller's estimates did, robust's and non-robust's setpoints
+and voltages with them; the oracle's voltages and curtailment did not (true coefficients).
 
 The tolerances are the solver's noise, not zero: a reordered floating-point sum in the
 estimator moves the QP's answers by ~1e-6 kW, the voltages by ~1e-10 pu and the
@@ -40,31 +43,31 @@ MIDDAY = ["time.start_s=41400", "time.duration_s=1800"]  # 11:30-12:00 UTC
 RECORDED = {
     "robust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9937938591326209,
+        "voltage.min_pu": 0.9937820866668353,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04277187906361957,
-        "curtailment.delivered_kwh": 14.139030880374891,
-        "curtailment.curtailed_kwh": 3.4290693375721,
-        "estimation.Kp[B09,B09].rmse": 0.033904821509088634,
-        "estimation.Kp[B09,B09].pinaw": 0.32221911061193703,
-        "estimation.Kp[B11,B03].rmse": 0.18386208959551315,
+        "voltage.violation_pu_s": 0.0427706723390755,
+        "curtailment.delivered_kwh": 14.116669813817706,
+        "curtailment.curtailed_kwh": 3.451430404129285,
+        "estimation.Kp[B09,B09].rmse": 0.029868501484236976,
+        "estimation.Kp[B09,B09].pinaw": 0.3135327173795226,
+        "estimation.Kp[B11,B03].rmse": 0.1825884249666083,
     },
     "nonrobust": {
         "voltage.max_pu": 1.0414675265485767,
-        "voltage.min_pu": 0.9938048259770422,
+        "voltage.min_pu": 0.9938006538034612,
         "voltage.seconds_above_max": 31.0,
-        "voltage.violation_pu_s": 0.04278117075143384,
-        "curtailment.delivered_kwh": 14.151137676638983,
-        "curtailment.curtailed_kwh": 3.416962541308008,
-        "estimation.Kp[B09,B09].rmse": 0.033732701402018325,
-        "estimation.Kp[B09,B09].pinaw": 0.3173573869769874,
-        "estimation.Kp[B11,B03].rmse": 0.18385972978875348,
+        "voltage.violation_pu_s": 0.04277964899013087,
+        "curtailment.delivered_kwh": 14.17113174733112,
+        "curtailment.curtailed_kwh": 3.396968470615871,
+        "estimation.Kp[B09,B09].rmse": 0.031165259560135994,
+        "estimation.Kp[B09,B09].pinaw": 0.30930852886878796,
+        "estimation.Kp[B11,B03].rmse": 0.1845900940364344,
     },
     "oracle": {
         "voltage.min_pu": 0.9937884126642073,
-        "voltage.violation_pu_s": 0.042776955733183186,
-        "curtailment.curtailed_kwh": 3.3882941408320253,
-        "estimation.Kp[B09,B09].rmse": 0.023522058054703535,
+        "voltage.violation_pu_s": 0.042776955733184074,
+        "curtailment.curtailed_kwh": 3.3882941408320217,
+        "estimation.Kp[B09,B09].rmse": 0.024362399107255604,
     },
 }
 #: Relative tolerance per metric family (see the module docstring).
