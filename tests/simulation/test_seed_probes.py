@@ -57,3 +57,20 @@ def test_no_capability_no_probe() -> None:
     """At night (P = 0) a four-quadrant plant's capability is 0: nothing to probe."""
     q = probe_q(np.zeros((120, 2)), PLANTS, depth=0.4, period_s=30, seed=1)
     assert (q == 0.0).all()
+
+
+def test_prepare_counts_the_seed_days_probes_and_simulate_reports_them() -> None:
+    from voltsense.simulation.engine import prepare, simulate
+
+    window = ["time.start_s=41400", "time.duration_s=1800"]  # 60 periods of 30 s
+    day = prepare("desl-2022-07-18", overrides=window)
+    counts = day.seed_probes
+    # two plants producing at noon: P probes in about half of their 120 plant-periods;
+    # only PV2 is four-quadrant: reactive probes in about half of its 60 periods
+    assert 40 <= counts["p"] <= 80 and 15 <= counts["q"] <= 45
+    off = prepare(
+        "desl-2022-07-18", overrides=[*window, "estimation.seed_probe_q_depth=0"]
+    ).seed_probes
+    assert off == {"p": counts["p"], "q": 0}  # the P probes do not depend on the Q ones
+    short = prepare("desl-2022-07-18", overrides=["time.start_s=41400", "time.duration_s=120"])
+    assert simulate(short, "none").details["seed_probes"] == short.seed_probes

@@ -253,7 +253,18 @@ def _identification(result: SimulationResult) -> str:
             else ""
         )
         + f"{int(d.get('slack_step_pairs_dropped', 0))} regression pairs left out for an "
-        "upstream voltage step (docs/estimation.md).</p>"
+        "upstream voltage step (docs/estimation.md)." + _seed_probes(d.get("seed_probes")) + "</p>"
+    )
+
+
+def _seed_probes(counts: Any) -> str:
+    """The seed day's probes, in a sentence (none if the run has no such counts)."""
+    if not isinstance(counts, dict) or not counts:
+        return ""
+    return (
+        f" The seed day (previous day, LS seed) had {int(counts.get('p', 0))} plant-periods "
+        f"with a P probe and {int(counts.get('q', 0))} with a reactive one "
+        '(docs/simulation.md, "Two estimator details").'
     )
 
 

@@ -90,6 +90,9 @@ class Prepared:
     layout: FeatureLayout
     whitener_state: dict[str, Any] | None
     decoupling: Decoupling
+    seed_probes: dict[str, int]
+    """Plant-periods of the seed day with a P probe in force (``p``: capped while it
+    produced) and with a reactive probe (``q``)."""
 
 
 def _plant_specs(inputs: DayInputs) -> tuple[PlantSpec, ...]:
@@ -269,6 +272,11 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
     previous, p_prev, q_prev = _open_loop(
         network, inputs.previous, inputs.plant_bus_index, caps, q_probes
     )
+    period = scenario.control.period_s
+    seed_probes = {
+        "p": int(np.sum((caps[::period] < 1.0) & (inputs.previous.p_mpp_kw[::period] > 0.0))),
+        "q": int(np.sum(q_probes[::period] < 0.0)),
+    }
 
     sensors = _sensors(scenario, network, pmu_buses, injection_buses, inputs.previous)
     seen = sensors.measure(previous.vm_pu, previous.va_degree, p_prev, q_prev)
@@ -302,6 +310,7 @@ def prepare(scenario: Scenario | str, *, overrides: Sequence[str] = ()) -> Prepa
         layout=reg.layout,
         whitener_state=None if seed.prewhitener is None else seed.prewhitener.state(),
         decoupling=decoupling,
+        seed_probes=seed_probes,
     )
 
 
@@ -899,6 +908,7 @@ def _result(
         "rls_updates": loop.counters.rls_updates,
         "probes": loop.counters.probes,
         "q_probes": loop.counters.q_probes,
+        "seed_probes": dict(prep.seed_probes),
         "rows_ingested": loop.counters.rows_ingested,
         "slack_step_pairs_dropped": loop.counters.slack_step_pairs_dropped,
         "sign_bound_conflicts": loop.counters.sign_bound_conflicts,
