@@ -31,6 +31,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from voltsense.actuation.simulated import reactive_capability
 from voltsense.control import (
     ControlInputs,
     Controller,
@@ -352,6 +353,8 @@ class ControlLoop:
         self._shared = np.array([p.shared_bus for p in self.plants], dtype=bool)
         self._zeta = np.array([p.zeta if p.q_control else 0.0 for p in self.plants])
         self._s_kva = np.array([p.s_kva for p in self.plants], dtype=float)
+        self._pf_min = np.array([p.pf_min for p in self.plants], dtype=float)
+        self._q_capable = np.array([p.q_control for p in self.plants], dtype=bool)
         # Columns of the injection table: the q features (the plants' are _plant_col).
         self._q_feature_col = np.array(
             [self.injection_buses.index(b) for b in layout.q_buses], dtype=np.int64
@@ -737,8 +740,12 @@ class ControlLoop:
     def _q_capability(self, p_kw: FloatArray, p_mpp_kw: FloatArray) -> FloatArray:
         """Each plant's reactive capability at :meth:`_capped` P [kvar]: its power factor
         and rating (0 for a P-only plant)."""
-        p = self._capped(p_kw, p_mpp_kw)
-        return np.minimum(self._zeta * p, np.sqrt(np.maximum(self._s_kva**2 - p**2, 0.0)))
+        return reactive_capability(
+            self._capped(p_kw, p_mpp_kw),
+            s_kva=self._s_kva,
+            pf_min=self._pf_min,
+            q_capable=self._q_capable,
+        )
 
     def _within_capability(
         self, q_kvar: FloatArray, p_kw: FloatArray, p_mpp_kw: FloatArray
